@@ -1,0 +1,43 @@
+"""vico.datasets: core types, log readers and writers, synthetic logs."""
+
+from .errors import (
+    ConfigError,
+    ControlError,
+    DataError,
+    EvaluationError,
+    LocalizerError,
+    LogError,
+    ReportError,
+    ScenarioError,
+    VicoError,
+)
+from .types import (
+    CameraIntrinsics,
+    ImuSample,
+    Marker,
+    MarkerMap,
+    PoseEstimate,
+    RGBDFrame,
+    Status,
+    Trajectory,
+)
+
+__all__ = [
+    "CameraIntrinsics",
+    "ConfigError",
+    "ControlError",
+    "DataError",
+    "EvaluationError",
+    "ImuSample",
+    "LocalizerError",
+    "LogError",
+    "Marker",
+    "MarkerMap",
+    "PoseEstimate",
+    "RGBDFrame",
+    "ReportError",
+    "ScenarioError",
+    "Status",
+    "Trajectory",
+    "VicoError",
+]

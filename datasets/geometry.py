@@ -1,0 +1,138 @@
+"""Rotation and rigid-transform helpers shared by every stage (numpy; quaternions are ``(x, y, z, w)``)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "invert_pose",
+    "pose_from_pq",
+    "pose_to_pq",
+    "poses_from_pq",
+    "poses_to_pq",
+    "quat_to_rotmat",
+    "rotmat_to_quat",
+    "skew",
+    "so3_exp",
+    "so3_left_jacobian",
+    "so3_log",
+    "so3_right_jacobian",
+    "so3_right_jacobian_inv",
+]
+
+F64 = NDArray[np.float64]
+_SMALL = 1e-8
+
+
+def skew(v: ArrayLike) -> F64:
+    """The 3x3 matrix ``S(v)`` with ``S(v) @ u == cross(v, u)``."""
+    x, y, z = np.asarray(v, dtype=float)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def so3_exp(phi: ArrayLike) -> F64:
+    """Rotation matrix of the rotation vector ``phi`` [rad] (Rodrigues)."""
+    phi = np.asarray(phi, dtype=float)
+    angle = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if angle < _SMALL:
+        return np.eye(3) + K + 0.5 * K @ K
+    a = np.sin(angle) / angle
+    b = (1.0 - np.cos(angle)) / angle**2
+    return np.eye(3) + a * K + b * K @ K
+
+
+def so3_log(R: ArrayLike) -> F64:
+    """Rotation vector [rad] of the rotation matrix ``R`` (inverse of :func:`so3_exp`)."""
+    return np.asarray(Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec(), dtype=float)
+
+
+def so3_right_jacobian(phi: ArrayLike) -> F64:
+    """Right Jacobian ``J_r(phi)``: ``exp(phi + d) ~= exp(phi) exp(J_r(phi) d)``."""
+    phi = np.asarray(phi, dtype=float)
+    angle = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if angle < 1e-5:
+        return np.eye(3) - 0.5 * K + K @ K / 6.0
+    return (
+        np.eye(3)
+        - (1.0 - np.cos(angle)) / angle**2 * K
+        + (angle - np.sin(angle)) / angle**3 * K @ K
+    )
+
+
+def so3_left_jacobian(phi: ArrayLike) -> F64:
+    """Left Jacobian ``J_l(phi) = J_r(-phi)``."""
+    return so3_right_jacobian(-np.asarray(phi, dtype=float))
+
+
+def so3_right_jacobian_inv(phi: ArrayLike) -> F64:
+    """Inverse of :func:`so3_right_jacobian`."""
+    phi = np.asarray(phi, dtype=float)
+    angle = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if angle < 1e-5:
+        return np.eye(3) + 0.5 * K + K @ K / 12.0
+    coef = 1.0 / angle**2 - (1.0 + np.cos(angle)) / (2.0 * angle * np.sin(angle))
+    return np.eye(3) + 0.5 * K + coef * K @ K
+
+
+def quat_to_rotmat(q_xyzw: ArrayLike) -> F64:
+    """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)`` in ``(x, y, z, w)`` order."""
+    q = np.asarray(q_xyzw, dtype=float)
+    return np.asarray(Rotation.from_quat(q.reshape(-1, 4)).as_matrix(), dtype=float).reshape(
+        (*q.shape[:-1], 3, 3)
+    )
+
+
+def rotmat_to_quat(R: ArrayLike) -> F64:
+    """Unit quaternions ``(..., 4)`` ``(x, y, z, w)`` with ``w >= 0`` of rotation matrices ``(..., 3, 3)``."""
+    m = np.asarray(R, dtype=float)
+    q = np.asarray(Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat(), dtype=float)
+    q[q[:, 3] < 0] *= -1.0
+    return q.reshape((*m.shape[:-2], 4))
+
+
+def pose_from_pq(position: ArrayLike, q_xyzw: ArrayLike) -> F64:
+    """4x4 transform from a position ``[3]`` and a quaternion ``(x, y, z, w)``."""
+    T = np.eye(4)
+    T[:3, :3] = quat_to_rotmat(q_xyzw)
+    T[:3, 3] = np.asarray(position, dtype=float)
+    return T
+
+
+def pose_to_pq(T: ArrayLike) -> tuple[F64, F64]:
+    """Position ``[3]`` and quaternion ``(x, y, z, w)`` of a 4x4 transform."""
+    m = np.asarray(T, dtype=float)
+    return m[:3, 3].copy(), rotmat_to_quat(m[:3, :3])
+
+
+def poses_from_pq(positions: ArrayLike, quats_xyzw: ArrayLike) -> F64:
+    """``(N, 4, 4)`` transforms from positions ``(N, 3)`` and quaternions ``(N, 4)``."""
+    p = np.asarray(positions, dtype=float)
+    T = np.zeros((p.shape[0], 4, 4))
+    T[:, :3, :3] = quat_to_rotmat(quats_xyzw)
+    T[:, :3, 3] = p
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def poses_to_pq(T: ArrayLike) -> tuple[F64, F64]:
+    """Positions ``(N, 3)`` and quaternions ``(N, 4)`` of ``(N, 4, 4)`` transforms."""
+    m = np.asarray(T, dtype=float)
+    return m[:, :3, 3].copy(), rotmat_to_quat(m[:, :3, :3])
+
+
+def invert_pose(T: ArrayLike) -> F64:
+    """Inverse of a rigid transform (or a stack of them), without a general matrix inverse."""
+    m = np.asarray(T, dtype=float)
+    R = m[..., :3, :3]
+    t = m[..., :3, 3]
+    out = np.zeros_like(m)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., 3, 3] = 1.0
+    return out

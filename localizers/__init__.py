@@ -1,0 +1,1 @@
+"""vico.localizers: the Localizer protocol, the registry, one module per localizer family."""

@@ -1,0 +1,1 @@
+"""vico.replay: the replay pipeline, the benchmark runner and the vico command line."""

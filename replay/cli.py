@@ -1,0 +1,95 @@
+"""The ``vico`` command line: a thin layer that parses, calls the library, prints.
+
+Each area registers its commands from its own module (``cli_*.py``, listed in
+``_COMMAND_MODULES``); those modules import heavy libraries only inside the commands, so
+``vico --help`` stays fast. Only this layer prints or exits: a :class:`VicoError` becomes one
+line on stderr and exit status 2 (``--debug`` shows the traceback instead).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+import click
+import typer
+from rich.console import Console
+from vico.datasets.errors import VicoError
+
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "app", "err_console", "main", "out_console"]
+
+EXIT_OK = 0
+EXIT_FAILED = 1  # a run failed
+EXIT_BAD_INPUT = 2  # bad input or usage
+
+#: Modules that each define ``register(app)``; one line per area.
+_COMMAND_MODULES: tuple[str, ...] = ()
+
+app = typer.Typer(
+    name="vico",
+    help="Replay RGB-D camera logs through camera localizers, score them, drive the KUKA LWR IV controller.",
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+out_console = Console(highlight=False, soft_wrap=True)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(
+        False, "--debug", help="Show the traceback of an error instead of one line."
+    ),
+) -> None:
+    """vico: camera localization and visual coordination for the KUKA LWR IV."""
+
+
+for _name in _COMMAND_MODULES:
+    importlib.import_module(_name).register(app)
+
+
+def _error_line(message: str) -> None:
+    text = " ".join(str(message).split())
+    err_console.print(f"vico: error: {text}", markup=False)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``vico`` console script; returns the exit status."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    if debug:
+        args = [a for a in args if a != "--debug"]
+    try:
+        result = app(args=args, prog_name="vico", standalone_mode=False)
+    except VicoError as exc:
+        if debug:
+            raise
+        _error_line(str(exc))
+        return EXIT_BAD_INPUT
+    except click.exceptions.UsageError as exc:
+        if debug:
+            raise
+        hint = (
+            f" (see 'vico {exc.ctx.info_name} --help')"
+            if exc.ctx is not None and exc.ctx.parent is not None
+            else ""
+        )
+        _error_line(f"{exc.format_message()}{hint}")
+        return EXIT_BAD_INPUT
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        _error_line("interrupted")
+        return 130
+    if isinstance(result, int):
+        return result
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""vico.reports: trajectory metrics, result files and HTML reports."""
