@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import click
 import typer
 from rich.console import Console
+
 from vico.datasets.errors import VicoError
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "app", "err_console", "main", "out_console"]
