@@ -1,0 +1,287 @@
+"""Kinematic control laws for the visual coordination task: Task Augmentation (9), Projected
+Gradient (12)-(13), both with the damped pseudoinverse (10)-(11), and a QP with the true cone.
+
+A law maps the configuration ``q`` [rad], its :class:`~vico.control.robot.Kinematics` and the
+step's :class:`~vico.control.limits.Reference` to a joint velocity command ``q_dot`` [rad/s]
+(before velocity scaling). :class:`Controller` wraps one law with the kinematics and scaling.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vico.datasets.errors import ControlError
+
+from .config import ControlConfig
+from .limits import Reference, joint_limit_gradient, scale_to_velocity_limits
+from .robot import Kinematics, KukaLWR4
+
+__all__ = [
+    "LAWS",
+    "Controller",
+    "Law",
+    "ProjectedGradient",
+    "QPLaw",
+    "StepResult",
+    "TaskAugmentation",
+    "dls_pinv",
+    "make_law",
+]
+
+F64 = NDArray[np.float64]
+
+
+def dls_pinv(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64]:
+    """Damped least-squares pseudoinverse of ``J`` (m x n, m <= n), eq. (10)-(11).
+
+    With the SVD ``J = U S V^T``: ``J^DLS = sum_i sigma_i / (sigma_i^2 + lambda_i^2) v_i u_i^T``
+    where ``lambda_i^2 = (1 - (sigma_i / epsilon)^2) lambda_max^2`` for ``sigma_i < epsilon`` and
+    0 otherwise. Computed from the eigen-decomposition ``J J^T = U S^2 U^T`` (the same ``U`` and
+    ``sigma``, with ``v_i = J^T u_i / sigma_i``), so that
+    ``J^DLS = J^T U diag(1 / (sigma_i^2 + lambda_i^2)) U^T``: a 4 x 4 symmetric problem instead
+    of an SVD, the same result. Undamped zero singular values (``lambda_max = 0``) are dropped
+    as in the plain pseudoinverse. Returns ``(J^DLS (n x m), sigma (m,) descending)``.
+    """
+    JJt = J @ J.T
+    s2, U = np.linalg.eigh(JJt)  # ascending
+    s2 = np.maximum(s2, 0.0)
+    sigma = np.sqrt(s2)
+    lam2 = np.where(sigma < epsilon, (1.0 - s2 / (epsilon * epsilon)) * lambda_max**2, 0.0)
+    den = s2 + lam2
+    scale = np.divide(1.0, den, out=np.zeros_like(den), where=den > 1e-300)
+    J_pinv = J.T @ ((U * scale) @ U.T)
+    return J_pinv, sigma[::-1]
+
+
+class Law(Protocol):
+    """A kinematic control law: ``q_dot = law(q, kin, ref)`` [rad/s]."""
+
+    name: ClassVar[str]
+    sigma_min: float
+
+    def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64: ...
+
+
+class _DLSLaw:
+    """Shared state of the two pseudoinverse laws: gains, DLS parameters, joint-limit band."""
+
+    def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
+        self.robot = robot
+        self.config = config
+        self.K_P = config.gains.K_P_diag
+        self.k_rp = config.gains.k_rp
+        self.k_g = config.gains.k_g
+        self.k_limits = config.gains.k_limits
+        self.epsilon = config.epsilon
+        self.lambda_max = config.lambda_max
+        self.f_d = math.cos(config.alpha_d)
+        self.margin = math.radians(config.joint_margin_deg)
+        self.sigma_min = math.inf  # smallest singular value of the last step's Jacobian
+
+    def _pointing(self, kin: Kinematics, z_d: F64) -> tuple[float, F64]:
+        """``e_rp`` and ``J_rp = (z_e x z_d)^T J_O`` (eq. 6) as an (n,) row."""
+        z_e = kin.z_e
+        zd0, zd1, zd2 = z_d.tolist()
+        ze0, ze1, ze2 = z_e.tolist()
+        c = np.array([ze1 * zd2 - ze2 * zd1, ze2 * zd0 - ze0 * zd2, ze0 * zd1 - ze1 * zd0])
+        e_rp = self.f_d - (zd0 * ze0 + zd1 * ze1 + zd2 * ze2)
+        return e_rp, c @ kin.J_O
+
+
+class TaskAugmentation(_DLSLaw):
+    """Task Augmentation, eq. (9): ``q_dot = J_A^DLS (x_A_d_dot + [K_P e_P; k_rp e_rp])`` with
+    ``J_A = [J_P; J_rp]`` (4 x 7), plus ``(I - J_A^DLS J_A) q0`` with ``q0 = -k_limits grad H_lim``
+    when a joint is in the band before its limit.
+    """
+
+    name: ClassVar[str] = "ta"
+
+    def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
+        super().__init__(robot, config)
+        self._J_A = np.zeros((4, robot.n))
+        self._v = np.zeros(4)
+
+    def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
+        e_rp, J_rp = self._pointing(kin, ref.z_d)
+        J_A, v = self._J_A, self._v
+        J_A[:3] = kin.J_P
+        J_A[3] = J_rp
+        v[:3] = ref.x_d_dot + self.K_P * (ref.x_d - kin.x)
+        v[3] = self.k_rp * e_rp - float(ref.z_d_dot @ kin.z_e)  # r_d_dot = -z_d_dot^T z_e
+        J_pinv, sigma = dls_pinv(J_A, self.epsilon, self.lambda_max)
+        self.sigma_min = float(sigma[-1])
+        q_dot = J_pinv @ v
+        g = joint_limit_gradient(q, self.robot.limits, self.margin)
+        if g.any():
+            q0 = -self.k_limits * g
+            q_dot += q0 - J_pinv @ (J_A @ q0)
+        return q_dot
+
+
+class ProjectedGradient(_DLSLaw):
+    """Projected Gradient, eq. (12)-(13): ``q_dot = J_P^DLS (x_d_dot + K_P e_P) + P q0`` with
+    ``P = I - J_P^DLS J_P`` and ``q0 = -k_g grad H = k_g e_rp J_rp^T`` (``H = e_rp^2 / 2``), plus
+    ``-k_limits grad H_lim`` in ``q0`` near the joint limits. ``r_d_dot`` has no place here.
+
+    Over one period the gradient step changes ``e_rp`` by ``-Ts k_g (J_rp P J_rp^T) e_rp``; the
+    step is capped at the full Newton step, ``k_g <= 1 / (Ts J_rp P J_rp^T)``, so that a large
+    ``k_g`` (needed because ``|J_rp| ~ sin(alpha)`` is small near ``alpha_d``) never overshoots.
+    """
+
+    name: ClassVar[str] = "pg"
+
+    def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
+        super().__init__(robot, config)
+        self.ts = config.ts
+
+    def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
+        e_rp, J_rp = self._pointing(kin, ref.z_d)
+        J_P = kin.J_P
+        J_pinv, sigma = dls_pinv(J_P, self.epsilon, self.lambda_max)
+        self.sigma_min = float(sigma[-1])
+        q_dot = J_pinv @ (ref.x_d_dot + self.K_P * (ref.x_d - kin.x))
+        PJ_rp = J_rp - J_pinv @ (J_P @ J_rp)  # P J_rp^T
+        curvature = float(J_rp @ PJ_rp)  # J_rp P J_rp^T >= 0
+        k_g = self.k_g
+        if curvature * k_g * self.ts > 1.0:
+            k_g = 1.0 / (curvature * self.ts)
+        q_dot += (k_g * e_rp) * PJ_rp
+        g = joint_limit_gradient(q, self.robot.limits, self.margin)
+        if g.any():
+            q0 = -self.k_limits * g
+            q_dot += q0 - J_pinv @ (J_P @ q0)
+        return q_dot
+
+
+class QPLaw(_DLSLaw):
+    """Positional task as the objective, the pointing cone as a true inequality, joint limits
+    as bounds; solved with ``qpsolvers`` (daqp or proxqp).
+
+    Decision variables ``(q_dot, s)``: minimize
+    ``1/2 |J_P q_dot - (x_d_dot + K_P e_P)|^2 + w/2 |q_dot|^2 + c s`` subject to
+
+    - the cone ``angle(z_e, z_d) <= alpha_max``, i.e. ``f = z_d^T z_e >= c = cos(alpha_max -
+      margin)``, linearized as ``df/dt = J_rp q_dot + z_d_dot^T z_e >= -k_cone (f - c) - s``
+      (the boundary is approached at most exponentially, and regained from outside); the small
+      ``margin`` (``cone_margin_deg``) absorbs the second-order error of the linearization;
+      ``s >= 0`` with the exact penalty ``c`` keeps the problem feasible when the cone cannot
+      be regained within the velocity limits, and is zero otherwise;
+    - ``max(-q_dot_max, (q_min - q) / Ts) <= q_dot <= min(q_dot_max, (q_max - q) / Ts)``, so the
+      integrated configuration stays within its limits and no joint exceeds its speed.
+    """
+
+    name: ClassVar[str] = "qp"
+    SLACK_COST = 1e3  # exact penalty of the cone slack
+    SLACK_CURVATURE = 1e-8  # keeps the Hessian positive definite
+
+    def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
+        super().__init__(robot, config)
+        try:
+            import qpsolvers
+        except ImportError as exc:  # pragma: no cover - a dependency of vico
+            msg = f"the QP law needs qpsolvers ({exc})"
+            raise ControlError(msg) from None
+        if config.qp_solver not in qpsolvers.available_solvers:
+            msg = f"QP solver {config.qp_solver!r} is not installed; available: {', '.join(qpsolvers.available_solvers)}"
+            raise ControlError(msg)
+        self._solve_qp = qpsolvers.solve_qp
+        self.solver = config.qp_solver
+        self.cos_max = math.cos(max(config.alpha_max - math.radians(config.cone_margin_deg), 0.0))
+        self.k_cone = config.gains.k_cone
+        self.ts = config.ts
+        n = robot.n
+        self.w = config.qp_regularization
+        self._P = np.zeros((n + 1, n + 1))
+        self._c = np.zeros(n + 1)
+        self._G = np.zeros((1, n + 1))
+        self._G[0, n] = -1.0
+        self._h = np.zeros(1)
+        self._lb = np.zeros(n + 1)
+        self._ub = np.full(n + 1, np.inf)
+        self._reg = self.w * np.eye(n)
+        self.failures = 0  # steps where the solver returned no solution (zero command sent)
+        self.slack = 0.0  # cone slack of the last step
+
+    def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
+        n = self.robot.n
+        limits = self.robot.limits
+        J_P = kin.J_P
+        v_P = ref.x_d_dot + self.K_P * (ref.x_d - kin.x)
+        P, c, G, h = self._P, self._c, self._G, self._h
+        P[:n, :n] = J_P.T @ J_P + self._reg
+        P[n, n] = self.SLACK_CURVATURE
+        c[:n] = -(J_P.T @ v_P)
+        c[n] = self.SLACK_COST
+        e_rp, J_rp = self._pointing(kin, ref.z_d)
+        f = self.f_d - e_rp
+        G[0, :n] = -J_rp
+        h[0] = self.k_cone * (f - self.cos_max) + float(ref.z_d_dot @ kin.z_e)
+        lb, ub = self._lb, self._ub
+        lb[:n] = np.maximum(-limits.velocity, (limits.lower - q) / self.ts)
+        ub[:n] = np.minimum(limits.velocity, (limits.upper - q) / self.ts)
+        np.minimum(lb[:n], ub[:n], out=lb[:n])  # q exactly at a limit: keep lb <= ub
+        x = self._solve_qp(P, c, G, h, lb=lb, ub=ub, solver=self.solver)
+        self.sigma_min = math.nan
+        if x is None or not np.isfinite(x).all():
+            self.failures += 1
+            self.slack = math.nan
+            return np.zeros(n)
+        self.slack = float(x[n])
+        return np.asarray(x[:n], dtype=np.float64)
+
+
+#: The laws by name (``--law``).
+LAWS: dict[str, type[TaskAugmentation] | type[ProjectedGradient] | type[QPLaw]] = {
+    "ta": TaskAugmentation,
+    "pg": ProjectedGradient,
+    "qp": QPLaw,
+}
+
+
+def make_law(name: str, robot: KukaLWR4, config: ControlConfig) -> Law:
+    """The law registered as ``name`` (``ta``, ``pg``, ``qp``)."""
+    try:
+        cls = LAWS[name]
+    except KeyError:
+        msg = f"unknown control law {name!r}; valid laws: {', '.join(LAWS)}"
+        raise ControlError(msg) from None
+    return cls(robot, config)
+
+
+class StepResult:
+    """One control step: the command ``q_dot`` [rad/s] (scaled to the speed limits), the
+    errors ``e_P`` [m] and ``e_rp`` at the current ``q``, ``f = z_d^T z_e``, and the speed
+    ratio of the unscaled command."""
+
+    __slots__ = ("e_P", "e_rp", "f", "q_dot", "speed_ratio")
+
+    def __init__(self, q_dot: F64, e_P: F64, e_rp: float, f: float, speed_ratio: float) -> None:
+        self.q_dot = q_dot
+        self.e_P = e_P
+        self.e_rp = e_rp
+        self.f = f
+        self.speed_ratio = speed_ratio
+
+
+class Controller:
+    """A law with its robot: one :meth:`step` evaluates the kinematics, the errors, the law and
+    the velocity scaling."""
+
+    def __init__(self, robot: KukaLWR4, law: Law | str, config: ControlConfig) -> None:
+        self.robot = robot
+        self.config = config
+        self.law = make_law(law, robot, config) if isinstance(law, str) else law
+        self.kin = Kinematics(robot.n)
+        self.f_d = math.cos(config.alpha_d)
+
+    def step(self, q: F64, ref: Reference) -> StepResult:
+        """The command for configuration ``q`` [rad] and reference ``ref`` (world frame)."""
+        kin = self.robot.kinematics(q, self.kin)
+        q_dot = self.law(q, kin, ref)
+        q_dot, ratio = scale_to_velocity_limits(q_dot, self.robot.limits)
+        f = float(ref.z_d @ kin.z_e)
+        return StepResult(q_dot, ref.x_d - kin.x, self.f_d - f, f, ratio)

@@ -1,0 +1,503 @@
+"""Closed-loop kinematic simulation of the visual coordination controller at ``Ts = 5 ms``.
+
+A camera pose stream (a :class:`~vico.datasets.types.Trajectory`, a sequence of
+:class:`~vico.datasets.types.PoseEstimate` at any rate, or a closed-form
+:class:`~vico.datasets.paths.CameraPath`) is held or interpolated to the control rate, passed
+through the task limits, and tracked by one law from an initial configuration that solves the
+first task exactly. The result is a :class:`TrackingResult` with per-step arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from vico.datasets.errors import ControlError, DataError
+from vico.datasets.paths import CameraPath
+from vico.datasets.types import PoseEstimate, Status, Trajectory
+
+from .config import ControlConfig
+from .laws import Controller, dls_pinv
+from .limits import STATE_CODES, STATES, Reference, TaskLimitSphere, TaskState
+from .robot import KukaLWR4
+
+__all__ = [
+    "PoseStream",
+    "TrackingResult",
+    "control_references",
+    "initial_configuration",
+    "pose_stream",
+    "seed_configuration",
+    "simulate",
+]
+
+F64 = NDArray[np.float64]
+
+PoseSource = Trajectory | Sequence[PoseEstimate] | CameraPath
+
+
+@dataclass(frozen=True, eq=False)
+class PoseStream:
+    """Camera poses ``T_world_cam`` ``(N, 4, 4)`` at ``stamps_ns`` (strictly increasing), with
+    the camera's world-frame velocities ``v`` [m/s] and ``omega`` [rad/s] ``(N, 3)`` where
+    ``has_velocity`` is true (NaN elsewhere)."""
+
+    stamps_ns: NDArray[np.int64]
+    T_world_cam: F64
+    v: F64
+    omega: F64
+    has_velocity: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.shape[0])
+
+
+def _check_poses(T: F64, what: str) -> None:
+    if not np.isfinite(T).all():
+        i = int(np.flatnonzero(~np.isfinite(T).reshape(len(T), -1).all(axis=1))[0])
+        msg = f"{what}: NaN or infinite pose at index {i}"
+        raise ControlError(msg)
+    R = T[:, :3, :3]
+    err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+    if (err > 1e-6).any():
+        msg = f"{what}: pose {int(np.argmax(err))} has no rotation matrix (|R^T R - I| = {err.max():.2g})"
+        raise ControlError(msg)
+
+
+def pose_stream(
+    poses: Trajectory | Sequence[PoseEstimate], what: str = "pose stream"
+) -> PoseStream:
+    """The usable camera poses of a trajectory or of localizer estimates (``LOST`` skipped).
+
+    An estimate's ``velocity`` ``(v, omega)`` is kept for feed-forward; a trajectory has none.
+    """
+    if isinstance(poses, Trajectory):
+        if len(poses) == 0:
+            msg = f"{what}: no poses"
+            raise ControlError(msg)
+        n = len(poses)
+        T = poses.poses()
+        nan = np.full((n, 3), np.nan)
+        stream = PoseStream(poses.stamps_ns.copy(), T, nan, nan.copy(), np.zeros(n, dtype=bool))
+    else:
+        chosen = [e for e in poses if e.status is not Status.LOST]
+        if not chosen:
+            msg = f"{what}: no usable pose (every estimate is LOST or there are none)"
+            raise ControlError(msg)
+        stamps = np.array([e.stamp_ns for e in chosen], dtype=np.int64)
+        if (np.diff(stamps) <= 0).any():
+            i = int(np.flatnonzero(np.diff(stamps) <= 0)[0]) + 1
+            msg = f"{what}: stamps are not strictly increasing at estimate {i}"
+            raise ControlError(msg)
+        T = np.stack([np.asarray(e.T_world_cam, dtype=np.float64) for e in chosen])
+        n = len(chosen)
+        v = np.full((n, 3), np.nan)
+        w = np.full((n, 3), np.nan)
+        has = np.zeros(n, dtype=bool)
+        for i, e in enumerate(chosen):
+            if e.velocity is not None:
+                v[i] = np.asarray(e.velocity[0], dtype=np.float64).reshape(3)
+                w[i] = np.asarray(e.velocity[1], dtype=np.float64).reshape(3)
+                has[i] = bool(np.isfinite(v[i]).all() and np.isfinite(w[i]).all())
+        stream = PoseStream(stamps, T, v, w, has)
+    _check_poses(stream.T_world_cam, what)
+    return stream
+
+
+def _camera_at_control_times(
+    source: PoseSource, config: ControlConfig, duration_s: float | None
+) -> tuple[int, F64, F64, F64 | None, F64 | None]:
+    """Start stamp [ns], control times [s] from it, camera poses ``(K, 4, 4)`` and velocities
+    ``(K, 3)`` (or ``None`` without feed-forward) at the control rate."""
+    ts = config.ts
+    if isinstance(source, CameraPath):
+        length = source.duration_s if duration_s is None else min(duration_s, source.duration_s)
+        t: F64 = np.arange(math.floor(length / ts + 1e-9) + 1, dtype=np.float64) * ts
+        sample = source.sample(t)
+        T = sample.poses()
+        if config.feed_forward:
+            return 0, t, T, sample.velocity, sample.omega
+        return 0, t, T, None, None
+
+    stream = pose_stream(source)
+    start = int(stream.stamps_ns[0])
+    rel = (stream.stamps_ns - start).astype(np.float64) * 1e-9
+    length = float(rel[-1]) if duration_s is None else min(duration_s, float(rel[-1]))
+    t = np.arange(math.floor(length / ts + 1e-9) + 1, dtype=np.float64) * ts
+    i = np.clip(np.searchsorted(rel, t + 1e-12, side="right") - 1, 0, len(rel) - 1)
+    T_src = stream.T_world_cam
+    p_src = T_src[:, :3, 3]
+    R_src = T_src[:, :3, :3]
+    use_ff = config.feed_forward and bool(stream.has_velocity.any())
+    v: F64 | None = None
+    w: F64 | None = None
+    if config.reference == "interpolate" and len(rel) > 1:
+        j = np.minimum(i + 1, len(rel) - 1)
+        span = rel[j] - rel[i]
+        s = np.divide(t - rel[i], span, out=np.zeros_like(t), where=span > 0)
+        s = np.clip(s, 0.0, 1.0)
+        rot_i = Rotation.from_matrix(R_src[i])
+        delta = (rot_i.inv() * Rotation.from_matrix(R_src[j])).as_rotvec()
+        R = (rot_i * Rotation.from_rotvec(delta * s[:, None])).as_matrix()
+        p = p_src[i] + s[:, None] * (p_src[j] - p_src[i])
+        if use_ff:
+            ok = stream.has_velocity[i] & stream.has_velocity[j]
+            v = np.where(
+                ok[:, None], (1 - s[:, None]) * stream.v[i] + s[:, None] * stream.v[j], 0.0
+            )
+            w = np.where(
+                ok[:, None], (1 - s[:, None]) * stream.omega[i] + s[:, None] * stream.omega[j], 0.0
+            )
+    else:
+        # hold the latest pose; with feed-forward, extrapolate it by its velocity for at most
+        # max_extrapolation_s, after which the pose freezes and the rates are zero
+        age = t - rel[i]
+        p = p_src[i].copy()
+        R = R_src[i].copy()
+        if use_ff:
+            ok = stream.has_velocity[i]
+            fresh = ok & (age <= config.max_extrapolation_s)
+            dt = np.where(ok, np.minimum(age, config.max_extrapolation_s), 0.0)
+            v_i = np.where(ok[:, None], stream.v[i], 0.0)
+            w_i = np.where(ok[:, None], stream.omega[i], 0.0)
+            p = p + dt[:, None] * v_i
+            R = Rotation.from_rotvec(w_i * dt[:, None]).as_matrix() @ R
+            v = np.where(fresh[:, None], v_i, 0.0)
+            w = np.where(fresh[:, None], w_i, 0.0)
+    T = np.zeros((len(t), 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = p
+    T[:, 3, 3] = 1.0
+    return start, t, T, v, w
+
+
+def control_references(
+    T_world_cam: F64,
+    sphere: TaskLimitSphere,
+    config: ControlConfig,
+    v: F64 | None = None,
+    omega: F64 | None = None,
+) -> tuple[F64, F64, F64, F64, NDArray[np.int8]]:
+    """References for camera poses at the control rate, task limits applied: while ``holding``
+    the last usable ``x_d``, ``z_d`` are kept with zero rates; holding before any usable pose
+    keeps the first usable one (the robot starts there). Returns ``x_d``, ``z_d``,
+    ``x_d_dot``, ``z_d_dot`` ``(K, 3)`` and state codes ``(K,)``."""
+    x_d, z_d, x_d_dot, z_d_dot, codes = sphere.resolve_many(
+        T_world_cam, config.h, config.d, v, omega
+    )
+    holding = codes == STATE_CODES[TaskState.HOLDING]
+    if holding.all():
+        msg = "no camera pose of the stream gives a feasible task (every pose is beyond the task-limit sphere)"
+        raise ControlError(msg)
+    if holding.any():
+        idx = np.where(~holding, np.arange(len(codes)), -1)
+        idx = np.maximum.accumulate(idx)
+        first = int(np.flatnonzero(~holding)[0])
+        idx[idx < 0] = first
+        x_d = x_d[idx]
+        z_d = z_d[idx]
+        x_d_dot[holding] = 0.0
+        z_d_dot[holding] = 0.0
+    return x_d, z_d, x_d_dot, z_d_dot, codes
+
+
+def seed_configuration(
+    robot: KukaLWR4, x_d: ArrayLike, z_d: ArrayLike, alpha_d: float = math.radians(5.0)
+) -> F64:
+    """A non-singular configuration [rad] that nearly solves the task ``(x_d, z_d)``.
+
+    Planar geometry in the vertical plane through the shoulder and the wrist point
+    ``w = x_d - (0.078 m + tool offset) z_d``: joint 1 turns that plane (joint 2, about -y,
+    leans the arm towards -x of it), joints 2 and 4 place the wrist with the elbow up, joint 6
+    pitches the approach axis to ``alpha_d`` off the direction of ``z_d`` in that plane; joints
+    3 and 5 are slightly turned so that no axes line up.
+    """
+    x_d = np.asarray(x_d, dtype=np.float64).reshape(3)
+    z_d = np.asarray(z_d, dtype=np.float64).reshape(3)
+    upper_arm, forearm = 0.40, 0.39  # shoulder-elbow, elbow-wrist [m]
+    w = x_d - (0.078 + robot.tool_offset) * z_d - robot.shoulder
+    azimuth = math.atan2(w[1], w[0]) if math.hypot(w[0], w[1]) > 1e-6 else math.pi
+    q1 = math.remainder(azimuth - math.pi, 2.0 * math.pi)
+    sign = 1.0  # leaning towards -x of the turned plane
+    if abs(q1) > robot.limits.upper[0] - 0.05:
+        q1, sign = math.remainder(azimuth, 2.0 * math.pi), -1.0
+    r = math.hypot(w[0], w[1])  # horizontal reach in the plane [m]
+    height = float(w[2])
+    dist = min(math.hypot(r, height), upper_arm + forearm - 1e-3)
+    cos_elbow = (dist**2 - upper_arm**2 - forearm**2) / (2 * upper_arm * forearm)
+    bend = math.acos(max(-1.0, min(1.0, cos_elbow)))  # elbow bend [rad]
+    to_wrist = math.atan2(r, height)  # lean of the shoulder-wrist line from vertical
+    inner = math.atan2(forearm * math.sin(bend), upper_arm + forearm * math.cos(bend))
+    lean2 = to_wrist - inner  # upper-arm lean from vertical (elbow up)
+    lean4 = bend  # forearm leans further by the bend
+    # approach axis: pitch of z_d in the plane, measured the same way, then alpha_d off it
+    horizontal = z_d[0] * math.cos(azimuth) + z_d[1] * math.sin(azimuth)
+    pitch = math.atan2(horizontal, float(z_d[2])) + alpha_d
+    lean6 = pitch - lean2 - lean4
+    q = np.array([q1, sign * lean2, 0.1, -sign * lean4, -0.4, sign * lean6, 0.0])
+    return np.clip(q, robot.limits.lower + 0.05, robot.limits.upper - 0.05)
+
+
+def initial_configuration(
+    robot: KukaLWR4,
+    x_d: ArrayLike,
+    z_d: ArrayLike,
+    alpha_d: float,
+    q_seed: ArrayLike | None = None,
+    epsilon: float = 0.02,
+    lambda_max: float = 0.02,
+    tolerance: float = 1e-12,
+    max_iterations: int = 500,
+) -> F64:
+    """A configuration [rad] with ``e_P = 0`` and ``e_rp = 0`` for the task ``(x_d, z_d)``.
+
+    Damped Gauss-Newton on the augmented task from ``q_seed`` (default
+    :func:`seed_configuration`), staying inside the joint limits; raises :class:`ControlError`
+    when it does not converge to ``|e_P|, |e_rp| <= tolerance``.
+    """
+    x_d = np.asarray(x_d, dtype=np.float64).reshape(3)
+    z_d = np.asarray(z_d, dtype=np.float64).reshape(3)
+    q = (
+        seed_configuration(robot, x_d, z_d, alpha_d)
+        if q_seed is None
+        else np.array(q_seed, dtype=np.float64).reshape(robot.n)
+    )
+    if not np.isfinite(q).all():
+        msg = f"initial configuration seed {q.tolist()} is not finite"
+        raise ControlError(msg)
+    f_d = math.cos(alpha_d)
+    limits = robot.limits
+    e = np.zeros(4)
+    J_A = np.zeros((4, robot.n))
+    step = 1.0
+    for _ in range(max_iterations):
+        kin = robot.kinematics(q)
+        e[:3] = x_d - kin.x
+        e[3] = f_d - float(z_d @ kin.z_e)
+        if np.abs(e).max() <= tolerance:
+            return q
+        J_A[:3] = kin.J_P
+        J_A[3] = np.cross(kin.z_e, z_d) @ kin.J_O
+        J_pinv, _ = dls_pinv(J_A, epsilon, lambda_max)
+        # steps limited to 0.2 rad so the iteration follows the task rather than jumping
+        dq = J_pinv @ e
+        norm = float(np.abs(dq).max())
+        if norm > 0.2:
+            dq *= 0.2 / norm
+        q = np.clip(q + step * dq, limits.lower, limits.upper)
+    msg = (
+        f"cannot solve the initial task x_d = {np.round(x_d, 4).tolist()} m, "
+        f"z_d = {np.round(z_d, 4).tolist()} from seed {np.round(q, 3).tolist()} "
+        f"(residual {np.abs(e).max():.2g}); give another seed"
+    )
+    raise ControlError(msg)
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingResult:
+    """Per-step record of a closed-loop run (``K`` steps of ``ts`` seconds), world frame.
+
+    ``t`` [s] from the first pose, ``stamps_ns`` absolute; ``q`` [rad] and the applied command
+    ``q_dot`` [rad/s] ``(K, 7)``; the reference ``x_d`` [m], ``z_d`` ``(K, 3)``; the tool position
+    ``x`` [m]; the errors ``e_P = x_d - x`` [m] ``(K, 3)`` and ``e_rp`` ``(K,)`` at ``q``;
+    ``alpha`` the angle between ``z_e`` and ``z_d`` [rad]; the task-limit ``state`` codes
+    (indices into :data:`~vico.control.limits.STATES`); ``at_joint_limit`` (a joint at its
+    position limit after the step); ``speed_ratio`` (largest joint speed of the unscaled
+    command over its limit).
+    """
+
+    law: str
+    ts: float
+    t: F64
+    stamps_ns: NDArray[np.int64]
+    q: F64
+    q_dot: F64
+    x_d: F64
+    z_d: F64
+    x: F64
+    e_P: F64
+    e_rp: F64
+    alpha: F64
+    state: NDArray[np.int8]
+    at_joint_limit: NDArray[np.bool_]
+    speed_ratio: F64
+    sigma_min: F64
+    qp_failures: int = 0
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    @property
+    def e_P_norm(self) -> F64:
+        """``||e_P||`` per step [m]."""
+        return np.asarray(np.linalg.norm(self.e_P, axis=1), dtype=np.float64)
+
+    def states(self) -> list[TaskState]:
+        return [STATES[int(c)] for c in self.state]
+
+    def summary(self) -> dict[str, Any]:
+        """Summary figures: max and RMS of ``||e_P||`` [m] and ``|e_rp|``, the peak speed ratio,
+        the time holding and the time at joint limits [s], the largest pointing angle [deg]."""
+        e_P = self.e_P_norm
+        e_rp = np.abs(self.e_rp)
+        holding = self.state == STATE_CODES[TaskState.HOLDING]
+        return {
+            "law": self.law,
+            "e_P_max": float(e_P.max()),
+            "e_P_rms": float(np.sqrt(np.mean(e_P**2))),
+            "e_rp_max": float(e_rp.max()),
+            "e_rp_rms": float(np.sqrt(np.mean(e_rp**2))),
+            "q_dot_peak_ratio": float(self.speed_ratio.max()),
+            "time_holding_s": float(holding.sum()) * self.ts,
+            "time_at_joint_limits_s": float(self.at_joint_limit.sum()) * self.ts,
+            "alpha_max_deg": float(np.degrees(self.alpha.max())),
+            "duration_s": float(self.t[-1]),
+            "steps": len(self),
+            "qp_failures": int(self.qp_failures),
+        }
+
+    def metrics(self) -> dict[str, Any]:
+        """The ``control.*`` keys of DESIGN.md's ``metrics.json``."""
+        s = self.summary()
+        keys = (
+            "law",
+            "e_P_max",
+            "e_P_rms",
+            "e_rp_max",
+            "e_rp_rms",
+            "q_dot_peak_ratio",
+            "time_holding_s",
+            "time_at_joint_limits_s",
+        )
+        return {f"control.{k}": s[k] for k in keys}
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per control step (the table written as ``control.parquet``)."""
+        data: dict[str, Any] = {"stamp_ns": self.stamps_ns, "t": self.t}
+        n = self.q.shape[1]
+        for j in range(n):
+            data[f"q{j + 1}"] = self.q[:, j]
+        for j in range(n):
+            data[f"q_dot{j + 1}"] = self.q_dot[:, j]
+        for name, array in (("x_d", self.x_d), ("z_d", self.z_d), ("x", self.x), ("e_P", self.e_P)):
+            for j, axis in enumerate("xyz"):
+                data[f"{name}_{axis}"] = array[:, j]
+        data["e_P_norm"] = self.e_P_norm
+        data["e_rp"] = self.e_rp
+        data["alpha_deg"] = np.degrees(self.alpha)
+        data["state"] = pd.Categorical(
+            [STATES[int(c)].value for c in self.state], categories=[s.value for s in STATES]
+        )
+        data["at_joint_limit"] = self.at_joint_limit
+        data["speed_ratio"] = self.speed_ratio
+        data["sigma_min"] = self.sigma_min
+        return pd.DataFrame(data)
+
+
+def simulate(
+    source: PoseSource,
+    law: str = "ta",
+    config: ControlConfig | None = None,
+    *,
+    robot: KukaLWR4 | None = None,
+    duration_s: float | None = None,
+    q_seed: ArrayLike | None = None,
+    q0: ArrayLike | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> TrackingResult:
+    """Run the closed loop on ``source`` with the law ``law`` (``ta``, ``pg``, ``qp``).
+
+    ``source`` is a :class:`Trajectory`, a sequence of :class:`PoseEstimate` (LOST skipped;
+    ``velocity`` used as feed-forward when ``config.feed_forward``) or a :class:`CameraPath`
+    (sampled exactly at the control times, its exact velocities as the ideal feed-forward). The
+    robot starts at ``q0`` if given, else at a configuration solving the first task exactly from
+    ``q_seed``. Each step: errors and command at ``q_k``, then ``q_{k+1} = q_k + Ts q_dot_k``
+    clamped to the joint limits. ``progress(done, total)`` is called every 500 steps.
+    """
+    config = ControlConfig() if config is None else config
+    robot = KukaLWR4(tool_offset=config.tool_offset) if robot is None else robot
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        msg = f"duration must be positive [s], got {duration_s}"
+        raise ControlError(msg)
+    try:
+        start_ns, t, T_cam, v, w = _camera_at_control_times(source, config, duration_s)
+    except DataError as exc:
+        raise ControlError(str(exc)) from None
+    sphere = TaskLimitSphere(tuple(float(c) for c in robot.shoulder), config.sphere_radius)  # type: ignore[arg-type]
+    X_d, Z_d, X_d_dot, Z_d_dot, codes = control_references(T_cam, sphere, config, v, w)
+    controller = Controller(robot, law, config)
+    if q0 is None:
+        q = initial_configuration(
+            robot, X_d[0], Z_d[0], config.alpha_d, q_seed, config.epsilon, config.lambda_max
+        )
+    else:
+        q = np.array(q0, dtype=np.float64).reshape(robot.n)
+        if not robot.limits.contains(q):
+            msg = f"initial configuration {np.round(q, 4).tolist()} is outside the joint limits"
+            raise ControlError(msg)
+
+    K = len(t)
+    n = robot.n
+    Q = np.zeros((K, n))
+    QD = np.zeros((K, n))
+    EP = np.zeros((K, 3))
+    ERP = np.zeros(K)
+    F = np.zeros(K)
+    RATIO = np.zeros(K)
+    SIGMA = np.zeros(K)
+    AT = np.zeros(K, dtype=bool)
+    lower, upper = robot.limits.lower, robot.limits.upper
+    ts = config.ts
+    ref = Reference(X_d[0], Z_d[0], X_d_dot[0], Z_d_dot[0], TaskState.FEASIBLE)
+    step = controller.step
+    the_law = controller.law
+    for k in range(K):
+        ref.x_d = X_d[k]
+        ref.z_d = Z_d[k]
+        ref.x_d_dot = X_d_dot[k]
+        ref.z_d_dot = Z_d_dot[k]
+        out = step(q, ref)
+        Q[k] = q
+        QD[k] = out.q_dot
+        EP[k] = out.e_P
+        ERP[k] = out.e_rp
+        F[k] = out.f
+        RATIO[k] = out.speed_ratio
+        SIGMA[k] = the_law.sigma_min
+        q = q + ts * out.q_dot
+        if (q < lower).any() or (q > upper).any():
+            q = np.minimum(np.maximum(q, lower), upper)
+            AT[k] = True
+        if progress is not None and (k % 500 == 0 or k == K - 1):
+            progress(k + 1, K)
+    # at_joint_limit: the step ended with a joint at (clamped to) its limit, or started there
+    AT |= ((lower >= Q) | (upper <= Q)).any(axis=1)
+    x = X_d - EP
+    alpha = np.arccos(np.clip(F, -1.0, 1.0))
+    stamps = start_ns + np.round(t * 1e9).astype(np.int64)
+    return TrackingResult(
+        law=controller.law.name,
+        ts=ts,
+        t=t,
+        stamps_ns=stamps,
+        q=Q,
+        q_dot=QD,
+        x_d=X_d,
+        z_d=Z_d,
+        x=x,
+        e_P=EP,
+        e_rp=ERP,
+        alpha=alpha,
+        state=codes,
+        at_joint_limit=AT,
+        speed_ratio=RATIO,
+        sigma_min=SIGMA,
+        qp_failures=int(getattr(controller.law, "failures", 0)),
+    )
