@@ -1,1 +1,48 @@
 """vico.control: KUKA LWR IV model, visual coordination task, TA / PG / QP laws, closed-loop simulation."""
+
+from .config import ControlConfig, Gains, control_config, gains_from
+from .laws import LAWS, Controller, ProjectedGradient, QPLaw, TaskAugmentation, dls_pinv, make_law
+from .limits import Reference, TaskLimiter, TaskLimitSphere, TaskState
+from .robot import JointLimits, Kinematics, KukaLWR4
+from .simulate import (
+    SCENARIOS,
+    PoseStream,
+    TrackingResult,
+    initial_configuration,
+    pose_stream,
+    scenario_path,
+    simulate,
+)
+from .tasks import PositionTask, RelaxedPointingTask, desired_task, desired_task_rate
+
+__all__ = [
+    "LAWS",
+    "SCENARIOS",
+    "ControlConfig",
+    "Controller",
+    "Gains",
+    "JointLimits",
+    "Kinematics",
+    "KukaLWR4",
+    "PoseStream",
+    "PositionTask",
+    "ProjectedGradient",
+    "QPLaw",
+    "Reference",
+    "RelaxedPointingTask",
+    "TaskAugmentation",
+    "TaskLimitSphere",
+    "TaskLimiter",
+    "TaskState",
+    "TrackingResult",
+    "control_config",
+    "desired_task",
+    "desired_task_rate",
+    "dls_pinv",
+    "gains_from",
+    "initial_configuration",
+    "make_law",
+    "pose_stream",
+    "scenario_path",
+    "simulate",
+]

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from vico.datasets.errors import ControlError, DataError
-from vico.datasets.paths import CameraPath
+from vico.datasets.paths import CameraPath, PaperCircle, PaperYaw
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
 from .config import ControlConfig
@@ -29,11 +29,13 @@ from .limits import STATE_CODES, STATES, Reference, TaskLimitSphere, TaskState
 from .robot import KukaLWR4
 
 __all__ = [
+    "SCENARIOS",
     "PoseStream",
     "TrackingResult",
     "control_references",
     "initial_configuration",
     "pose_stream",
+    "scenario_path",
     "seed_configuration",
     "simulate",
 ]
@@ -41,6 +43,30 @@ __all__ = [
 F64 = NDArray[np.float64]
 
 PoseSource = Trajectory | Sequence[PoseEstimate] | CameraPath
+
+#: The paper's simulated camera motions (section V-A) by name, with the parameters vico uses:
+#: a circle of radius 0.15 m in 20 s in the plane x = -0.8 m about (y, z) = (0, 0.6) m, looking
+#: along +x; and the camera fixed at (-0.8, 0, 0.6) m, its heading swinging +-20 deg in 10 s.
+SCENARIOS: dict[str, type[PaperCircle] | type[PaperYaw]] = {
+    "paper-circle": PaperCircle,
+    "paper-yaw": PaperYaw,
+}
+
+
+def scenario_path(name: str, duration_s: float | None = None) -> CameraPath:
+    """The camera path of scenario ``name`` (:data:`SCENARIOS`), lasting ``duration_s`` [s]
+    (default 20 s)."""
+    try:
+        cls = SCENARIOS[name]
+    except KeyError:
+        msg = f"unknown scenario {name!r}; valid scenarios: {', '.join(SCENARIOS)}"
+        raise ControlError(msg) from None
+    if duration_s is None:
+        return cls()
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        msg = f"scenario duration must be positive [s], got {duration_s}"
+        raise ControlError(msg)
+    return cls(duration=float(duration_s))
 
 
 @dataclass(frozen=True, eq=False)

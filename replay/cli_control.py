@@ -1,0 +1,247 @@
+"""``vico control``: run the visual-coordination controller on a pose stream or a paper scenario."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+if TYPE_CHECKING:
+    from vico.control.simulate import TrackingResult
+    from vico.datasets.types import Trajectory
+
+__all__ = ["read_pose_file", "register", "write_control_outputs"]
+
+_LOG_SUFFIXES = (".mcap", ".bag", ".db3")
+
+
+def read_pose_file(path: Path, topic: str | None = None) -> Trajectory:
+    """Camera poses from a TUM text file, or from a log vico reads (its ground truth, or the
+    pose topic ``topic``). Problems raise a ``VicoError`` naming the file."""
+    from vico.datasets.errors import ControlError
+    from vico.datasets.types import Trajectory
+
+    if not path.exists():
+        msg = f"{path}: no such file"
+        raise ControlError(msg)
+    if path.is_dir() or path.suffix.lower() in _LOG_SUFFIXES:
+        try:
+            from vico.datasets import open_log  # type: ignore[attr-defined,unused-ignore]
+        except ImportError:
+            msg = f"{path}: reading poses from a log needs the log readers (vico.datasets.open_log), which this installation lacks; give a TUM file"
+            raise ControlError(msg) from None
+        with open_log(path) as log:
+            trajectory = log.ground_truth() if topic is None else log.trajectory(topic)
+        if trajectory is None:
+            msg = f"{path}: the log has no ground-truth poses; name a pose topic with --topic"
+            raise ControlError(msg)
+        if len(trajectory) == 0:
+            msg = f"{path}: no poses" + (f" on topic {topic!r}" if topic else "")
+            raise ControlError(msg)
+        return trajectory  # type: ignore[no-any-return,unused-ignore]
+    if topic is not None:
+        msg = f"{path}: --topic applies to logs, not to a TUM file"
+        raise ControlError(msg)
+    return Trajectory.read_tum(path)
+
+
+def _merge_metrics(path: Path, metrics: dict[str, Any]) -> dict[str, Any]:
+    """``metrics`` over the keys of an existing ``metrics.json`` (its ``control.*`` keys dropped)."""
+    try:
+        existing = json.loads(path.read_text(encoding="utf-8"))
+    except (FileNotFoundError, ValueError, OSError):
+        return dict(metrics)
+    if not isinstance(existing, dict):
+        return dict(metrics)
+    kept = {k: v for k, v in existing.items() if not str(k).startswith("control.")}
+    return kept | metrics
+
+
+def write_control_outputs(result: TrackingResult, out: Path) -> dict[str, Any]:
+    """Write ``control.parquet`` and ``metrics.json`` (``control.*`` keys merged into an
+    existing one) into ``out``, each atomically; returns the metrics written."""
+    from vico.datasets.errors import ReportError
+    from vico.datasets.fileio import atomic_open, atomic_write_text
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = f"{out}: cannot create the output folder ({exc.strerror})"
+        raise ReportError(msg) from None
+    metrics_path = out / "metrics.json"
+    metrics = _merge_metrics(metrics_path, result.metrics())
+    frame = result.to_dataframe()
+    with atomic_open(out / "control.parquet", "wb") as handle:
+        frame.to_parquet(handle, index=False)
+    atomic_write_text(metrics_path, json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    return metrics
+
+
+def _assignments(items: list[str], option: str) -> dict[str, Any]:
+    from vico.datasets.config import parse_assignments
+    from vico.datasets.errors import ConfigError, ControlError
+
+    try:
+        return parse_assignments(items)
+    except ConfigError as exc:
+        raise ControlError(str(exc).replace("--set", option, 1)) from None
+
+
+def _print_summary(result: TrackingResult, source: str) -> None:
+    from rich.table import Table
+    from rich.text import Text
+
+    from .cli import out_console
+
+    s = result.summary()
+    out_console.print(
+        Text(f"{source}: law {s['law']}, {s['duration_s']:.2f} s, {s['steps']} steps", style="bold")
+    )
+    table = Table(show_edge=False, show_header=False)
+    table.add_column(style="bold")
+    table.add_column(justify="right")
+    rows = (
+        ("max |e_P| [m]", f"{s['e_P_max']:.3e}"),
+        ("rms |e_P| [m]", f"{s['e_P_rms']:.3e}"),
+        ("max |e_rp|", f"{s['e_rp_max']:.3e}"),
+        ("rms |e_rp|", f"{s['e_rp_rms']:.3e}"),
+        ("max angle(z_e, z_d) [deg]", f"{s['alpha_max_deg']:.3f}"),
+        ("peak joint speed / limit", f"{s['q_dot_peak_ratio']:.3f}"),
+        ("time holding [s]", f"{s['time_holding_s']:.3f}"),
+        ("time at joint limits [s]", f"{s['time_at_joint_limits_s']:.3f}"),
+    )
+    for name, value in rows:
+        table.add_row(Text(name), value)
+    if s["qp_failures"]:
+        table.add_row("QP steps without solution", str(s["qp_failures"]))
+    out_console.print(table)
+
+
+def control(
+    poses: Annotated[
+        Path | None,
+        typer.Option(
+            "--poses", help="Camera poses: a TUM text file, or a log vico reads.", metavar="FILE"
+        ),
+    ] = None,
+    scenario: Annotated[
+        str | None,
+        typer.Option("--scenario", help="A paper camera motion: paper-circle or paper-yaw."),
+    ] = None,
+    law: Annotated[str, typer.Option("--law", help="Control law: ta, pg or qp.")] = "ta",
+    gains: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--gains",
+            help="Gain as key=value (repeatable): K_P=[20,30,30] or K_P=1.5, k_rp, k_g, k_limits, k_cone.",
+            metavar="KEY=VALUE",
+        ),
+    ] = None,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Controller setting as key=value (repeatable): h, d, alpha_d_deg, alpha_max_deg, epsilon, lambda_max, ...",
+            metavar="KEY=VALUE",
+        ),
+    ] = None,
+    feed_forward: Annotated[
+        bool,
+        typer.Option(
+            "--feed-forward/--no-feed-forward",
+            help="Use the pose stream's velocity (or the scenario's exact one) as feed-forward.",
+        ),
+    ] = False,
+    topic: Annotated[
+        str | None,
+        typer.Option("--topic", help="Pose topic of a log (default: its ground truth)."),
+    ] = None,
+    duration: Annotated[
+        float | None,
+        typer.Option("--duration", help="Simulated time [s] (default: the whole stream)."),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Write control.parquet and metrics.json into this folder."),
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the control.* metrics as JSON.")
+    ] = False,
+) -> int:
+    """Track a camera pose stream with the KUKA LWR IV visual-coordination controller."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from vico.control.config import control_config, gains_from
+    from vico.control.laws import LAWS
+    from vico.control.simulate import SCENARIOS, scenario_path, simulate
+    from vico.datasets.errors import ControlError
+    from vico.datasets.paths import CameraPath
+
+    from .cli import err_console, out_console
+
+    if (poses is None) == (scenario is None):
+        msg = "give exactly one of --poses FILE and --scenario NAME"
+        raise ControlError(msg)
+    if law not in LAWS:
+        msg = f"unknown control law {law!r}; valid laws: {', '.join(LAWS)}"
+        raise ControlError(msg)
+    if scenario is not None and scenario not in SCENARIOS:
+        msg = f"unknown scenario {scenario!r}; valid scenarios: {', '.join(SCENARIOS)}"
+        raise ControlError(msg)
+    if duration is not None and not duration > 0:
+        msg = f"--duration must be positive [s], got {duration}"
+        raise ControlError(msg)
+    gain_values = _assignments(gains or [], "--gains")
+    setting_values = _assignments(settings or [], "--set")
+    if "gains" in setting_values:
+        msg = "--set gains=...: give gains with --gains KEY=VALUE"
+        raise ControlError(msg)
+    if "feed_forward" not in setting_values:
+        setting_values["feed_forward"] = feed_forward
+    config = control_config(setting_values, gains_from(gain_values), source="--set")
+
+    source: Any
+    if scenario is not None:
+        source = scenario_path(scenario, duration)
+        label = scenario
+    else:
+        assert poses is not None
+        source = read_pose_file(poses, topic)
+        label = str(poses)
+
+    with Progress(
+        TextColumn("[progress.description]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} steps"),
+        TimeRemainingColumn(),
+        console=err_console,
+        transient=True,
+    ) as progress:
+        task = progress.add_task(f"control {law}", total=None)
+
+        def report(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        result = simulate(
+            source,
+            law,
+            config,
+            duration_s=None if isinstance(source, CameraPath) else duration,
+            progress=report,
+        )
+
+    if out is not None:
+        write_control_outputs(result, out)
+    if as_json:
+        out_console.print(json.dumps(result.metrics(), indent=2), markup=False, highlight=False)
+    else:
+        _print_summary(result, label)
+        if out is not None:
+            out_console.print(f"wrote {out / 'control.parquet'} and {out / 'metrics.json'}")
+    return 0
+
+
+def register(app: typer.Typer) -> None:
+    app.command("control")(control)
