@@ -9,7 +9,7 @@ step's :class:`~vico.control.limits.Reference` to a joint velocity command ``q_d
 from __future__ import annotations
 
 import math
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -167,7 +167,10 @@ class QPLaw(_DLSLaw):
     - the cone ``angle(z_e, z_d) <= alpha_max``, i.e. ``f = z_d^T z_e >= c = cos(alpha_max -
       margin)``, linearized as ``df/dt = J_rp q_dot + z_d_dot^T z_e >= -k_cone (f - c) - s``
       (the boundary is approached at most exponentially, and regained from outside); the small
-      ``margin`` (``cone_margin_deg``) absorbs the second-order error of the linearization;
+      ``margin`` (``cone_margin_deg``) and a residual term absorb the error of the
+      linearization: when the configuration is the one the last step commanded, the shortfall
+      of ``f`` against the last step's linear prediction (the curvature of ``f`` along the
+      motion, or an unmodelled motion of ``z_d``) is added to the next step's demand;
       ``s >= 0`` with the exact penalty ``c`` keeps the problem feasible when the cone cannot
       be regained within the velocity limits, and is zero otherwise;
     - ``max(-q_dot_max, (q_min - q) / Ts) <= q_dot <= min(q_dot_max, (q_max - q) / Ts)``, so the
@@ -190,6 +193,10 @@ class QPLaw(_DLSLaw):
             raise ControlError(msg)
         self._solve_qp = qpsolvers.solve_qp
         self.solver = config.qp_solver
+        # proxqp stops at 1e-5 by default in qpsolvers; ask it for daqp's accuracy
+        self._options: dict[str, Any] = (
+            {"eps_abs": 1e-9, "eps_rel": 0.0} if self.solver == "proxqp" else {}
+        )
         self.cos_max = math.cos(max(config.alpha_max - math.radians(config.cone_margin_deg), 0.0))
         self.k_cone = config.gains.k_cone
         self.ts = config.ts
@@ -205,6 +212,9 @@ class QPLaw(_DLSLaw):
         self._reg = self.w * np.eye(n)
         self.failures = 0  # steps where the solver returned no solution (zero command sent)
         self.slack = 0.0  # cone slack of the last step
+        # the last step's prediction of f at the next configuration, for the residual term
+        self._f_next = math.nan
+        self._q_next = np.full(n, np.nan)
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
         n = self.robot.n
@@ -219,19 +229,30 @@ class QPLaw(_DLSLaw):
         e_rp, J_rp = self._pointing(kin, ref.z_d)
         f = self.f_d - e_rp
         G[0, :n] = -J_rp
-        h[0] = self.k_cone * (f - self.cos_max) + float(ref.z_d_dot @ kin.z_e)
+        ff = float(ref.z_d_dot @ kin.z_e)
+        residual = 0.0
+        if abs(q - self._q_next).max() <= 1e-9:
+            # what the linear prediction of the last step missed (curvature of f, unmodelled
+            # motion of z_d); only a shortfall tightens the constraint, by at most 1e-3 a step
+            residual = min(0.0, max(f - self._f_next, -1e-3))
+        h[0] = self.k_cone * (f - self.cos_max) + ff + residual / self.ts
         lb, ub = self._lb, self._ub
         lb[:n] = np.maximum(-limits.velocity, (limits.lower - q) / self.ts)
         ub[:n] = np.minimum(limits.velocity, (limits.upper - q) / self.ts)
         np.minimum(lb[:n], ub[:n], out=lb[:n])  # q exactly at a limit: keep lb <= ub
-        x = self._solve_qp(P, c, G, h, lb=lb, ub=ub, solver=self.solver)
+        x = self._solve_qp(P, c, G, h, lb=lb, ub=ub, solver=self.solver, **self._options)
         self.sigma_min = math.nan
         if x is None or not np.isfinite(x).all():
             self.failures += 1
             self.slack = math.nan
+            self._f_next = math.nan
             return np.zeros(n)
         self.slack = float(x[n])
-        return np.asarray(x[:n], dtype=np.float64)
+        # the box is exact: remove the solver's tolerance-level excursions from it
+        q_dot = np.minimum(np.maximum(np.asarray(x[:n], dtype=np.float64), lb[:n]), ub[:n])
+        self._q_next = q + self.ts * q_dot
+        self._f_next = f + self.ts * (float(J_rp @ q_dot) + ff)
+        return q_dot
 
 
 #: The laws by name (``--law``).

@@ -1,0 +1,35 @@
+"""Shared fixtures of the controller tests: one robot model, the paper's first task solved."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vico.control.robot import KukaLWR4
+from vico.control.simulate import initial_configuration
+from vico.control.tasks import desired_task
+from vico.datasets.paths import PaperCircle
+
+
+@pytest.fixture(scope="session")
+def robot() -> KukaLWR4:
+    return KukaLWR4()
+
+
+@pytest.fixture(scope="session")
+def circle_start(robot: KukaLWR4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(q, x_d, z_d)``: the first camera pose of the paper's circle and a configuration
+    solving its task exactly."""
+    T = PaperCircle().sample([0.0]).poses()[0]
+    x_d, z_d = desired_task(T)
+    q = initial_configuration(robot, x_d, z_d, math.radians(5.0))
+    return q, x_d, z_d
+
+
+def random_configurations(robot: KukaLWR4, count: int, seed: int) -> np.ndarray:
+    """Seeded random configurations at least 20 deg away from every joint limit."""
+    rng = np.random.default_rng(seed)
+    margin = math.radians(20.0)
+    return rng.uniform(robot.limits.lower + margin, robot.limits.upper - margin, (count, robot.n))

@@ -1,0 +1,153 @@
+"""``vico control``: scenarios, pose files, outputs, and bad input as one line with exit 2."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from vico.datasets.paths import PaperCircle, sample_trajectory
+from vico.replay.cli import main
+
+KEYS = {
+    "control.law",
+    "control.e_P_max",
+    "control.e_P_rms",
+    "control.e_rp_max",
+    "control.e_rp_rms",
+    "control.q_dot_peak_ratio",
+    "control.time_holding_s",
+    "control.time_at_joint_limits_s",
+}
+
+
+def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    code = main(argv)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_scenario_json(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(
+        ["control", "--scenario", "paper-circle", "--law", "pg", "--duration", "2", "--json"],
+        capsys,
+    )
+    assert code == 0
+    metrics = json.loads(out)
+    assert set(metrics) == KEYS
+    assert metrics["control.law"] == "pg"
+    assert 1e-4 < metrics["control.e_P_max"] < 5e-3
+
+
+def test_pose_file_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tum = tmp_path / "camera.tum"
+    sample_trajectory(PaperCircle(duration=2.0), 30.0).write_tum(tum)
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text(
+        json.dumps({"ape.trans_part.rmse": 0.01, "control.law": "old"})
+    )
+    code, stdout, _ = run(
+        [
+            "control",
+            "--poses",
+            str(tum),
+            "--law",
+            "qp",
+            "--gains",
+            "K_P=1.5",
+            "--gains",
+            "k_rp=1.5",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
+    assert code == 0, stdout
+    assert "max |e_P| [m]" in stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ape.trans_part.rmse"] == 0.01  # other stages' keys are kept
+    assert set(metrics) - {"ape.trans_part.rmse"} == KEYS
+    assert metrics["control.law"] == "qp"
+    frame = pd.read_parquet(out / "control.parquet")
+    assert len(frame) == 401
+    assert frame["e_P_norm"].max() == pytest.approx(metrics["control.e_P_max"])
+    # cautious gains lag more than the paper's on the same stream
+    code, stdout, _ = run(["control", "--poses", str(tum), "--json"], capsys)
+    assert json.loads(stdout)["control.e_P_max"] < metrics["control.e_P_max"]
+
+
+def write_tum(path: Path, rows: list[list[float]]) -> Path:
+    path.write_text("".join(" ".join(str(v) for v in row) + "\n" for row in rows))
+    return path
+
+
+GOOD = [0.0, -0.8, 0.0, 0.6, -0.5, 0.5, -0.5, 0.5]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--scenario", "paper-circle", "--law", "lqr"],
+            "unknown control law 'lqr'; valid laws: ta, pg, qp",
+        ),
+        (
+            ["--scenario", "spiral"],
+            "unknown scenario 'spiral'; valid scenarios: paper-circle, paper-yaw",
+        ),
+        (["--scenario", "paper-yaw", "--gains", "k_rp=0"], "gain k_rp must be positive, got 0"),
+        (["--scenario", "paper-yaw", "--gains", "K_P=-2"], "gain K_P must be positive, got -2"),
+        (
+            ["--scenario", "paper-yaw", "--gains", "kp=2"],
+            "unknown field 'kp' for Gains; valid fields: K_P",
+        ),
+        (["--scenario", "paper-yaw", "--gains", "k_rp"], "--gains 'k_rp': expected key=value"),
+        (["--scenario", "paper-yaw", "--set", "epsilon=-1"], "epsilon must be positive"),
+        ([], "give exactly one of --poses FILE and --scenario NAME"),
+        (["--scenario", "paper-yaw", "--poses", "x.tum"], "give exactly one of --poses FILE"),
+        (["--poses", "/nonexistent/poses.tum"], "/nonexistent/poses.tum: no such file"),
+        (["--scenario", "paper-yaw", "--duration", "-1"], "--duration must be positive"),
+    ],
+)
+def test_bad_options(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = run(["control", *argv], capsys)
+    assert code == 2
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("vico: error: ")
+    assert message in lines[0]
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        ([1.0, -0.8, float("nan"), 0.6, -0.5, 0.5, -0.5, 0.5], "NaN or infinite pose at index 1"),
+        ([1.0, -0.8, 0.0, 0.6, -0.5, 0.5, -0.5, 0.9], "non-unit quaternion at pose 1"),
+    ],
+    ids=["nan", "non-unit-quaternion"],
+)
+def test_bad_pose_file(
+    tmp_path: Path, row: list[float], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = write_tum(tmp_path / "bad.tum", [GOOD, row])
+    out = tmp_path / "out"
+    code, _, err = run(["control", "--poses", str(path), "--out", str(out)], capsys)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and str(path) in lines[0] and message in lines[0]
+    assert not out.exists()  # no partial output
+
+
+def test_good_quaternion_file_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # the optical camera looking along +x as a TUM line: (x, y, z, w) = (-0.5, 0.5, -0.5, 0.5)
+    path = write_tum(tmp_path / "still.tum", [GOOD, [1.0, *GOOD[1:]]])
+    code, out, _ = run(["control", "--poses", str(path), "--json"], capsys)
+    assert code == 0
+    metrics = json.loads(out)
+    assert metrics["control.e_P_max"] < 1e-10  # a still camera: the start solves the task
+    assert np.isfinite([v for k, v in metrics.items() if k != "control.law"]).all()

@@ -1,0 +1,254 @@
+"""Control laws: the damped pseudoinverse, TA (9), PG (12)-(13) and the QP with the true cone."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.control.conftest import random_configurations
+from vico.control.config import ControlConfig, Gains
+from vico.control.laws import Controller, QPLaw, dls_pinv, make_law
+from vico.control.limits import Reference, TaskState
+from vico.control.robot import JointLimits, KukaLWR4
+from vico.control.simulate import initial_configuration, simulate
+from vico.datasets.errors import ControlError
+from vico.datasets.paths import PaperCircle
+from vico.datasets.types import Trajectory
+
+TS = 0.005
+
+
+def reference(x_d: np.ndarray, z_d: np.ndarray) -> Reference:
+    return Reference(x_d.copy(), z_d.copy(), np.zeros(3), np.zeros(3), TaskState.FEASIBLE)
+
+
+def dls_by_svd(J: np.ndarray, epsilon: float, lambda_max: float) -> np.ndarray:
+    """Eq. (10)-(11) written out with the SVD."""
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    out = np.zeros((J.shape[1], J.shape[0]))
+    for i, sigma in enumerate(s):
+        lam2 = 0.0 if sigma >= epsilon else (1.0 - (sigma / epsilon) ** 2) * lambda_max**2
+        if sigma**2 + lam2 > 0:
+            out += sigma / (sigma**2 + lam2) * np.outer(Vt[i], U[:, i])
+    return out
+
+
+def test_dls_pinv_is_eq_10_11() -> None:
+    rng = np.random.default_rng(1)
+    for sigmas in ([2.0, 1.0, 0.5, 0.2], [2.0, 1.0, 0.01, 0.001], [1.0, 0.3, 0.04, 0.0]):
+        U, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+        V, _ = np.linalg.qr(rng.normal(size=(7, 7)))
+        J = U @ np.diag(sigmas) @ V[:, :4].T
+        J_dls, s = dls_pinv(J, 0.05, 0.03)
+        np.testing.assert_allclose(s, sigmas, atol=1e-7)
+        np.testing.assert_allclose(J_dls, dls_by_svd(J, 0.05, 0.03), atol=1e-9)
+    # no singular value below epsilon: the plain Moore-Penrose pseudoinverse
+    J = rng.normal(size=(4, 7))
+    np.testing.assert_allclose(dls_pinv(J, 1e-3, 0.03)[0], np.linalg.pinv(J), atol=1e-12)
+
+
+def test_dls_bounded_through_a_singularity_where_pinv_blows_up(robot: KukaLWR4) -> None:
+    # joints 4 and 6 pass through 0 together: the arm stretches out straight
+    epsilon = lambda_max = 0.02
+    z_d = np.array([0.0, -0.3, -1.0]) / math.hypot(0.3, 1.0)
+    v = np.array([0.0, 0.0, 0.1, 0.01])  # [m/s] along the arm, and a pointing rate
+    peak_dls, peak_plain = 0.0, 0.0
+    # shoulder, elbow, wrist and tip line up when joints 4 and 6 are both at 0
+    sweep = np.concatenate([-np.logspace(-1, -7, 40), [0.0], np.logspace(-7, -1, 40)])
+    for s in sweep:
+        q = np.array([0.3, 0.4, 0.2, s, 0.3, s, 0.0])
+        kin = robot.kinematics(q)
+        J_A = np.vstack([kin.J_P, np.cross(kin.z_e, z_d) @ kin.J_O])
+        J_dls, sigma = dls_pinv(J_A, epsilon, lambda_max)
+        peak_dls = max(peak_dls, float(np.linalg.norm(J_dls @ v)))
+        peak_plain = max(peak_plain, float(np.linalg.norm(np.linalg.pinv(J_A, rcond=1e-15) @ v)))
+        assert float(np.linalg.norm(J_dls @ v)) <= np.linalg.norm(v) / epsilon * (1 + 1e-9)
+    assert sigma.min() < epsilon  # the sweep did reach the damped region
+    assert peak_dls < 6.0
+    assert peak_plain > 1e3 * peak_dls
+
+
+def test_dls_closed_loop_through_a_stretched_arm(robot: KukaLWR4) -> None:
+    # the camera pulls x_d to 0.995 m from the shoulder, beyond the 0.988 m reach but inside
+    # the task-limit sphere: the arm stretches into the singularity and stays there
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # looks along +x
+    far = T.copy()
+    far[:3, 3] = [-1.195, 0.0, 0.3605]
+    near = T.copy()
+    near[:3, 3] = [-1.0, 0.0, 0.4605]
+    traj = Trajectory.from_poses(
+        np.array([0, 100_000_000, 3_000_000_000]), np.stack([near, far, far])
+    )
+    damped = simulate(traj, "ta", ControlConfig(), robot=robot)
+    plain = simulate(traj, "ta", ControlConfig(epsilon=1e-12, lambda_max=1e-12), robot=robot)
+    assert np.isfinite(damped.q).all() and np.isfinite(plain.q).all()
+    last = slice(-400, None)  # the last 2 s
+    assert damped.sigma_min[last].max() < 0.02  # it sits at the singularity, at rest
+    assert damped.speed_ratio[last].max() < 0.05
+    assert damped.e_P_norm[-1] == pytest.approx(0.995 - 0.988, abs=1e-3)
+    # the plain pseudoinverse asks for many times the joint speed limits there
+    assert plain.speed_ratio[last].min() > 10.0
+
+
+@pytest.mark.parametrize("law", ["ta", "pg"])
+def test_fulfilled_task_gives_zero_velocity(
+    robot: KukaLWR4, circle_start: tuple[np.ndarray, np.ndarray, np.ndarray], law: str
+) -> None:
+    q, x_d, z_d = circle_start
+    controller = Controller(robot, law, ControlConfig())
+    out = controller.step(q, reference(x_d, z_d))
+    assert np.abs(out.e_P).max() < 1e-11
+    assert abs(out.e_rp) < 1e-11
+    assert np.abs(out.q_dot).max() < 1e-9
+
+
+def test_fulfilled_task_gives_zero_velocity_qp(
+    robot: KukaLWR4, circle_start: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> None:
+    # for the QP the task is fulfilled with x_d reached and z_e inside the cone: 3 deg of 5
+    _, x_d, z_d = circle_start
+    q = initial_configuration(robot, x_d, z_d, math.radians(3.0))
+    controller = Controller(robot, "qp", ControlConfig(alpha_max_deg=5.0))
+    out = controller.step(q, reference(x_d, z_d))
+    assert np.abs(out.e_P).max() < 1e-11
+    assert math.degrees(math.acos(out.f)) == pytest.approx(3.0, abs=1e-9)
+    assert np.abs(out.q_dot).max() < 1e-9
+
+
+def run_static(
+    robot: KukaLWR4, law: str, q: np.ndarray, x_d: np.ndarray, z_d: np.ndarray, steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    controller = Controller(robot, law, ControlConfig())
+    ref = reference(x_d, z_d)
+    e_P, e_rp = np.zeros(steps), np.zeros(steps)
+    for k in range(steps):
+        out = controller.step(q, ref)
+        e_P[k], e_rp[k] = np.linalg.norm(out.e_P), abs(out.e_rp)
+        q = q + TS * out.q_dot
+    return e_P, e_rp
+
+
+def decreasing(values: np.ndarray) -> bool:
+    """Non-increasing, up to round-off at a 1e-8 fraction of the starting error."""
+    return bool((np.diff(values) <= 1e-8 * values[0]).all())
+
+
+def test_ta_errors_decrease_monotonically_to_zero(
+    robot: KukaLWR4, circle_start: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> None:
+    q_star, x_d, z_d = circle_start
+    rng = np.random.default_rng(42)
+    for _ in range(4):
+        q = q_star + rng.uniform(-0.03, 0.03, 7)
+        e_P, e_rp = run_static(robot, "ta", q, x_d, z_d, 600)
+        assert e_P[0] > 1e-3 and e_rp[0] > 1e-5
+        assert decreasing(e_P) and decreasing(e_rp)
+        assert e_P[-1] < 1e-10 and e_rp[-1] < 1e-10
+
+
+def test_pg_errors_decrease_monotonically_to_zero(
+    robot: KukaLWR4, circle_start: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> None:
+    q_star, x_d, z_d = circle_start
+    rng = np.random.default_rng(43)
+    # a general perturbation: the positional error decreases monotonically, both converge
+    for _ in range(3):
+        q = q_star + rng.uniform(-0.03, 0.03, 7)
+        e_P, e_rp = run_static(robot, "pg", q, x_d, z_d, 800)
+        assert e_P[0] > 1e-3
+        assert decreasing(e_P)
+        assert e_P[-1] < 1e-10 and e_rp[-1] < 1e-10
+    # a self-motion (null space of J_P): e_P stays zero, e_rp decreases monotonically to zero
+    for _ in range(3):
+        q = q_star.copy()
+        direction = rng.normal(size=7)
+        for _ in range(20):  # move along the self-motion manifold in small steps
+            kin = robot.kinematics(q)
+            J_pinv = np.linalg.pinv(kin.J_P)
+            step = (np.eye(7) - J_pinv @ kin.J_P) @ direction
+            q = q + 0.01 * step / np.linalg.norm(step) + J_pinv @ (x_d - kin.x)
+        for _ in range(5):
+            kin = robot.kinematics(q)
+            q = q + np.linalg.pinv(kin.J_P) @ (x_d - kin.x)
+        e_P, e_rp = run_static(robot, "pg", q, x_d, z_d, 800)
+        assert e_P[0] < 1e-12 and e_rp[0] > 1e-3
+        # first order zero (J_P P = 0); what is left is the curvature of the self-motion
+        assert e_P.max() < 1e-4
+        assert decreasing(e_rp)
+        assert e_rp[-1] < 1e-10
+
+
+def test_pg_pointing_stays_in_the_null_space_of_the_position_task(robot: KukaLWR4) -> None:
+    rng = np.random.default_rng(8)
+    for q in random_configurations(robot, 6, seed=17):
+        kin = robot.kinematics(q)
+        J_pinv, sigma = dls_pinv(kin.J_P.copy(), 0.02, 0.02)
+        assert sigma.min() > 0.02
+        P = np.eye(7) - J_pinv @ kin.J_P
+        assert np.abs(kin.J_P @ P).max() < 1e-12
+        # the pointing gain does not change the end-effector velocity of the PG law
+        x_d = kin.x + rng.normal(scale=0.02, size=3)
+        z_d = rng.normal(size=3)
+        z_d /= np.linalg.norm(z_d)
+        ref = reference(x_d, z_d)
+        slow = make_law("pg", robot, ControlConfig(gains=Gains(k_g=1.0)))(q, kin, ref)
+        fast = make_law("pg", robot, ControlConfig(gains=Gains(k_g=1e4)))(q, kin, ref)
+        assert np.abs(slow - fast).max() > 1e-4
+        K_P = np.array([20.0, 30.0, 30.0])
+        np.testing.assert_allclose(kin.J_P @ fast, K_P * (x_d - kin.x), atol=1e-10)
+        np.testing.assert_allclose(kin.J_P @ slow, K_P * (x_d - kin.x), atol=1e-10)
+
+
+def narrowed_joint_5(robot: KukaLWR4) -> KukaLWR4:
+    lower, upper = robot.limits.lower.copy(), robot.limits.upper.copy()
+    lower[4], upper[4] = -0.6, 0.6
+    return KukaLWR4(limits=JointLimits(lower, upper, robot.limits.velocity))
+
+
+@pytest.mark.parametrize("case", ["paper-circle", "joint-5-narrowed"])
+def test_qp_keeps_cone_and_joint_limits_where_ta_does_not(robot: KukaLWR4, case: str) -> None:
+    model = robot if case == "paper-circle" else narrowed_joint_5(robot)
+    config = ControlConfig(alpha_max_deg=5.0)
+    path = PaperCircle()
+    ta = simulate(path, "ta", config, robot=model)
+    qp = simulate(path, "qp", config, robot=model)
+    cos_max = math.cos(math.radians(5.0))
+    limits = model.limits
+
+    def next_q(result):  # type: ignore[no-untyped-def]
+        return result.q + TS * result.q_dot  # before any clamping
+
+    # TA leaves the cone, and with the narrowed joint its command runs into the limit
+    assert (np.cos(ta.alpha) < cos_max - 1e-4).any()
+    if case == "joint-5-narrowed":
+        assert (next_q(ta)[:, 4] > limits.upper[4] + 1e-6).any() or (
+            next_q(ta)[:, 4] < limits.lower[4] - 1e-6
+        ).any()
+    # the QP keeps the cone, the position and speed limits at every step, and tracks
+    assert (np.cos(qp.alpha) >= cos_max - 1e-9).all()
+    nq = next_q(qp)
+    assert ((nq >= limits.lower - 1e-9) & (nq <= limits.upper + 1e-9)).all()
+    assert (np.abs(qp.q_dot) <= limits.velocity * (1 + 1e-9)).all()
+    assert qp.qp_failures == 0
+    assert qp.summary()["e_P_max"] < 3e-3
+
+
+def test_qp_backends_agree(
+    robot: KukaLWR4, circle_start: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> None:
+    q, x_d, z_d = circle_start
+    rng = np.random.default_rng(4)
+    q = q + rng.uniform(-0.05, 0.05, 7)
+    ref = reference(x_d, z_d)
+    kin = robot.kinematics(q)
+    daqp = QPLaw(robot, ControlConfig(qp_solver="daqp"))(q, kin, ref)
+    proxqp = QPLaw(robot, ControlConfig(qp_solver="proxqp"))(q, kin, ref)
+    np.testing.assert_allclose(daqp, proxqp, atol=1e-5)
+
+
+def test_unknown_law(robot: KukaLWR4) -> None:
+    with pytest.raises(ControlError, match="unknown control law 'lqr'; valid laws: ta, pg, qp"):
+        make_law("lqr", robot, ControlConfig())

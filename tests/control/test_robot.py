@@ -1,0 +1,106 @@
+"""The KUKA LWR IV model: geometry of the URDF, limits, and Jacobians against finite differences."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.control.conftest import random_configurations
+from vico.control.robot import JointLimits, KukaLWR4
+from vico.datasets.errors import ControlError
+from vico.datasets.geometry import so3_log
+
+
+def test_stretched_arm_geometry(robot: KukaLWR4) -> None:
+    # q = 0: the arm stands straight up; shoulder 0.3105 m, then 0.40 + 0.39 + 0.078 + 0.12 m
+    T = robot.tool_pose(np.zeros(7))
+    np.testing.assert_allclose(
+        T[:3, 3], [0.0, 0.0, 0.3105 + 0.40 + 0.39 + 0.078 + 0.12], atol=1e-12
+    )
+    np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(robot.shoulder, [0.0, 0.0, 0.3105], atol=1e-12)
+    # the stretched arm just reaches the 1 m task-limit sphere
+    assert float(np.linalg.norm(T[:3, 3] - robot.shoulder)) == pytest.approx(0.988)
+
+
+def test_joint_axes_and_offsets(robot: KukaLWR4) -> None:
+    # joint 2 turns about -y: +90 deg lays the arm along -x at shoulder height
+    q = np.zeros(7)
+    q[1] = math.pi / 2
+    np.testing.assert_allclose(robot.position(q), [-0.988, 0.0, 0.3105], atol=1e-12)
+    np.testing.assert_allclose(robot.approach_axis(q), [-1.0, 0.0, 0.0], atol=1e-12)
+    # joint 4 turns about +y: +90 deg bends the forearm (0.39 + 0.198 m) towards +x at the elbow
+    q = np.zeros(7)
+    q[3] = math.pi / 2
+    np.testing.assert_allclose(robot.position(q), [0.588, 0.0, 0.7105], atol=1e-12)
+    # joint 6 turns about -y: +90 deg points the tool (0.198 m) towards -x at the wrist
+    q = np.zeros(7)
+    q[5] = math.pi / 2
+    np.testing.assert_allclose(robot.position(q), [-0.198, 0.0, 1.1005], atol=1e-12)
+    # joints 1, 3, 5, 7 turn about z: with joint 2 at 90 deg, joint 1 at 90 deg swings the arm to -y
+    q = np.zeros(7)
+    q[0], q[1] = math.pi / 2, math.pi / 2
+    np.testing.assert_allclose(robot.position(q), [0.0, -0.988, 0.3105], atol=1e-12)
+
+
+def test_limits_from_urdf(robot: KukaLWR4) -> None:
+    np.testing.assert_allclose(np.degrees(robot.limits.upper), [170, 120, 170, 120, 170, 120, 170])
+    np.testing.assert_allclose(
+        np.degrees(robot.limits.lower), [-170, -120, -170, -120, -170, -120, -170]
+    )
+    np.testing.assert_allclose(
+        np.degrees(robot.limits.velocity), [110, 110, 128, 128, 204, 184, 184]
+    )
+
+
+def test_tool_offset_moves_the_tip() -> None:
+    short = KukaLWR4(tool_offset=0.0)
+    np.testing.assert_allclose(short.position(np.zeros(7)), [0.0, 0.0, 1.1785], atol=1e-12)
+    q = np.array([0.3, 0.5, -0.2, -1.1, 0.4, 0.7, 0.1])
+    long = KukaLWR4(tool_offset=0.2)
+    T = short.tool_pose(q)
+    np.testing.assert_allclose(long.position(q), T[:3, 3] + 0.2 * T[:3, 2], atol=1e-12)
+
+
+def test_jacobians_match_finite_differences(robot: KukaLWR4) -> None:
+    h = 1e-6
+    for q in random_configurations(robot, 8, seed=7):
+        J_P = robot.J_P(q)
+        J_O = robot.J_O(q)
+        fd_P = np.zeros((3, 7))
+        fd_O = np.zeros((3, 7))
+        for i in range(7):
+            dq = np.zeros(7)
+            dq[i] = h
+            Tp, Tm = robot.tool_pose(q + dq), robot.tool_pose(q - dq)
+            fd_P[:, i] = (Tp[:3, 3] - Tm[:3, 3]) / (2 * h)
+            # world-frame angular velocity: R(q+h) R(q-h)^T = exp(2 h omega)
+            fd_O[:, i] = so3_log(Tp[:3, :3] @ Tm[:3, :3].T) / (2 * h)
+        assert np.abs(J_P - fd_P).max() < 1e-6
+        assert np.abs(J_O - fd_O).max() < 1e-6
+
+
+def test_kinematics_reuses_its_buffers(robot: KukaLWR4) -> None:
+    q1, q2 = random_configurations(robot, 2, seed=3)
+    kin = robot.kinematics(q1)
+    x1 = kin.x.copy()
+    same = robot.kinematics(q2, kin)
+    assert same is kin
+    np.testing.assert_allclose(kin.x, robot.position(q2), atol=1e-12)
+    np.testing.assert_allclose(kin.z_e, robot.approach_axis(q2), atol=1e-12)
+    assert not np.allclose(kin.x, x1)
+
+
+def test_bad_model_inputs() -> None:
+    with pytest.raises(ControlError, match="tool offset"):
+        KukaLWR4(tool_offset=-0.1)
+    with pytest.raises(ControlError, match="no such robot description"):
+        KukaLWR4(urdf="/nonexistent/robot.urdf")
+    with pytest.raises(ControlError, match="upper <= lower for joint 2"):
+        JointLimits(np.zeros(7), np.array([1, -1, 1, 1, 1, 1, 1.0]), np.ones(7))
+    with pytest.raises(ControlError, match="non-positive velocity limit for joint 7"):
+        JointLimits(-np.ones(7), np.ones(7), np.array([1, 1, 1, 1, 1, 1, 0.0]))
+    with pytest.raises(ControlError, match="expected 7 joints"):
+        KukaLWR4(limits=JointLimits(-np.ones(6), np.ones(6), np.ones(6)))

@@ -1,0 +1,246 @@
+"""Closed-loop simulation: the paper's figures, feed-forward, pose streams, task limits, results."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vico.control.config import ControlConfig, Gains, control_config, gains_from
+from vico.control.limits import STATE_CODES, TaskState
+from vico.control.robot import KukaLWR4
+from vico.control.simulate import initial_configuration, pose_stream, simulate
+from vico.control.tasks import desired_task
+from vico.datasets.errors import ControlError
+from vico.datasets.paths import PaperCircle, PaperYaw, look_at_rotation, sample_trajectory
+from vico.datasets.types import PoseEstimate, Trajectory
+
+METRIC_KEYS = {
+    "control.law",
+    "control.e_P_max",
+    "control.e_P_rms",
+    "control.e_rp_max",
+    "control.e_rp_rms",
+    "control.q_dot_peak_ratio",
+    "control.time_holding_s",
+    "control.time_at_joint_limits_s",
+}
+
+
+def estimates(path: PaperCircle | PaperYaw, rate_hz: float, velocity: bool) -> list[PoseEstimate]:
+    n = math.floor(path.duration_s * rate_hz) + 1
+    t = np.arange(n) / rate_hz
+    s = path.sample(t)
+    poses = s.poses()
+    return [
+        PoseEstimate(
+            round(t[i] * 1e9),
+            poses[i],
+            velocity=(s.velocity[i], s.omega[i]) if velocity else None,
+        )
+        for i in range(n)
+    ]
+
+
+@pytest.mark.parametrize("law", ["ta", "pg"])
+def test_paper_simulation_1_figures_are_of_the_papers_order(robot: KukaLWR4, law: str) -> None:
+    # section V-A: K_P = diag(20, 30, 30), k_rp = 20, no feed-forward; the paper reports
+    # max ||e_P|| = 2e-3 m and max |e_rp| = 5.4e-4 for its circle
+    result = simulate(PaperCircle(radius=0.15, period_s=20.0), law, ControlConfig(), robot=robot)
+    s = result.summary()
+    assert s["steps"] == 4001 and s["duration_s"] == pytest.approx(20.0)
+    assert result.e_P_norm[0] < 1e-12 and abs(result.e_rp[0]) < 1e-12  # e_P(0) = 0, e_rp(0) = 0
+    assert 5e-4 < s["e_P_max"] < 5e-3
+    assert 5e-5 < s["e_rp_max"] < 5e-3
+    assert s["time_holding_s"] == 0.0 and s["time_at_joint_limits_s"] == 0.0
+    assert s["q_dot_peak_ratio"] < 1.0
+    # the lag of a first-order loop at the circle's speed r w = 0.047 m/s: about |v| / K_P
+    v = 0.15 * 2 * math.pi / 20.0
+    assert s["e_P_rms"] == pytest.approx(v / 30.0, rel=0.05)
+
+
+def test_paper_simulation_2_errors_stay_small(robot: KukaLWR4) -> None:
+    result = simulate(PaperYaw(amplitude_deg=20.0, period_s=10.0), "ta", robot=robot)
+    s = result.summary()
+    assert s["e_P_max"] < 5e-3 and s["e_rp_max"] < 5e-3
+    # x_d swings on a circle of radius d = 0.2 m about the eyes
+    eyes = np.array([-0.8, 0.0, 0.55])
+    np.testing.assert_allclose(np.linalg.norm(result.x_d - eyes, axis=1), 0.2, atol=1e-12)
+
+
+def test_simulation_is_deterministic(robot: KukaLWR4) -> None:
+    path = PaperYaw(duration=2.0)
+    a = simulate(path, "pg", robot=robot)
+    b = simulate(path, "pg", robot=robot)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.e_rp, b.e_rp)
+
+
+def test_feed_forward_from_the_localizer_reduces_the_error(robot: KukaLWR4) -> None:
+    # a 30 Hz localizer with velocity estimates, held to the 200 Hz loop
+    stream = estimates(PaperCircle(duration=6.0), 30.0, velocity=True)
+    plain = simulate(stream, "ta", ControlConfig(feed_forward=False), robot=robot)
+    ff = simulate(stream, "ta", ControlConfig(feed_forward=True), robot=robot)
+    assert ff.summary()["e_P_rms"] < 0.1 * plain.summary()["e_P_rms"]
+    # ideal feed-forward at the control rate (exact path velocities) nearly removes the lag
+    ideal = simulate(PaperCircle(duration=6.0), "ta", ControlConfig(feed_forward=True), robot=robot)
+    assert ideal.summary()["e_P_max"] < 0.05 * plain.summary()["e_P_max"]
+    # a trajectory carries no velocity: feed-forward changes nothing
+    traj = Trajectory.from_estimates(stream)
+    a = simulate(traj, "ta", ControlConfig(feed_forward=True), robot=robot)
+    np.testing.assert_array_equal(a.q, plain.q)
+
+
+def test_lost_estimates_are_skipped_and_held(robot: KukaLWR4) -> None:
+    stream = estimates(PaperCircle(duration=3.0), 30.0, velocity=False)
+    with_lost = [PoseEstimate.lost(e.stamp_ns) if 30 <= i < 45 else e for i, e in enumerate(stream)]
+    kept = [e for i, e in enumerate(stream) if not 30 <= i < 45]
+    a = simulate(with_lost, "ta", robot=robot)
+    b = simulate(kept, "ta", robot=robot)
+    np.testing.assert_array_equal(a.q, b.q)
+    # while lost the reference stays at the last pose (stamp 29/30 s) until pose 45 arrives
+    t = a.t
+    held = (t >= 29 / 30 + 1e-9) & (t < 1.5 - 1e-9)
+    assert np.ptp(a.x_d[held], axis=0).max() == 0.0
+
+
+def test_hold_and_interpolate_references(robot: KukaLWR4) -> None:
+    path = PaperCircle(duration=1.0)
+    traj = sample_trajectory(path, 10.0)
+    hold = simulate(traj, "ta", ControlConfig(reference="hold"), robot=robot)
+    interp = simulate(traj, "ta", ControlConfig(reference="interpolate"), robot=robot)
+    exact = simulate(path, "ta", robot=robot)
+    # at the samples (every 20 steps) both equal the path; between them only interpolation does
+    np.testing.assert_allclose(hold.x_d[::20], exact.x_d[::20], atol=1e-9)
+    np.testing.assert_allclose(interp.x_d[::20], exact.x_d[::20], atol=1e-9)
+    assert np.abs(interp.x_d - exact.x_d).max() < 1e-3
+    # half-way between samples the held pose lags by v * 0.05 s = 2.4 mm
+    assert np.abs(hold.x_d[10] - exact.x_d[10]).max() == pytest.approx(
+        0.15 * 2 * math.pi / 20 * 0.05, rel=0.01
+    )
+
+
+def camera(position: tuple[float, float, float], forward: tuple[float, float, float]) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = look_at_rotation(forward)
+    T[:3, 3] = position
+    return T
+
+
+def test_task_limits_hold_then_resume(robot: KukaLWR4) -> None:
+    # feasible for 1 s, then the camera steps aside so its line of sight misses the sphere
+    # for 1 s, then comes back
+    good = camera((-0.8, 0.0, 0.6), (1, 0, 0))
+    good2 = camera((-0.8, 0.1, 0.6), (1, 0, 0))
+    away = camera((-2.0, 1.5, 0.6), (1, 0, 0))
+    stamps = np.array([0, 0.5, 1.0, 2.0, 3.0]) * 1e9
+    traj = Trajectory.from_poses(
+        stamps.astype(np.int64), np.stack([good, good2, away, good2, good2])
+    )
+    r = simulate(traj, "ta", robot=robot)
+    holding = r.state == STATE_CODES[TaskState.HOLDING]
+    assert r.summary()["time_holding_s"] == pytest.approx(1.0, abs=0.006)
+    assert holding[(r.t >= 1.0) & (r.t < 2.0 - 1e-9)].all()
+    # while holding: the last feasible x_d, the residual error converges, the robot comes to rest
+    held = (r.t >= 1.0) & (r.t < 2.0 - 1e-9)
+    np.testing.assert_allclose(r.x_d[held], np.tile(r.x_d[r.t < 1.0][-1], (held.sum(), 1)))
+    end_of_hold = np.flatnonzero(held)[-1]
+    assert np.abs(r.q_dot[end_of_hold]).max() < 1e-6
+    assert r.e_P_norm[end_of_hold] < 1e-8
+    # resumed: the last feasible target again, tracked to zero error
+    assert not holding[r.t >= 2.0].any()
+    assert r.e_P_norm[-1] < 1e-8
+
+
+def test_projected_state_drives_to_the_sphere(robot: KukaLWR4) -> None:
+    far = camera((-2.0, 0.0, 0.6), (1, 0, -0.1))
+    near = camera((-0.8, 0.0, 0.6), (1, 0, 0))
+    traj = Trajectory.from_poses(
+        np.array([0, 100_000_000, 1_500_000_000]), np.stack([near, far, far])
+    )
+    r = simulate(traj, "ta", robot=robot)
+    projected = r.state == STATE_CODES[TaskState.PROJECTED]
+    assert projected[r.t >= 0.1].all()
+    radius = np.linalg.norm(r.x_d[projected] - robot.shoulder, axis=1)
+    np.testing.assert_allclose(radius, 1.0, atol=1e-12)
+
+
+def test_result_table_and_metrics(robot: KukaLWR4) -> None:
+    r = simulate(PaperYaw(duration=0.5), "qp", robot=robot)
+    assert set(r.metrics()) == METRIC_KEYS
+    assert r.metrics()["control.law"] == "qp"
+    frame = r.to_dataframe()
+    assert len(frame) == len(r) == 101
+    for column in (
+        "stamp_ns",
+        "t",
+        "q1",
+        "q7",
+        "q_dot7",
+        "x_d_x",
+        "z_d_z",
+        "e_P_norm",
+        "e_rp",
+        "state",
+    ):
+        assert column in frame.columns
+    assert set(frame["state"].astype(str)) == {"feasible"}
+    np.testing.assert_allclose(frame["e_P_norm"], r.e_P_norm)
+
+
+def test_config_is_typed_and_checked() -> None:
+    g = gains_from({"K_P": 1.5, "k_rp": 1.5})
+    assert g.K_P == (1.5, 1.5, 1.5)
+    assert gains_from({"K_P": [1, 2, 3]}).K_P == (1.0, 2.0, 3.0)
+    with pytest.raises(ControlError, match="unknown field 'kp'.*valid fields: K_P, k_rp, k_g"):
+        gains_from({"kp": 2})
+    with pytest.raises(ControlError, match="gain k_rp must be positive, got -1"):
+        gains_from({"k_rp": -1})
+    with pytest.raises(ControlError, match="gain K_P must be positive, got 0"):
+        gains_from({"K_P": [1, 0, 1]})
+    with pytest.raises(ControlError, match="three diagonal entries"):
+        Gains(K_P=(1.0, 2.0))  # type: ignore[arg-type]
+    c = control_config({"d": 0.3}, gains=g)
+    assert c.d == 0.3 and c.gains.k_rp == 1.5
+    with pytest.raises(ControlError, match="epsilon must be positive"):
+        control_config({"epsilon": 0})
+    with pytest.raises(ControlError, match="'reference'.*'hold', 'interpolate'"):
+        control_config({"reference": "spline"})
+
+
+def test_bad_pose_streams(robot: KukaLWR4) -> None:
+    good = camera((-0.8, 0.0, 0.6), (1, 0, 0))
+    with pytest.raises(ControlError, match="no usable pose"):
+        pose_stream([PoseEstimate.lost(0), PoseEstimate.lost(1)])
+    bad = good.copy()
+    bad[0, 3] = np.nan
+    with pytest.raises(ControlError, match="NaN or infinite pose at index 1"):
+        pose_stream([PoseEstimate(0, good), PoseEstimate(1, bad)])
+    skew = good.copy()
+    skew[:3, :3] *= 1.1
+    with pytest.raises(ControlError, match="pose 0 has no rotation matrix"):
+        pose_stream([PoseEstimate(0, skew)])
+    with pytest.raises(ControlError, match="not strictly increasing at estimate 1"):
+        pose_stream([PoseEstimate(5, good), PoseEstimate(5, good)])
+    away = camera((-2.0, 1.5, 0.6), (1, 0, 0))
+    with pytest.raises(ControlError, match="no camera pose of the stream gives a feasible task"):
+        simulate([PoseEstimate(0, away), PoseEstimate(10**9, away)], "ta", robot=robot)
+    with pytest.raises(ControlError, match="outside the joint limits"):
+        simulate(PaperYaw(duration=0.1), "ta", robot=robot, q0=np.full(7, 3.0))
+    with pytest.raises(ControlError, match="unknown control law"):
+        simulate(PaperYaw(duration=0.1), "mpc", robot=robot)
+
+
+def test_initial_configuration_solves_or_says_why(robot: KukaLWR4) -> None:
+    x_d, z_d = desired_task(camera((-0.5, 0.5, 0.5), (0.3, -1, -0.2)))
+    q = initial_configuration(robot, x_d, z_d, math.radians(5.0))
+    assert robot.limits.contains(q)
+    np.testing.assert_allclose(robot.position(q), x_d, atol=1e-11)
+    assert float(z_d @ robot.approach_axis(q)) == pytest.approx(
+        math.cos(math.radians(5.0)), abs=1e-11
+    )
+    with pytest.raises(ControlError, match="cannot solve the initial task"):
+        initial_configuration(
+            robot, robot.shoulder + np.array([1.1, 0, 0]), np.array([1.0, 0, 0]), 0.1
+        )
