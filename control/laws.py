@@ -13,11 +13,12 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from vico.datasets.errors import ControlError
 
 from .config import ControlConfig
-from .limits import Reference, joint_limit_gradient, scale_to_velocity_limits
+from .limits import Reference, joint_limit_gradient
 from .robot import Kinematics, KukaLWR4
 
 __all__ = [
@@ -29,10 +30,41 @@ __all__ = [
     "StepResult",
     "TaskAugmentation",
     "dls_pinv",
+    "dls_svd",
     "make_law",
 ]
 
 F64 = NDArray[np.float64]
+
+_gesvd = lapack.dgesvd
+
+
+def _dls_weights(sigma: list[float], epsilon: float, lambda_max: float) -> list[float]:
+    """``sigma_i / (sigma_i^2 + lambda_i^2)`` of eq. (11) for singular values ``sigma``."""
+    lam2_max = lambda_max * lambda_max
+    eps2 = epsilon * epsilon
+    cutoff = 1e-15 * max(sigma, default=0.0)  # undamped zeros are dropped, as by pinv
+    out = []
+    for s in sigma:
+        if s >= epsilon:
+            out.append(1.0 / s if s > cutoff else 0.0)
+        else:
+            den = s * s + (1.0 - s * s / eps2) * lam2_max
+            out.append(s / den if den > 0.0 and s > cutoff else 0.0)
+    return out
+
+
+def dls_svd(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64, F64, F64]:
+    """Thin SVD ``J = U diag(sigma) V^T`` (m x n, m <= n) and the DLS weights ``w`` of eq. (11):
+    returns ``(U, w, V^T, sigma)`` with ``J^DLS = V diag(w) U^T`` and ``sigma`` descending.
+
+    LAPACK ``dgesvd`` directly (a few microseconds for 4 x 7, without numpy's wrapper costs).
+    """
+    U, sigma, Vt, info = _gesvd(J, compute_uv=1, full_matrices=0)
+    if info != 0:  # pragma: no cover - LAPACK did not converge; numpy's driver as a fallback
+        U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
+    w = np.array(_dls_weights(sigma.tolist(), epsilon, lambda_max))
+    return U, w, Vt, sigma
 
 
 def dls_pinv(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64]:
@@ -40,21 +72,12 @@ def dls_pinv(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64]:
 
     With the SVD ``J = U S V^T``: ``J^DLS = sum_i sigma_i / (sigma_i^2 + lambda_i^2) v_i u_i^T``
     where ``lambda_i^2 = (1 - (sigma_i / epsilon)^2) lambda_max^2`` for ``sigma_i < epsilon`` and
-    0 otherwise. Computed from the eigen-decomposition ``J J^T = U S^2 U^T`` (the same ``U`` and
-    ``sigma``, with ``v_i = J^T u_i / sigma_i``), so that
-    ``J^DLS = J^T U diag(1 / (sigma_i^2 + lambda_i^2)) U^T``: a 4 x 4 symmetric problem instead
-    of an SVD, the same result. Undamped zero singular values (``lambda_max = 0``) are dropped
-    as in the plain pseudoinverse. Returns ``(J^DLS (n x m), sigma (m,) descending)``.
+    0 otherwise (``epsilon`` monitors the singular values, ``lambda_max^2`` is the damping at a
+    singularity). Undamped zero singular values are dropped as in the plain pseudoinverse.
+    Returns ``(J^DLS (n x m), sigma (m,) descending)``.
     """
-    JJt = J @ J.T
-    s2, U = np.linalg.eigh(JJt)  # ascending
-    s2 = np.maximum(s2, 0.0)
-    sigma = np.sqrt(s2)
-    lam2 = np.where(sigma < epsilon, (1.0 - s2 / (epsilon * epsilon)) * lambda_max**2, 0.0)
-    den = s2 + lam2
-    scale = np.divide(1.0, den, out=np.zeros_like(den), where=den > 1e-300)
-    J_pinv = J.T @ ((U * scale) @ U.T)
-    return J_pinv, sigma[::-1]
+    U, w, Vt, sigma = dls_svd(np.asarray(J, dtype=np.float64), epsilon, lambda_max)
+    return (Vt.T * w) @ U.T, sigma
 
 
 class Law(Protocol):
@@ -67,7 +90,7 @@ class Law(Protocol):
 
 
 class _DLSLaw:
-    """Shared state of the two pseudoinverse laws: gains, DLS parameters, joint-limit band."""
+    """Shared state of the laws: gains, DLS parameters, the joint-limit band."""
 
     def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
         self.robot = robot
@@ -80,16 +103,25 @@ class _DLSLaw:
         self.lambda_max = config.lambda_max
         self.f_d = math.cos(config.alpha_d)
         self.margin = math.radians(config.joint_margin_deg)
+        band_lo = robot.limits.lower + self.margin
+        band_hi = robot.limits.upper - self.margin
+        self._band = list(zip(band_lo.tolist(), band_hi.tolist(), strict=True))
         self.sigma_min = math.inf  # smallest singular value of the last step's Jacobian
 
     def _pointing(self, kin: Kinematics, z_d: F64) -> tuple[float, F64]:
         """``e_rp`` and ``J_rp = (z_e x z_d)^T J_O`` (eq. 6) as an (n,) row."""
-        z_e = kin.z_e
+        ze0, ze1, ze2 = kin.z_e.tolist()
         zd0, zd1, zd2 = z_d.tolist()
-        ze0, ze1, ze2 = z_e.tolist()
         c = np.array([ze1 * zd2 - ze2 * zd1, ze2 * zd0 - ze0 * zd2, ze0 * zd1 - ze1 * zd0])
         e_rp = self.f_d - (zd0 * ze0 + zd1 * ze1 + zd2 * ze2)
         return e_rp, c @ kin.J_O
+
+    def _near_limits(self, q: F64) -> bool:
+        """Whether a joint is inside the band before one of its limits."""
+        for value, (lo, hi) in zip(q.tolist(), self._band, strict=True):
+            if value < lo or value > hi:
+                return True
+        return False
 
 
 class TaskAugmentation(_DLSLaw):
@@ -102,7 +134,7 @@ class TaskAugmentation(_DLSLaw):
 
     def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
         super().__init__(robot, config)
-        self._J_A = np.zeros((4, robot.n))
+        self._J_A = np.zeros((4, robot.n), order="F")  # LAPACK's layout: no copy per step
         self._v = np.zeros(4)
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
@@ -112,13 +144,13 @@ class TaskAugmentation(_DLSLaw):
         J_A[3] = J_rp
         v[:3] = ref.x_d_dot + self.K_P * (ref.x_d - kin.x)
         v[3] = self.k_rp * e_rp - float(ref.z_d_dot @ kin.z_e)  # r_d_dot = -z_d_dot^T z_e
-        J_pinv, sigma = dls_pinv(J_A, self.epsilon, self.lambda_max)
+        U, w, Vt, sigma = dls_svd(J_A, self.epsilon, self.lambda_max)
         self.sigma_min = float(sigma[-1])
-        q_dot = J_pinv @ v
-        g = joint_limit_gradient(q, self.robot.limits, self.margin)
-        if g.any():
-            q0 = -self.k_limits * g
-            q_dot += q0 - J_pinv @ (J_A @ q0)
+        V = Vt.T
+        q_dot = V @ (w * (U.T @ v))
+        if self._near_limits(q):
+            q0 = -self.k_limits * joint_limit_gradient(q, self.robot.limits, self.margin)
+            q_dot += q0 - V @ (w * (U.T @ (J_A @ q0)))
         return q_dot
 
 
@@ -137,23 +169,25 @@ class ProjectedGradient(_DLSLaw):
     def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
         super().__init__(robot, config)
         self.ts = config.ts
+        self._J_P = np.zeros((3, robot.n), order="F")
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
         e_rp, J_rp = self._pointing(kin, ref.z_d)
-        J_P = kin.J_P
-        J_pinv, sigma = dls_pinv(J_P, self.epsilon, self.lambda_max)
+        J_P = self._J_P
+        J_P[:] = kin.J_P
+        U, w, Vt, sigma = dls_svd(J_P, self.epsilon, self.lambda_max)
         self.sigma_min = float(sigma[-1])
-        q_dot = J_pinv @ (ref.x_d_dot + self.K_P * (ref.x_d - kin.x))
-        PJ_rp = J_rp - J_pinv @ (J_P @ J_rp)  # P J_rp^T
+        V = Vt.T
+        q_dot = V @ (w * (U.T @ (ref.x_d_dot + self.K_P * (ref.x_d - kin.x))))
+        PJ_rp = J_rp - V @ (w * (U.T @ (J_P @ J_rp)))  # P J_rp^T
         curvature = float(J_rp @ PJ_rp)  # J_rp P J_rp^T >= 0
         k_g = self.k_g
         if curvature * k_g * self.ts > 1.0:
             k_g = 1.0 / (curvature * self.ts)
         q_dot += (k_g * e_rp) * PJ_rp
-        g = joint_limit_gradient(q, self.robot.limits, self.margin)
-        if g.any():
-            q0 = -self.k_limits * g
-            q_dot += q0 - J_pinv @ (J_P @ q0)
+        if self._near_limits(q):
+            q0 = -self.k_limits * joint_limit_gradient(q, self.robot.limits, self.margin)
+            q_dot += q0 - V @ (w * (U.T @ (J_P @ q0)))
         return q_dot
 
 
@@ -298,11 +332,17 @@ class Controller:
         self.law = make_law(law, robot, config) if isinstance(law, str) else law
         self.kin = Kinematics(robot.n)
         self.f_d = math.cos(config.alpha_d)
+        self._inv_speed = (1.0 / robot.limits.velocity).tolist()
 
     def step(self, q: F64, ref: Reference) -> StepResult:
         """The command for configuration ``q`` [rad] and reference ``ref`` (world frame)."""
         kin = self.robot.kinematics(q, self.kin)
         q_dot = self.law(q, kin, ref)
-        q_dot, ratio = scale_to_velocity_limits(q_dot, self.robot.limits)
-        f = float(ref.z_d @ kin.z_e)
+        # uniform scaling to the joint speed limits (as limits.scale_to_velocity_limits)
+        ratio = max(abs(a) * b for a, b in zip(q_dot.tolist(), self._inv_speed, strict=True))
+        if ratio > 1.0:
+            q_dot = q_dot / ratio
+        ze0, ze1, ze2 = kin.z_e.tolist()
+        zd0, zd1, zd2 = ref.z_d.tolist()
+        f = zd0 * ze0 + zd1 * ze1 + zd2 * ze2
         return StepResult(q_dot, ref.x_d - kin.x, self.f_d - f, f, ratio)

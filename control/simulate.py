@@ -480,6 +480,7 @@ def simulate(
     SIGMA = np.zeros(K)
     AT = np.zeros(K, dtype=bool)
     lower, upper = robot.limits.lower, robot.limits.upper
+    bounds = list(zip(lower.tolist(), upper.tolist(), strict=True))
     ts = config.ts
     ref = Reference(X_d[0], Z_d[0], X_d_dot[0], Z_d_dot[0], TaskState.FEASIBLE)
     step = controller.step
@@ -498,9 +499,11 @@ def simulate(
         RATIO[k] = out.speed_ratio
         SIGMA[k] = the_law.sigma_min
         q = q + ts * out.q_dot
-        if (q < lower).any() or (q > upper).any():
-            q = np.minimum(np.maximum(q, lower), upper)
-            AT[k] = True
+        for value, (lo, hi) in zip(q.tolist(), bounds, strict=True):
+            if value < lo or value > hi:  # clamp the integrated configuration to the limits
+                q = np.minimum(np.maximum(q, lower), upper)
+                AT[k] = True
+                break
         if progress is not None and (k % 500 == 0 or k == K - 1):
             progress(k + 1, K)
     # at_joint_limit: the step ended with a joint at (clamped to) its limit, or started there
