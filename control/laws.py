@@ -20,6 +20,7 @@ from vico.datasets.errors import ControlError
 from .config import ControlConfig
 from .limits import Reference, joint_limit_gradient
 from .robot import Kinematics, KukaLWR4
+from .tasks import PositionTask, RelaxedPointingTask
 
 __all__ = [
     "LAWS",
@@ -103,18 +104,23 @@ class _DLSLaw:
         self.lambda_max = config.lambda_max
         self.f_d = math.cos(config.alpha_d)
         self.margin = math.radians(config.joint_margin_deg)
+        # the tasks of section IV; each step points them at the step's reference
+        self.position = PositionTask(robot, np.zeros(3))
+        self.pointing = RelaxedPointingTask(robot, np.array([0.0, 0.0, 1.0]), config.alpha_d)
         band_lo = robot.limits.lower + self.margin
         band_hi = robot.limits.upper - self.margin
         self._band = list(zip(band_lo.tolist(), band_hi.tolist(), strict=True))
         self.sigma_min = math.inf  # smallest singular value of the last step's Jacobian
 
-    def _pointing(self, kin: Kinematics, z_d: F64) -> tuple[float, F64]:
-        """``e_rp`` and ``J_rp = (z_e x z_d)^T J_O`` (eq. 6) as an (n,) row."""
-        ze0, ze1, ze2 = kin.z_e.tolist()
-        zd0, zd1, zd2 = z_d.tolist()
-        c = np.array([ze1 * zd2 - ze2 * zd1, ze2 * zd0 - ze0 * zd2, ze0 * zd1 - ze1 * zd0])
-        e_rp = self.f_d - (zd0 * ze0 + zd1 * ze1 + zd2 * ze2)
-        return e_rp, c @ kin.J_O
+    def _tasks(self, kin: Kinematics, ref: Reference) -> tuple[F64, float, F64]:
+        """``e_P`` [m], ``e_rp`` and ``J_rp`` (n,) of the step's reference (eq. 1, 2, 6)."""
+        self.position.x_d = ref.x_d
+        self.pointing.z_d = ref.z_d
+        return (
+            self.position.error_at(kin),
+            self.pointing.error_at(kin),
+            self.pointing.row_at(kin),
+        )
 
     def _near_limits(self, q: F64) -> bool:
         """Whether a joint is inside the band before one of its limits."""
@@ -138,11 +144,11 @@ class TaskAugmentation(_DLSLaw):
         self._v = np.zeros(4)
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
-        e_rp, J_rp = self._pointing(kin, ref.z_d)
+        e_P, e_rp, J_rp = self._tasks(kin, ref)
         J_A, v = self._J_A, self._v
-        J_A[:3] = kin.J_P
+        J_A[:3] = self.position.jacobian_at(kin)
         J_A[3] = J_rp
-        v[:3] = ref.x_d_dot + self.K_P * (ref.x_d - kin.x)
+        v[:3] = ref.x_d_dot + self.K_P * e_P
         v[3] = self.k_rp * e_rp - float(ref.z_d_dot @ kin.z_e)  # r_d_dot = -z_d_dot^T z_e
         U, w, Vt, sigma = dls_svd(J_A, self.epsilon, self.lambda_max)
         self.sigma_min = float(sigma[-1])
@@ -172,13 +178,13 @@ class ProjectedGradient(_DLSLaw):
         self._J_P = np.zeros((3, robot.n), order="F")
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
-        e_rp, J_rp = self._pointing(kin, ref.z_d)
+        e_P, e_rp, J_rp = self._tasks(kin, ref)
         J_P = self._J_P
-        J_P[:] = kin.J_P
+        J_P[:] = self.position.jacobian_at(kin)
         U, w, Vt, sigma = dls_svd(J_P, self.epsilon, self.lambda_max)
         self.sigma_min = float(sigma[-1])
         V = Vt.T
-        q_dot = V @ (w * (U.T @ (ref.x_d_dot + self.K_P * (ref.x_d - kin.x))))
+        q_dot = V @ (w * (U.T @ (ref.x_d_dot + self.K_P * e_P)))
         PJ_rp = J_rp - V @ (w * (U.T @ (J_P @ J_rp)))  # P J_rp^T
         curvature = float(J_rp @ PJ_rp)  # J_rp P J_rp^T >= 0
         k_g = self.k_g
@@ -225,7 +231,7 @@ class QPLaw(_DLSLaw):
         if config.qp_solver not in qpsolvers.available_solvers:
             msg = f"QP solver {config.qp_solver!r} is not installed; available: {', '.join(qpsolvers.available_solvers)}"
             raise ControlError(msg)
-        self._solve_qp = qpsolvers.solve_qp
+        self._solve_problem = qpsolvers.solve_problem
         self.solver = config.qp_solver
         # proxqp stops at 1e-5 by default in qpsolvers; ask it for daqp's accuracy
         self._options: dict[str, Any] = (
@@ -244,6 +250,13 @@ class QPLaw(_DLSLaw):
         self._lb = np.zeros(n + 1)
         self._ub = np.full(n + 1, np.inf)
         self._reg = self.w * np.eye(n)
+        self._neg_speed = -robot.limits.velocity
+        self._lower_ts = robot.limits.lower / self.ts
+        self._upper_ts = robot.limits.upper / self.ts
+        # one qpsolvers Problem over these buffers, which each step refills in place
+        self._problem = qpsolvers.Problem(
+            self._P, self._c, self._G, self._h, lb=self._lb, ub=self._ub
+        )
         self.failures = 0  # steps where the solver returned no solution (zero command sent)
         self.slack = 0.0  # cone slack of the last step
         # the last step's prediction of f at the next configuration, for the residual term
@@ -252,15 +265,14 @@ class QPLaw(_DLSLaw):
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
         n = self.robot.n
-        limits = self.robot.limits
-        J_P = kin.J_P
-        v_P = ref.x_d_dot + self.K_P * (ref.x_d - kin.x)
+        e_P, e_rp, J_rp = self._tasks(kin, ref)
+        J_P = self.position.jacobian_at(kin)
+        v_P = ref.x_d_dot + self.K_P * e_P
         P, c, G, h = self._P, self._c, self._G, self._h
         P[:n, :n] = J_P.T @ J_P + self._reg
         P[n, n] = self.SLACK_CURVATURE
         c[:n] = -(J_P.T @ v_P)
         c[n] = self.SLACK_COST
-        e_rp, J_rp = self._pointing(kin, ref.z_d)
         f = self.f_d - e_rp
         G[0, :n] = -J_rp
         ff = float(ref.z_d_dot @ kin.z_e)
@@ -270,11 +282,13 @@ class QPLaw(_DLSLaw):
             # motion of z_d); only a shortfall tightens the constraint, by at most 1e-3 a step
             residual = min(0.0, max(f - self._f_next, -1e-3))
         h[0] = self.k_cone * (f - self.cos_max) + ff + residual / self.ts
-        lb, ub = self._lb, self._ub
-        lb[:n] = np.maximum(-limits.velocity, (limits.lower - q) / self.ts)
-        ub[:n] = np.minimum(limits.velocity, (limits.upper - q) / self.ts)
-        np.minimum(lb[:n], ub[:n], out=lb[:n])  # q exactly at a limit: keep lb <= ub
-        x = self._solve_qp(P, c, G, h, lb=lb, ub=ub, solver=self.solver, **self._options)
+        lb, ub = self._lb[:n], self._ub[:n]
+        q_ts = q / self.ts
+        np.maximum(self._neg_speed, self._lower_ts - q_ts, out=lb)
+        np.minimum(self.robot.limits.velocity, self._upper_ts - q_ts, out=ub)
+        np.minimum(lb, ub, out=lb)  # q exactly at a limit: keep lb <= ub
+        solution = self._solve_problem(self._problem, solver=self.solver, **self._options)
+        x = solution.x if solution.found else None
         self.sigma_min = math.nan
         if x is None or not np.isfinite(x).all():
             self.failures += 1
@@ -283,7 +297,7 @@ class QPLaw(_DLSLaw):
             return np.zeros(n)
         self.slack = float(x[n])
         # the box is exact: remove the solver's tolerance-level excursions from it
-        q_dot = np.minimum(np.maximum(np.asarray(x[:n], dtype=np.float64), lb[:n]), ub[:n])
+        q_dot = np.minimum(np.maximum(np.asarray(x[:n], dtype=np.float64), lb), ub)
         self._q_next = q + self.ts * q_dot
         self._f_next = f + self.ts * (float(J_rp @ q_dot) + ff)
         return q_dot

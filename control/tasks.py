@@ -115,22 +115,23 @@ class RelaxedPointingTask:
 
     def value_at(self, kin: Kinematics) -> float:
         """``f = z_d^T z_e``."""
-        return float(self.z_d @ kin.z_e)
+        ze0, ze1, ze2 = kin.z_e.tolist()
+        zd0, zd1, zd2 = self.z_d.tolist()
+        return zd0 * ze0 + zd1 * ze1 + zd2 * ze2
 
     def error_at(self, kin: Kinematics) -> float:
-        return self.f_d - float(self.z_d @ kin.z_e)
+        return self.f_d - self.value_at(kin)
+
+    def row_at(self, kin: Kinematics) -> F64:
+        """``J_rp`` as a flat (n,) array: ``(z_e x z_d)^T J_O``."""
+        ze0, ze1, ze2 = kin.z_e.tolist()
+        zd0, zd1, zd2 = self.z_d.tolist()
+        c = np.array([ze1 * zd2 - ze2 * zd1, ze2 * zd0 - ze0 * zd2, ze0 * zd1 - ze1 * zd0])
+        return c @ kin.J_O
 
     def jacobian_at(self, kin: Kinematics) -> F64:
         """``J_rp`` as a (1, n) row."""
-        z_d, z_e = self.z_d, kin.z_e
-        c = np.array(
-            [
-                z_e[1] * z_d[2] - z_e[2] * z_d[1],
-                z_e[2] * z_d[0] - z_e[0] * z_d[2],
-                z_e[0] * z_d[1] - z_e[1] * z_d[0],
-            ]
-        )
-        return (c @ kin.J_O).reshape(1, -1)
+        return self.row_at(kin).reshape(1, -1)
 
     def feed_forward(self, z_d_dot: ArrayLike, kin: Kinematics) -> float:
         """``r_d_dot = -z_d_dot^T z_e`` of eq. (7)."""

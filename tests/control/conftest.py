@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -28,8 +29,15 @@ def circle_start(robot: KukaLWR4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return q, x_d, z_d
 
 
-def random_configurations(robot: KukaLWR4, count: int, seed: int) -> np.ndarray:
-    """Seeded random configurations at least 20 deg away from every joint limit."""
-    rng = np.random.default_rng(seed)
-    margin = math.radians(20.0)
-    return rng.uniform(robot.limits.lower + margin, robot.limits.upper - margin, (count, robot.n))
+@pytest.fixture(scope="session")
+def random_configurations(robot: KukaLWR4) -> Callable[[int, int], np.ndarray]:
+    """``make(count, seed)``: seeded random configurations at least 20 deg from every limit."""
+
+    def make(count: int, seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        margin = math.radians(20.0)
+        return rng.uniform(
+            robot.limits.lower + margin, robot.limits.upper - margin, (count, robot.n)
+        )
+
+    return make

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from tests.control.conftest import random_configurations
 from vico.control.config import ControlConfig, Gains
 from vico.control.laws import Controller, QPLaw, dls_pinv, make_law
 from vico.control.limits import Reference, TaskState
@@ -181,9 +181,11 @@ def test_pg_errors_decrease_monotonically_to_zero(
         assert e_rp[-1] < 1e-10
 
 
-def test_pg_pointing_stays_in_the_null_space_of_the_position_task(robot: KukaLWR4) -> None:
+def test_pg_pointing_stays_in_the_null_space_of_the_position_task(
+    random_configurations: Callable[[int, int], np.ndarray], robot: KukaLWR4
+) -> None:
     rng = np.random.default_rng(8)
-    for q in random_configurations(robot, 6, seed=17):
+    for q in random_configurations(6, seed=17):
         kin = robot.kinematics(q)
         J_pinv, sigma = dls_pinv(kin.J_P.copy(), 0.02, 0.02)
         assert sigma.min() > 0.02

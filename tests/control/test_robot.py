@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from tests.control.conftest import random_configurations
 from vico.control.robot import JointLimits, KukaLWR4
 from vico.datasets.errors import ControlError
 from vico.datasets.geometry import so3_log
@@ -64,9 +64,11 @@ def test_tool_offset_moves_the_tip() -> None:
     np.testing.assert_allclose(long.position(q), T[:3, 3] + 0.2 * T[:3, 2], atol=1e-12)
 
 
-def test_jacobians_match_finite_differences(robot: KukaLWR4) -> None:
+def test_jacobians_match_finite_differences(
+    random_configurations: Callable[[int, int], np.ndarray], robot: KukaLWR4
+) -> None:
     h = 1e-6
-    for q in random_configurations(robot, 8, seed=7):
+    for q in random_configurations(8, seed=7):
         J_P = robot.J_P(q)
         J_O = robot.J_O(q)
         fd_P = np.zeros((3, 7))
@@ -82,8 +84,10 @@ def test_jacobians_match_finite_differences(robot: KukaLWR4) -> None:
         assert np.abs(J_O - fd_O).max() < 1e-6
 
 
-def test_kinematics_reuses_its_buffers(robot: KukaLWR4) -> None:
-    q1, q2 = random_configurations(robot, 2, seed=3)
+def test_kinematics_reuses_its_buffers(
+    random_configurations: Callable[[int, int], np.ndarray], robot: KukaLWR4
+) -> None:
+    q1, q2 = random_configurations(2, seed=3)
     kin = robot.kinematics(q1)
     x1 = kin.x.copy()
     same = robot.kinematics(q2, kin)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
-from tests.control.conftest import random_configurations
 from vico.control.robot import KukaLWR4
 from vico.control.tasks import (
     PositionTask,
@@ -52,18 +52,22 @@ def test_desired_task_rate_matches_finite_differences() -> None:
     np.testing.assert_allclose(z_dot, (zp - zm) / (2 * h), atol=1e-8)
 
 
-def test_position_task_error_and_jacobian(robot: KukaLWR4) -> None:
-    q = random_configurations(robot, 1, seed=2)[0]
+def test_position_task_error_and_jacobian(
+    random_configurations: Callable[[int, int], np.ndarray], robot: KukaLWR4
+) -> None:
+    q = random_configurations(1, seed=2)[0]
     x = robot.position(q)
     task = PositionTask(robot, x + np.array([0.01, -0.02, 0.03]))
     np.testing.assert_allclose(task.error(q), [0.01, -0.02, 0.03], atol=1e-12)
     np.testing.assert_allclose(task.jacobian(q), robot.J_P(q), atol=1e-15)
 
 
-def test_relaxed_pointing_jacobian_matches_finite_differences(robot: KukaLWR4) -> None:
+def test_relaxed_pointing_jacobian_matches_finite_differences(
+    random_configurations: Callable[[int, int], np.ndarray], robot: KukaLWR4
+) -> None:
     rng = np.random.default_rng(5)
     h = 1e-6
-    for q in random_configurations(robot, 8, seed=13):
+    for q in random_configurations(8, seed=13):
         z_d = rng.normal(size=3)
         z_d /= np.linalg.norm(z_d)
         task = RelaxedPointingTask(robot, z_d, math.radians(5.0))
@@ -83,9 +87,11 @@ def test_relaxed_pointing_jacobian_matches_finite_differences(robot: KukaLWR4) -
         assert task.error(q) == pytest.approx(math.cos(math.radians(5.0)) - float(z_d @ z_e))
 
 
-def test_pointing_feed_forward_keeps_f_constant(robot: KukaLWR4) -> None:
+def test_pointing_feed_forward_keeps_f_constant(
+    random_configurations: Callable[[int, int], np.ndarray], robot: KukaLWR4
+) -> None:
     # eq. (7): with J_rp q_dot = r_d_dot = -z_d_dot^T z_e, f stays constant while z_d turns
-    q = random_configurations(robot, 1, seed=21)[0]
+    q = random_configurations(1, seed=21)[0]
     path = PaperYaw()
     s = path.sample([1.0])
     z_d = -s.R_world_cam[0][:, 2]
