@@ -48,7 +48,7 @@ class Gains:
         default=1e4,
     )
     k_limits: float = doc(
-        "null-space gain pushing joints out of the band near their limits [1/s]", default=10.0
+        "null-space gain pushing joints out of the band near their limits [1/s]", default=50.0
     )
     k_cone: float = doc(
         "QP: rate at which the cone constraint may be approached [1/s]", default=20.0

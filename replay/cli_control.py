@@ -17,6 +17,20 @@ __all__ = ["read_pose_file", "register", "write_control_outputs"]
 _LOG_SUFFIXES = (".mcap", ".bag", ".db3")
 
 
+def _log_opener() -> Any:
+    """``vico.datasets.open_log`` (or ``vico.datasets.logs.open_log``), or ``None``."""
+    import importlib
+
+    for module, name in (("vico.datasets", "open_log"), ("vico.datasets.logs", "open_log")):
+        try:
+            found = getattr(importlib.import_module(module), name, None)
+        except ImportError:
+            continue
+        if found is not None:
+            return found
+    return None
+
+
 def read_pose_file(path: Path, topic: str | None = None) -> Trajectory:
     """Camera poses from a TUM text file, or from a log vico reads (its ground truth, or the
     pose topic ``topic``). Problems raise a ``VicoError`` naming the file."""
@@ -27,11 +41,10 @@ def read_pose_file(path: Path, topic: str | None = None) -> Trajectory:
         msg = f"{path}: no such file"
         raise ControlError(msg)
     if path.is_dir() or path.suffix.lower() in _LOG_SUFFIXES:
-        try:
-            from vico.datasets import open_log  # type: ignore[attr-defined,unused-ignore]
-        except ImportError:
+        open_log = _log_opener()
+        if open_log is None:
             msg = f"{path}: reading poses from a log needs the log readers (vico.datasets.open_log), which this installation lacks; give a TUM file"
-            raise ControlError(msg) from None
+            raise ControlError(msg)
         with open_log(path) as log:
             trajectory = log.ground_truth() if topic is None else log.trajectory(topic)
         if trajectory is None:
@@ -40,7 +53,7 @@ def read_pose_file(path: Path, topic: str | None = None) -> Trajectory:
         if len(trajectory) == 0:
             msg = f"{path}: no poses" + (f" on topic {topic!r}" if topic else "")
             raise ControlError(msg)
-        return trajectory  # type: ignore[no-any-return,unused-ignore]
+        return trajectory
     if topic is not None:
         msg = f"{path}: --topic applies to logs, not to a TUM file"
         raise ControlError(msg)

@@ -151,3 +151,27 @@ def test_good_quaternion_file_runs(tmp_path: Path, capsys: pytest.CaptureFixture
     metrics = json.loads(out)
     assert metrics["control.e_P_max"] < 1e-10  # a still camera: the start solves the task
     assert np.isfinite([v for k, v in metrics.items() if k != "control.law"]).all()
+
+
+def test_pose_topic_of_a_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    logs = pytest.importorskip("vico.datasets.logs")
+    writer_module = pytest.importorskip("vico.datasets.mcap_writer")
+    if not hasattr(logs, "open_log") or not hasattr(writer_module, "McapLogWriter"):
+        pytest.skip("the log readers are not installed")
+    traj = sample_trajectory(PaperCircle(duration=2.0), 30.0)
+    path = tmp_path / "poses.mcap"
+    with writer_module.McapLogWriter(path) as writer:
+        for i, T in enumerate(traj.poses()):
+            writer.write_pose("/camera/pose", int(traj.stamps_ns[i]), T)
+    tum = tmp_path / "poses.tum"
+    traj.write_tum(tum)
+    code, out, err = run(
+        ["control", "--poses", str(path), "--topic", "/camera/pose", "--json"], capsys
+    )
+    assert code == 0, err
+    from_log = json.loads(out)
+    code, out, _ = run(["control", "--poses", str(tum), "--json"], capsys)
+    from_tum = json.loads(out)
+    assert from_log["control.e_P_max"] == pytest.approx(from_tum["control.e_P_max"], rel=1e-6)
+    code, _, err = run(["control", "--poses", str(path), "--topic", "/nothing", "--json"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1

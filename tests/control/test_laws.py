@@ -254,3 +254,20 @@ def test_qp_backends_agree(
 def test_unknown_law(robot: KukaLWR4) -> None:
     with pytest.raises(ControlError, match="unknown control law 'lqr'; valid laws: ta, pg, qp"):
         make_law("lqr", robot, ControlConfig())
+
+
+@pytest.mark.parametrize("law", ["ta", "pg"])
+def test_null_space_term_keeps_joints_off_their_limits(robot: KukaLWR4, law: str) -> None:
+    # joint 5 narrowed to +-0.6 rad: on the circle the task drives it into its limit
+    model = narrowed_joint_5(robot)
+    path = PaperCircle()
+    without = simulate(path, law, ControlConfig(gains=Gains(k_limits=1e-9)), robot=model)
+    with_term = simulate(path, law, ControlConfig(), robot=model)
+    assert without.summary()["time_at_joint_limits_s"] > 5.0
+    assert (
+        with_term.summary()["time_at_joint_limits_s"]
+        < 0.1 * without.summary()["time_at_joint_limits_s"]
+    )
+    # the positional task does not suffer from it
+    assert with_term.summary()["e_P_max"] < 3e-3
+    assert model.limits.contains(with_term.q)
