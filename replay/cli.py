@@ -25,7 +25,7 @@ EXIT_FAILED = 1  # a run failed
 EXIT_BAD_INPUT = 2  # bad input or usage
 
 #: Modules that each define ``register(app)``; one line per area.
-_COMMAND_MODULES: tuple[str, ...] = ("vico.replay.cli_control",)
+_COMMAND_MODULES: tuple[str, ...] = ("vico.replay.cli_control", "vico.replay.cli_evaluate")
 
 app = typer.Typer(
     name="vico",
