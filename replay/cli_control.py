@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -92,14 +93,40 @@ def write_control_outputs(result: TrackingResult, out: Path) -> dict[str, Any]:
     return metrics
 
 
+def _split_items(values: list[str]) -> list[str]:
+    """``["K_P=[1, 2, 3],k_rp=2", "k_g=5"]`` -> ``["K_P=[1, 2, 3]", "k_rp=2", "k_g=5"]``: items
+    are separated by commas or spaces outside brackets."""
+    items: list[str] = []
+    for value in values:
+        depth = 0
+        current: list[str] = []
+        for char in value:
+            depth += (char in "[{(") - (char in "]})")
+            if depth == 0 and (char == "," or char.isspace()):
+                if current:
+                    items.append("".join(current))
+                current = []
+            else:
+                current.append(char)
+        if current:
+            items.append("".join(current))
+    return items
+
+
 def _assignments(items: list[str], option: str) -> dict[str, Any]:
     from vico.datasets.config import parse_assignments
     from vico.datasets.errors import ConfigError, ControlError
 
     try:
-        return parse_assignments(items)
+        values = parse_assignments(_split_items(items))
     except ConfigError as exc:
         raise ControlError(str(exc).replace("--set", option, 1)) from None
+    # YAML 1.1 reads 1e4 as a string; numbers written that way are meant as numbers here
+    for key, value in values.items():
+        if isinstance(value, str):
+            with contextlib.suppress(ValueError):
+                values[key] = float(value)
+    return values
 
 
 def _print_summary(result: TrackingResult, source: str) -> None:
@@ -148,7 +175,7 @@ def control(
         list[str] | None,
         typer.Option(
             "--gains",
-            help="Gain as key=value (repeatable): K_P=[20,30,30] or K_P=1.5, k_rp, k_g, k_limits, k_cone.",
+            help="Gains as key=value items, comma-separated or repeated: K_P=[20,30,30] (or K_P=1.5), k_rp, k_g, k_limits, k_cone.",
             metavar="KEY=VALUE",
         ),
     ] = None,
@@ -156,7 +183,7 @@ def control(
         list[str] | None,
         typer.Option(
             "--set",
-            help="Controller setting as key=value (repeatable): h, d, alpha_d_deg, alpha_max_deg, epsilon, lambda_max, ...",
+            help="Controller settings as key=value items, comma-separated or repeated: h, d, alpha_d_deg, alpha_max_deg, epsilon, lambda_max, reference, ...",
             metavar="KEY=VALUE",
         ),
     ] = None,

@@ -58,7 +58,7 @@ def test_pose_file_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[
             "--law",
             "qp",
             "--gains",
-            "K_P=1.5",
+            "K_P=[1.5, 1.5, 1.5],k_g=1e3",
             "--gains",
             "k_rp=1.5",
             "--out",
@@ -175,3 +175,14 @@ def test_pose_topic_of_a_log(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert from_log["control.e_P_max"] == pytest.approx(from_tum["control.e_P_max"], rel=1e-6)
     code, _, err = run(["control", "--poses", str(path), "--topic", "/nothing", "--json"], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1
+
+
+def test_gain_items_split_outside_brackets() -> None:
+    from vico.replay.cli_control import _split_items
+
+    assert _split_items(["K_P=[1, 2, 3],k_rp=2", "k_g=5 k_cone=4"]) == [
+        "K_P=[1, 2, 3]",
+        "k_rp=2",
+        "k_g=5",
+        "k_cone=4",
+    ]
