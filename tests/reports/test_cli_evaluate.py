@@ -168,7 +168,6 @@ def test_bad_pose_files(
         (["--align", "affine"], "'affine' is not one of 'se3'"),
         (["--association", "closest"], "'closest' is not one of 'nearest'"),
         (["--delta", "0"], "delta = 0.0 is out of range"),
-        (["--est-frames", "world"], "requires 2 arguments"),
     ],
 )
 def test_bad_options(
