@@ -204,7 +204,12 @@ def _normalized_quats(quats: F64, what: str) -> F64:
         i = int(bad[0])
         msg = f"{what}: non-unit quaternion at pose {i} (norm {norms[i]:.6g})"
         raise DataError(msg)
-    return quats / norms[:, None]
+    off = np.abs(norms - 1.0) > 1e-12
+    if not off.any():
+        return quats
+    out = quats.copy()
+    out[off] /= norms[off, None]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -502,18 +507,18 @@ class MarkerMap:
         by_key: dict[tuple[str, int], Marker] = {}
         for name in {self.dictionary, *(m.dictionary for m in self.markers)}:
             if not _DICTIONARY_NAME.match(name):
-                msg = f"marker map: {name!r} is not an ArUco dictionary name such as DICT_4X4_50"
+                msg = f"{name!r} is not an ArUco dictionary name such as DICT_4X4_50"
                 raise DataError(msg)
         for m in self.markers:
             if not (math.isfinite(m.size_m) and m.size_m > 0):
-                msg = f"marker map: marker {m.id} has non-positive size {m.size_m}"
+                msg = f"marker {m.id} has non-positive size {m.size_m}"
                 raise DataError(msg)
             if (m.dictionary, m.id) in by_key:
-                msg = f"marker map: duplicate marker id {m.id} ({m.dictionary})"
+                msg = f"duplicate marker id {m.id} ({m.dictionary})"
                 raise DataError(msg)
             T = np.asarray(m.T_world_marker, dtype=float)
             if T.shape != (4, 4) or not np.isfinite(T).all():
-                msg = f"marker map: marker {m.id} has an invalid pose"
+                msg = f"marker {m.id} has an invalid pose"
                 raise DataError(msg)
             by_key[(m.dictionary, m.id)] = m
         object.__setattr__(self, "_by_key", by_key)
@@ -587,7 +592,11 @@ class MarkerMap:
                     str(entry.get("dictionary", default)),
                 )
             )
-        return cls(tuple(markers), default)
+        try:
+            return cls(tuple(markers), default)
+        except DataError as exc:
+            msg = f"{source}: {exc}"
+            raise DataError(msg) from None
 
     @classmethod
     def from_yaml(cls, text: str, source: str = "marker map") -> MarkerMap:

@@ -12,9 +12,9 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-import click
 import typer
 from rich.console import Console
+from typer.exceptions import TyperException
 
 from vico.datasets.errors import VicoError
 
@@ -25,7 +25,7 @@ EXIT_FAILED = 1  # a run failed
 EXIT_BAD_INPUT = 2  # bad input or usage
 
 #: Modules that each define ``register(app)``; one line per area.
-_COMMAND_MODULES: tuple[str, ...] = ("vico.replay.cli_control", "vico.replay.cli_evaluate")
+_COMMAND_MODULES = ("vico.replay.cli_logs", "vico.replay.cli_evaluate", "vico.replay.cli_control")
 
 app = typer.Typer(
     name="vico",
@@ -72,21 +72,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         _error_line(str(exc))
         return EXIT_BAD_INPUT
-    except click.exceptions.UsageError as exc:
-        if debug:
-            raise
-        hint = (
-            f" (see 'vico {exc.ctx.info_name} --help')"
-            if exc.ctx is not None and exc.ctx.parent is not None
-            else ""
-        )
-        _error_line(f"{exc.format_message()}{hint}")
-        return EXIT_BAD_INPUT
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         return int(exc.exit_code)
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except (typer.Abort, KeyboardInterrupt):
         _error_line("interrupted")
         return 130
+    except TyperException as exc:  # usage errors: unknown option, missing argument, bad value
+        if debug:
+            raise
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        ctx = getattr(exc, "ctx", None)
+        hint = (
+            f" (see 'vico {ctx.info_name} --help')"
+            if ctx is not None and ctx.parent is not None
+            else ""
+        )
+        _error_line(f"{message}{hint}")
+        return int(getattr(exc, "exit_code", EXIT_BAD_INPUT))
     if isinstance(result, int):
         return result
     return EXIT_OK

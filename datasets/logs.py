@@ -1,0 +1,609 @@
+"""Opening recorded logs: ``open_log(path) -> Log``, stream detection, and time-ordered events.
+
+A :class:`Log` yields :class:`RGBDFrame` and :class:`ImuSample` in time order
+(:meth:`Log.events`), colour and depth paired by nearest stamp within a tolerance; it streams,
+so memory does not grow with the length of the log. The reader is picked from one table by
+suffix or folder contents (:data:`READERS`).
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import enum
+import heapq
+import json
+import math
+import re
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import DataError, LogError
+from .types import CameraIntrinsics, ImuSample, MarkerMap, RGBDFrame, Trajectory
+
+__all__ = [
+    "READERS",
+    "EventStats",
+    "Log",
+    "LogOptions",
+    "StreamKind",
+    "TopicInfo",
+    "open_log",
+]
+
+
+class StreamKind(enum.StrEnum):
+    """What a topic carries, for vico."""
+
+    RGB = "rgb"
+    DEPTH = "depth"
+    CAMERA_INFO = "camera_info"
+    IMU = "imu"
+    GROUND_TRUTH = "ground_truth"
+    TF = "tf"
+
+
+@dataclass(frozen=True, slots=True)
+class LogOptions:
+    """How to read a log; every field has a working default.
+
+    Topic fields name streams explicitly (auto-detected when ``None``); ``gt_frames`` selects
+    the ``tf`` pair ``(parent, child)`` that is ground truth; ``ground_truth_file`` is an
+    external TUM file; ``depth_scale_m`` is the metres per unit of integer depth images
+    (default 0.001 for ROS, 1/5000 for TUM folders).
+    """
+
+    rgb_topic: str | None = None
+    depth_topic: str | None = None
+    camera_info_topic: str | None = None
+    imu_topic: str | None = None
+    gt_topic: str | None = None
+    gt_frames: tuple[str, str] | None = None
+    ground_truth_file: str | None = None
+    pair_tolerance_s: float = 0.02
+    reorder_window_s: float = 0.5
+    depth_scale_m: float | None = None
+    intrinsics: CameraIntrinsics | None = None
+
+    def __post_init__(self) -> None:
+        if not (self.pair_tolerance_s >= 0 and math.isfinite(self.pair_tolerance_s)):
+            msg = f"pair tolerance must be a non-negative number of seconds, got {self.pair_tolerance_s}"
+            raise DataError(msg)
+        if not (self.reorder_window_s >= 0 and math.isfinite(self.reorder_window_s)):
+            msg = f"reorder window must be a non-negative number of seconds, got {self.reorder_window_s}"
+            raise DataError(msg)
+        if self.depth_scale_m is not None and not (self.depth_scale_m > 0):
+            msg = f"depth scale must be positive, got {self.depth_scale_m}"
+            raise DataError(msg)
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    """One stream of a log as :meth:`Log.topics` lists it."""
+
+    name: str
+    msgtype: str
+    count: int
+    kind: StreamKind | None = None
+
+
+@dataclass(slots=True)
+class EventStats:
+    """What the last :meth:`Log.events` pass produced and dropped."""
+
+    frames: int = 0
+    paired: int = 0
+    unpaired_rgb: int = 0
+    unpaired_depth: int = 0
+    imu: int = 0
+
+    def to_dict(self) -> dict[str, int]:
+        return dataclasses.asdict(self)
+
+
+# ----------------------------------------------------------------------------- items
+
+
+@dataclass(slots=True)
+class Item:
+    """A message on its way to becoming an event: its kind, header stamp and payload."""
+
+    kind: StreamKind
+    stamp_ns: int
+    payload: Any
+    topic: str = ""
+
+
+_IMU_FIRST = 0
+_FRAME_NEXT = 1
+
+
+_Ready = tuple[int, int, int, Callable[[], "RGBDFrame | ImuSample"]]  # stamp, order, seq, make
+
+
+def _constant(sample: ImuSample) -> Callable[[], ImuSample]:
+    return lambda: sample
+
+
+class Log(abc.ABC):
+    """A recorded log. Use as a context manager; methods fail after :meth:`close`."""
+
+    format: ClassVar[str] = "log"
+
+    def __init__(self, path: Path, options: LogOptions) -> None:
+        self.path = path
+        self.options = options
+        self.stats = EventStats()
+        self.kind: str = type(self).format
+        self._closed = False
+
+    # -- life cycle
+    def __enter__(self) -> Log:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._closed = True
+
+    def _check_open(self) -> None:
+        if self._closed:
+            msg = f"{self.path}: log is closed"
+            raise LogError(msg)
+
+    def _error(self, text: str) -> LogError:
+        return LogError(f"{self.path}: {text}")
+
+    # -- what subclasses provide
+    @abc.abstractmethod
+    def topics(self) -> list[TopicInfo]:
+        """Every stream in the log with its type, message count and detected kind."""
+
+    @abc.abstractmethod
+    def streams(self) -> dict[StreamKind, str | None]:
+        """The stream chosen for each kind (topic name, file, or ``None``)."""
+
+    def sensor_streams(self) -> dict[StreamKind, str | None]:
+        """The colour, depth, camera_info and IMU streams (cheaper than :meth:`streams`)."""
+        return self.streams()
+
+    @abc.abstractmethod
+    def time_range_ns(self) -> tuple[int, int]:
+        """First and last stamp in the log [ns]."""
+
+    @abc.abstractmethod
+    def intrinsics(self) -> CameraIntrinsics | None:
+        """The colour camera's intrinsics (the depth camera's for a depth-only log)."""
+
+    @abc.abstractmethod
+    def _items(
+        self, start_ns: int | None, end_ns: int | None, kinds: frozenset[StreamKind]
+    ) -> Iterator[Item]:
+        """RGB, depth and IMU items in log order (header stamps nearly sorted)."""
+
+    @abc.abstractmethod
+    def _decode_rgb(self, item: Item) -> NDArray[np.uint8]: ...
+
+    @abc.abstractmethod
+    def _decode_depth(self, item: Item) -> NDArray[np.float32]: ...
+
+    @abc.abstractmethod
+    def ground_truth(self) -> Trajectory | None:
+        """The ground-truth trajectory ``T_world_camera``, or ``None`` when the log has none."""
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """Metadata records (name -> string mapping); empty for formats without them."""
+        return {}
+
+    def frame_id(self) -> str:
+        return ""
+
+    def marker_map(self) -> MarkerMap | None:
+        """The marker map the log carries (vico writes it into MCAP metadata), or ``None``."""
+        from .mcap_writer import METADATA_MARKER_MAP
+
+        record = self.metadata().get(METADATA_MARKER_MAP)
+        if record is None:
+            return None
+        try:
+            return MarkerMap.from_yaml(record.get("yaml", ""), f"{self.path}: marker map metadata")
+        except DataError as exc:
+            raise LogError(str(exc)) from None
+
+    def T_cam_imu(self) -> NDArray[np.float64] | None:
+        """The camera-IMU extrinsics the log carries (maps IMU-frame points into the camera frame)."""
+        from .mcap_writer import METADATA_T_CAM_IMU
+
+        record = self.metadata().get(METADATA_T_CAM_IMU)
+        if record is None:
+            return None
+        try:
+            T = np.asarray(json.loads(record["matrix"]), dtype=float).reshape(4, 4)
+        except (KeyError, ValueError, TypeError):
+            raise self._error("T_cam_imu metadata is not a 4x4 matrix") from None
+        if not np.isfinite(T).all() or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise self._error("T_cam_imu metadata is not a rigid transform")
+        return T
+
+    # -- events
+    def events(
+        self,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        *,
+        rgb: bool = True,
+        depth: bool = True,
+        imu: bool = True,
+    ) -> Iterator[RGBDFrame | ImuSample]:
+        """Frames and IMU samples with ``start_ns <= stamp <= end_ns``, in stamp order.
+
+        Colour and depth are paired by nearest stamp within ``pair_tolerance_s`` (one to
+        one); images left without a partner are counted in :attr:`stats`, not yielded. A log
+        with only colour or only depth yields frames of that alone. At equal stamps IMU
+        samples come first. ``rgb``/``depth``/``imu`` switch streams off (not decoded).
+        """
+        self._check_open()
+        streams = self.sensor_streams()
+        want_rgb = rgb and streams.get(StreamKind.RGB) is not None
+        want_depth = depth and streams.get(StreamKind.DEPTH) is not None
+        want_imu = imu and streams.get(StreamKind.IMU) is not None
+        if (rgb or depth) and not (want_rgb or want_depth) and not (imu and want_imu):
+            raise self._error(
+                "no colour or depth image stream found (name one with --rgb-topic / --depth-topic)"
+            )
+        intr = self.intrinsics() if (want_rgb or want_depth) else None
+        if (want_rgb or want_depth) and intr is None:
+            raise self._error(
+                "no camera_info for the image stream; vico needs the camera intrinsics"
+            )
+        kinds = frozenset(
+            k
+            for k, on in (
+                (StreamKind.RGB, want_rgb),
+                (StreamKind.DEPTH, want_depth),
+                (StreamKind.IMU, want_imu),
+            )
+            if on
+        )
+        self.stats = EventStats()
+        return self._merge(self._items(start_ns, end_ns, kinds), kinds, intr, start_ns, end_ns)
+
+    def _merge(
+        self,
+        items: Iterator[Item],
+        kinds: frozenset[StreamKind],
+        intr: CameraIntrinsics | None,
+        start_ns: int | None,
+        end_ns: int | None,
+    ) -> Iterator[RGBDFrame | ImuSample]:
+        tol = round(self.options.pair_tolerance_s * 1e9)
+        window = round(self.options.reorder_window_s * 1e9)
+        paired_mode = StreamKind.RGB in kinds and StreamKind.DEPTH in kinds
+        stats = self.stats
+        ready: list[_Ready] = []
+        rgb_q: deque[Item] = deque()
+        depth_q: deque[Item] = deque()
+        last: dict[StreamKind, int] = {}
+        seq = 0
+        max_seen = -(2**62)
+        emitted = -(2**62)
+        frame_id = self.frame_id()
+
+        def frame(r: Item | None, d: Item | None) -> Callable[[], RGBDFrame]:
+            def make() -> RGBDFrame:
+                assert intr is not None
+                stamp = r.stamp_ns if r is not None else d.stamp_ns  # type: ignore[union-attr]
+                rgb = self._decode_rgb(r) if r is not None else None
+                depth = self._decode_depth(d) if d is not None else None
+                shape = (intr.height, intr.width)
+                for name, image in (("colour", rgb), ("depth", depth)):
+                    if image is not None and image.shape[:2] != shape:
+                        raise self._error(
+                            f"{name} image is {image.shape[1]}x{image.shape[0]} but the camera_info says "
+                            f"{intr.width}x{intr.height}; vico needs depth registered to colour"
+                        )
+                return RGBDFrame(stamp, rgb, depth, intr, frame_id)
+
+            return make
+
+        def push(stamp: int, order: int, make: Callable[[], RGBDFrame | ImuSample]) -> None:
+            nonlocal seq
+            heapq.heappush(ready, (stamp, order, seq, make))
+            seq += 1
+
+        def in_range(stamp: int) -> bool:
+            return (start_ns is None or stamp >= start_ns) and (end_ns is None or stamp <= end_ns)
+
+        def decide(final: bool) -> None:
+            """Pair every colour image whose partner can no longer change."""
+            if not paired_mode:
+                return
+            depth_latest = last.get(StreamKind.DEPTH)
+            while rgb_q:
+                r = rgb_q[0]
+                settled = (
+                    final
+                    or (depth_latest is not None and depth_latest > r.stamp_ns + tol)
+                    or r.stamp_ns + tol < max_seen - window
+                )
+                if not settled:
+                    break
+                rgb_q.popleft()
+                while depth_q and depth_q[0].stamp_ns < r.stamp_ns - tol:
+                    depth_q.popleft()
+                    stats.unpaired_depth += 1
+                best = None
+                best_gap = tol + 1
+                for i, d in enumerate(depth_q):
+                    if d.stamp_ns > r.stamp_ns + tol:
+                        break
+                    gap = abs(d.stamp_ns - r.stamp_ns)
+                    if gap < best_gap:
+                        best, best_gap = i, gap
+                if best is None:
+                    stats.unpaired_rgb += 1
+                    continue
+                for _ in range(best):
+                    depth_q.popleft()
+                    stats.unpaired_depth += 1
+                d = depth_q.popleft()
+                stats.paired += 1
+                push(r.stamp_ns, _FRAME_NEXT, frame(r, d))
+            if not rgb_q:
+                # no colour image waits: depth older than any future colour image can use is done
+                limit = max_seen - window - tol
+                while depth_q and depth_q[0].stamp_ns < limit:
+                    depth_q.popleft()
+                    stats.unpaired_depth += 1
+
+        def emit(final: bool) -> Iterator[RGBDFrame | ImuSample]:
+            nonlocal emitted
+            limit = max_seen - window
+            if rgb_q:
+                limit = min(limit, rgb_q[0].stamp_ns - 1)
+            while ready and (final or ready[0][0] <= limit):
+                stamp, _, _, make = heapq.heappop(ready)
+                emitted = stamp
+                event = make()
+                if isinstance(event, RGBDFrame):
+                    stats.frames += 1
+                else:
+                    stats.imu += 1
+                yield event
+
+        for item in items:
+            stamp = item.stamp_ns
+            previous = last.get(item.kind)
+            if previous is not None and stamp < previous:
+                raise self._error(
+                    f"non-monotonic stamps on {item.topic or item.kind.value}: {stamp} ns after {previous} ns"
+                )
+            if stamp < emitted:
+                raise self._error(
+                    f"{item.topic or item.kind.value} at {stamp} ns arrives more than the reorder window "
+                    f"({self.options.reorder_window_s} s) after later messages; stamps of this stream lag the others"
+                )
+            last[item.kind] = stamp
+            max_seen = max(max_seen, stamp)
+            if item.kind is StreamKind.IMU:
+                if in_range(stamp):
+                    push(stamp, _IMU_FIRST, _constant(item.payload))
+            elif not paired_mode:
+                if in_range(stamp):
+                    if item.kind is StreamKind.RGB:
+                        push(stamp, _FRAME_NEXT, frame(item, None))
+                    else:
+                        push(stamp, _FRAME_NEXT, frame(None, item))
+            elif item.kind is StreamKind.RGB:
+                if in_range(stamp):
+                    rgb_q.append(item)
+            else:
+                depth_q.append(item)
+            decide(final=False)
+            yield from emit(final=False)
+        decide(final=True)
+        stats.unpaired_depth += len(depth_q)
+        depth_q.clear()
+        yield from emit(final=True)
+
+    # -- trajectories
+    def trajectory(self, topic: str, frames: tuple[str, str] | None = None) -> Trajectory:
+        """The poses on ``topic`` (``tf`` topics need ``frames = (parent, child)``)."""
+        raise self._error(f"this {self.kind} has no pose topics (asked for {topic!r})")
+
+    def summary(self) -> dict[str, Any]:
+        """What ``vico inspect`` prints: streams, counts, rates, detection, metadata."""
+        start, end = self.time_range_ns()
+        duration = max(0.0, (end - start) * 1e-9)
+        streams = self.streams()
+        topics = []
+        for t in self.topics():
+            rate = t.count / duration if duration > 0 and t.count > 1 else None
+            topics.append(
+                {
+                    "name": t.name,
+                    "type": t.msgtype,
+                    "count": t.count,
+                    "rate_hz": rate,
+                    "kind": t.kind.value if t.kind else None,
+                }
+            )
+        intr = None
+        try:
+            k = self.intrinsics()
+            intr = k.to_dict() if k is not None else None
+        except LogError as exc:
+            intr = {"error": str(exc)}
+        images = self._image_details()
+        meta = self.metadata()
+        marker_map = self.marker_map()
+        T_cam_imu = self.T_cam_imu()
+        return {
+            "path": str(self.path),
+            "format": self.kind,
+            "start_ns": start,
+            "end_ns": end,
+            "duration_s": duration,
+            "topics": topics,
+            "detected": {k.value: v for k, v in streams.items()},
+            "images": images,
+            "intrinsics": intr,
+            "ground_truth": streams.get(StreamKind.GROUND_TRUTH),
+            "marker_map": None
+            if marker_map is None
+            else {"markers": len(marker_map), "ids": [m.id for m in marker_map]},
+            "T_cam_imu": None if T_cam_imu is None else T_cam_imu.tolist(),
+            "metadata": meta,
+        }
+
+    def _image_details(self) -> dict[str, dict[str, Any]]:
+        """Encoding and resolution of the chosen image streams (from their first message)."""
+        return {}
+
+
+# ----------------------------------------------------------------------------- detection
+
+_GT_NAME = re.compile(
+    r"(ground_?truth|groundtruth|(^|[/_])gt($|[/_])|vicon|mocap|optitrack|qualisys)", re.IGNORECASE
+)
+_NOT_CAMERA = re.compile(
+    r"(infra|(^|/)ir(/|$)|confidence|disparity|rgb_to_depth|/mask)", re.IGNORECASE
+)
+_REGISTERED_DEPTH = re.compile(
+    r"(aligned_depth_to_color|depth_to_rgb|depth_registered|registered)", re.IGNORECASE
+)
+
+
+def image_topic_kind(name: str) -> StreamKind | None:
+    """Colour, depth, or neither, by the topic name of an image stream."""
+    if _NOT_CAMERA.search(name):
+        return None
+    low = name.lower()
+    if "depth" in low:
+        return StreamKind.DEPTH
+    if any(k in low for k in ("color", "colour", "rgb", "image")):
+        return StreamKind.RGB
+    return None
+
+
+def image_topic_rank(name: str, kind: StreamKind, compressed: bool) -> float:
+    """Lower is preferred: registered depth before raw depth, raw before compressed."""
+    rank = 0.0
+    if kind is StreamKind.DEPTH and not _REGISTERED_DEPTH.search(name):
+        rank += 1.0
+    if kind is StreamKind.RGB and ("mono" in name.lower() or "rect" in name.lower()):
+        rank += 1.0
+    if compressed:
+        rank += 0.5
+    return rank
+
+
+def is_gt_name(name: str) -> bool:
+    return bool(_GT_NAME.search(name))
+
+
+def namespace(topic: str) -> str:
+    """``/camera/color/image_raw/compressed`` -> ``/camera/color``."""
+    parts = topic.rstrip("/").split("/")
+    while parts and parts[-1] in ("compressed", "compressedDepth", "theora"):
+        parts.pop()
+    return "/".join(parts[:-1])
+
+
+def pick_one(path: Path, what: str, option: str, ranked: list[tuple[float, str]]) -> str | None:
+    """The best-ranked candidate; an error listing the tie when several share the best rank."""
+    if not ranked:
+        return None
+    ranked.sort()
+    best = [name for rank, name in ranked if rank == ranked[0][0]]
+    if len(best) > 1:
+        msg = f"{path}: ambiguous {what} stream: {', '.join(best)}; choose one with {option}"
+        raise LogError(msg)
+    return best[0]
+
+
+# ----------------------------------------------------------------------------- the table
+
+_SUFFIX_READERS: dict[str, str] = {
+    ".mcap": "vico.datasets.reader_mcap:McapLog",
+    ".bag": "vico.datasets.reader_rosbags:RosbagLog",
+}
+_FOLDER_READERS: list[tuple[str, Callable[[Path], bool], str]] = [
+    (
+        "ROS 2 bag folder",
+        lambda p: (p / "metadata.yaml").is_file(),
+        "vico.datasets.reader_rosbags:RosbagLog",
+    ),
+    (
+        "TUM RGB-D folder",
+        lambda p: (p / "rgb.txt").is_file() or (p / "depth.txt").is_file(),
+        "vico.datasets.reader_tum:TumLog",
+    ),
+]
+
+#: How each kind of path is read: suffix -> reader, then folder tests in order.
+READERS = {
+    "suffix": _SUFFIX_READERS,
+    "folder": [(name, target) for name, _, target in _FOLDER_READERS],
+}
+
+
+def _load(target: str) -> type[Log]:
+    import importlib
+
+    module, _, name = target.partition(":")
+    cls = getattr(importlib.import_module(module), name)
+    assert issubclass(cls, Log)
+    return cls
+
+
+def reader_for(path: Path) -> type[Log]:
+    """The reader class for ``path`` (by suffix, or by what a folder contains)."""
+    if path.is_dir():
+        for _, test, target in _FOLDER_READERS:
+            if test(path):
+                return _load(target)
+        msg = f"{path}: not a log folder (no metadata.yaml of a ROS 2 bag, no rgb.txt/depth.txt of a TUM RGB-D folder)"
+        raise LogError(msg)
+    if not path.exists():
+        msg = f"{path}: no such file or folder"
+        raise LogError(msg)
+    suffix_target = _SUFFIX_READERS.get(path.suffix.lower())
+    if suffix_target is None:
+        msg = f"{path}: unknown log format {path.suffix!r} (vico reads .mcap, .bag, ROS 2 bag folders and TUM RGB-D folders)"
+        raise LogError(msg)
+    return _load(suffix_target)
+
+
+def open_log(path: str | Path, options: LogOptions | None = None, **overrides: Any) -> Log:
+    """Open a log for reading; ``overrides`` are :class:`LogOptions` fields.
+
+    Raises :class:`LogError` (naming the file) when the path is missing, of an unknown
+    format, corrupt, or when an explicitly named stream does not exist.
+    """
+    p = Path(path)
+    opts = options or LogOptions()
+    if overrides:
+        try:
+            opts = dataclasses.replace(opts, **overrides)
+        except TypeError as exc:
+            msg = f"{p}: {exc}"
+            raise LogError(msg) from None
+        except DataError as exc:
+            msg = f"{p}: {exc}"
+            raise LogError(msg) from None
+    cls = reader_for(p)
+    return cls(p, opts)

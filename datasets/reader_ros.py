@@ -1,0 +1,388 @@
+"""What the ROS-message readers (MCAP, ROS 1 and ROS 2 bags) share: stream detection and decoding.
+
+A backend lists its topics and yields decoded messages in log-time order; this class picks
+the colour, depth, camera_info, IMU and ground-truth streams (by type and name, for the common
+RealSense, Azure Kinect and TUM layouts), turns messages into vico items, and reads poses.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Iterator
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import codecs
+from .errors import DataError, LogError, VicoError
+from .logs import (
+    Item,
+    Log,
+    StreamKind,
+    TopicInfo,
+    image_topic_kind,
+    image_topic_rank,
+    is_gt_name,
+    namespace,
+    pick_one,
+)
+from .rosmsg import (
+    CAMERA_INFO_TYPES,
+    COMPRESSED_TYPES,
+    IMAGE_TYPES,
+    IMU_TYPES,
+    POSE_TYPES,
+    TF_TYPES,
+    CompressedImageMsg,
+    ImageMsg,
+    camera_info_to_intrinsics,
+    compressed_image_from_msg,
+    image_from_msg,
+    imu_to_sample,
+    pose_records,
+)
+from .types import CameraIntrinsics, ImuSample, Trajectory
+
+__all__ = ["RawMessage", "RosLog"]
+
+RawMessage = tuple[str, str, int, Any]  # topic, normalized msgtype, log time [ns], decoded message
+
+_SENSOR_KINDS = (StreamKind.RGB, StreamKind.DEPTH, StreamKind.CAMERA_INFO, StreamKind.IMU)
+# The ground-truth layout of the TUM RGB-D bags: motion capture of the Kinect body.
+_KNOWN_GT_FRAMES = {("/world", "/kinect"), ("world", "kinect")}
+
+
+class RosLog(Log):
+    """A log of ROS messages; subclasses provide the container access."""
+
+    # -- what backends provide
+    @abc.abstractmethod
+    def _raw_topics(self) -> list[tuple[str, str, int]]:
+        """``(topic, normalized msgtype, message count)`` of every topic."""
+
+    @abc.abstractmethod
+    def _iter_decoded(
+        self, topics: list[str], start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[RawMessage]:
+        """Decoded messages of ``topics`` with log time in ``[start_ns, end_ns]``, in log-time order."""
+
+    # -- detection
+    @cached_property
+    def _types(self) -> dict[str, str]:
+        return {name: msgtype for name, msgtype, _ in self._raw_topics()}
+
+    @cached_property
+    def _detected(self) -> dict[StreamKind, str | None]:
+        o = self.options
+        types = self._types
+        images = [n for n, t in types.items() if t in IMAGE_TYPES or t in COMPRESSED_TYPES]
+        result: dict[StreamKind, str | None] = {}
+
+        def explicit(name: str, allowed: frozenset[str], what: str) -> str:
+            if name not in types:
+                candidates = [n for n, t in types.items() if t in allowed]
+                listed = ", ".join(candidates) if candidates else "none"
+                raise self._error(f"no topic {name!r} in this log ({what} topics: {listed})")
+            if types[name] not in allowed:
+                raise self._error(f"topic {name!r} is {types[name]}, not a {what} message")
+            return name
+
+        image_types = IMAGE_TYPES | COMPRESSED_TYPES
+        for kind, option, flag in (
+            (StreamKind.RGB, o.rgb_topic, "--rgb-topic"),
+            (StreamKind.DEPTH, o.depth_topic, "--depth-topic"),
+        ):
+            if option is not None:
+                result[kind] = explicit(option, image_types, "image")
+                continue
+            ranked = [
+                (image_topic_rank(n, kind, types[n] in COMPRESSED_TYPES), n)
+                for n in images
+                if image_topic_kind(n) is kind
+            ]
+            result[kind] = pick_one(
+                self.path, "colour" if kind is StreamKind.RGB else "depth", flag, ranked
+            )
+
+        infos = [n for n, t in types.items() if t in CAMERA_INFO_TYPES]
+        if o.camera_info_topic is not None:
+            result[StreamKind.CAMERA_INFO] = explicit(
+                o.camera_info_topic, CAMERA_INFO_TYPES, "camera_info"
+            )
+        else:
+            camera = result[StreamKind.RGB] or result[StreamKind.DEPTH]
+            chosen = None
+            if camera is not None:
+                ns = namespace(camera)
+                same = [n for n in infos if namespace(n) == ns]
+                chosen = same[0] if len(same) == 1 else None
+            if chosen is None and len(infos) == 1:
+                chosen = infos[0]
+            if chosen is None and camera is not None and infos:
+                msg = f"cannot tell which camera_info belongs to {camera} ({', '.join(infos)}); choose one with --camera-info-topic"
+                raise self._error(msg)
+            result[StreamKind.CAMERA_INFO] = chosen
+
+        imus = [n for n, t in types.items() if t in IMU_TYPES]
+        if o.imu_topic is not None:
+            result[StreamKind.IMU] = explicit(o.imu_topic, IMU_TYPES, "IMU")
+        else:
+            ranked_imu = [
+                (0.0 if n.rstrip("/").split("/")[-1] in ("imu", "data") else 1.0, n) for n in imus
+            ]
+            result[StreamKind.IMU] = pick_one(self.path, "IMU", "--imu-topic", ranked_imu)
+
+        if o.gt_topic is not None:
+            result[StreamKind.GROUND_TRUTH] = explicit(o.gt_topic, POSE_TYPES | TF_TYPES, "pose")
+        else:
+            poses = [(0.0, n) for n, t in types.items() if t in POSE_TYPES and is_gt_name(n)]
+            result[StreamKind.GROUND_TRUTH] = pick_one(
+                self.path, "ground-truth", "--gt-topic", poses
+            )
+        return result
+
+    def streams(self) -> dict[StreamKind, str | None]:
+        out = {k: self._detected[k] for k in _SENSOR_KINDS}
+        out[StreamKind.GROUND_TRUTH] = self.ground_truth_source()
+        return out
+
+    def sensor_streams(self) -> dict[StreamKind, str | None]:
+        return {k: self._detected[k] for k in _SENSOR_KINDS}
+
+    def topics(self) -> list[TopicInfo]:
+        chosen = {v: k for k, v in self._detected.items() if v is not None}
+        return [TopicInfo(n, t, c, chosen.get(n)) for n, t, c in self._raw_topics()]
+
+    # -- tf
+    @cached_property
+    def _tf_pairs(self) -> dict[tuple[str, str], int]:
+        tf_topics = [n for n, t in self._types.items() if t in TF_TYPES]
+        pairs: dict[tuple[str, str], int] = {}
+        if not tf_topics:
+            return pairs
+        for _, msgtype, _, msg in self._iter_decoded(tf_topics):
+            for rec in pose_records(msgtype, msg):
+                key = (rec.parent, rec.child)
+                pairs[key] = pairs.get(key, 0) + 1
+        return pairs
+
+    def _gt_tf_frames(self) -> tuple[str, str] | None:
+        if self.options.gt_frames is not None:
+            frames = self.options.gt_frames
+            if frames not in self._tf_pairs:
+                listed = ", ".join(f"{p}->{c}" for p, c in sorted(self._tf_pairs)) or "none"
+                raise self._error(f"no tf transform {frames[0]} -> {frames[1]} (tf has: {listed})")
+            return frames
+        candidates = [
+            (0.0, f"{p} -> {c}")
+            for (p, c) in self._tf_pairs
+            if is_gt_name(c) or is_gt_name(p) or (p, c) in _KNOWN_GT_FRAMES
+        ]
+        chosen = pick_one(self.path, "ground-truth tf", "--gt-frames PARENT CHILD", candidates)
+        if chosen is None:
+            return None
+        parent, child = chosen.split(" -> ")
+        return parent, child
+
+    def _gt_plan(self) -> tuple[str, str | None, tuple[str, str] | None]:
+        """Where ground truth comes from: ``("file", path, None)``, ``("topic", name, None)``,
+        ``("tf", tf topic, frames)`` or ``("none", None, None)``.
+
+        Order: an external file, an explicitly named topic, explicitly named tf frames, a
+        detected ground-truth pose topic, a detected ground-truth tf transform.
+        """
+        o = self.options
+        if o.ground_truth_file is not None:
+            return "file", o.ground_truth_file, None
+        topic = self._detected[StreamKind.GROUND_TRUTH]
+        has_tf = any(t in TF_TYPES for t in self._types.values())
+        if (
+            topic is not None
+            and self._types[topic] not in TF_TYPES
+            and (o.gt_topic is not None or o.gt_frames is None)
+        ):
+            return "topic", topic, None
+        if not has_tf:
+            return "none", None, None
+        frames = self._gt_tf_frames()
+        if frames is None:
+            return "none", None, None
+        tf_topic = topic if topic is not None and self._types[topic] in TF_TYPES else "/tf"
+        return "tf", tf_topic, frames
+
+    def ground_truth_source(self) -> str | None:
+        """Where :meth:`ground_truth` reads from: a file, a topic, or ``tf parent -> child``."""
+        kind, where, frames = self._gt_plan()
+        if kind == "tf" and frames is not None:
+            return f"tf {frames[0]} -> {frames[1]}"
+        return where
+
+    def ground_truth(self) -> Trajectory | None:
+        self._check_open()
+        kind, where, frames = self._gt_plan()
+        if kind == "file" and where is not None:
+            return Trajectory.read_tum(where)
+        if kind == "topic" and where is not None:
+            return self.trajectory(where)
+        if kind == "tf" and where is not None:
+            return self.trajectory(where, frames)
+        return None
+
+    def trajectory(self, topic: str, frames: tuple[str, str] | None = None) -> Trajectory:
+        """The poses on ``topic`` (``PoseStamped``, ``PoseWithCovarianceStamped``,
+        ``TransformStamped``, ``Odometry``; ``tf`` with ``frames = (parent, child)``)."""
+        self._check_open()
+        msgtype = self._types.get(topic)
+        if msgtype is None:
+            poses = [n for n, t in self._types.items() if t in POSE_TYPES or t in TF_TYPES]
+            raise self._error(
+                f"no topic {topic!r} in this log (pose topics: {', '.join(poses) or 'none'})"
+            )
+        if msgtype not in POSE_TYPES and msgtype not in TF_TYPES:
+            raise self._error(f"topic {topic!r} is {msgtype}, which carries no pose")
+        is_tf = msgtype in TF_TYPES
+        if is_tf and frames is None:
+            raise self._error(
+                f"topic {topic!r} is tf: say which transform (parent, child) is the trajectory"
+            )
+        topics = [topic]
+        if is_tf:
+            topics = [n for n, t in self._types.items() if t in TF_TYPES]
+        stamps: list[int] = []
+        poses_T: list[NDArray[np.float64]] = []
+        for _, mtype, log_time, msg in self._iter_decoded(topics):
+            try:
+                records = pose_records(mtype, msg)
+            except LogError as exc:
+                raise self._error(f"{topic}: {exc}") from None
+            for rec in records:
+                if is_tf and (rec.parent, rec.child) != frames:
+                    continue
+                stamp = rec.stamp_ns if rec.stamp_ns != 0 else log_time
+                if stamps and stamp == stamps[-1]:
+                    continue
+                if stamps and stamp < stamps[-1]:
+                    raise self._error(
+                        f"non-monotonic stamps on {topic}: {stamp} ns after {stamps[-1]} ns"
+                    )
+                stamps.append(stamp)
+                poses_T.append(rec.T)
+        if not stamps:
+            what = f"{frames[0]} -> {frames[1]} on {topic}" if is_tf and frames else topic
+            raise self._error(f"no poses for {what}")
+        try:
+            return Trajectory.from_poses(np.asarray(stamps, dtype=np.int64), np.stack(poses_T))
+        except DataError as exc:
+            raise self._error(f"{topic}: {exc}") from None
+
+    # -- camera
+    @cached_property
+    def _intrinsics(self) -> CameraIntrinsics | None:
+        if self.options.intrinsics is not None:
+            return self.options.intrinsics
+        topic = self._detected[StreamKind.CAMERA_INFO]
+        if topic is None:
+            return None
+        for _, _, _, msg in self._iter_decoded([topic]):
+            try:
+                return camera_info_to_intrinsics(msg)
+            except (LogError, DataError) as exc:
+                raise self._error(f"{topic}: {exc}") from None
+        raise self._error(f"{topic} holds no messages")
+
+    def intrinsics(self) -> CameraIntrinsics | None:
+        self._check_open()
+        return self._intrinsics
+
+    @cached_property
+    def _first_images(self) -> dict[StreamKind, ImageMsg | CompressedImageMsg]:
+        out: dict[StreamKind, ImageMsg | CompressedImageMsg] = {}
+        for kind in (StreamKind.RGB, StreamKind.DEPTH):
+            topic = self._detected[kind]
+            if topic is None:
+                continue
+            for _, msgtype, _, msg in self._iter_decoded([topic]):
+                out[kind] = self._image_payload(topic, msgtype, msg)
+                break
+        return out
+
+    def frame_id(self) -> str:
+        first = self._first_images.get(StreamKind.RGB) or self._first_images.get(StreamKind.DEPTH)
+        return first.frame_id if first is not None else ""
+
+    def _image_details(self) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        for kind, msg in self._first_images.items():
+            if isinstance(msg, ImageMsg):
+                out[kind.value] = {
+                    "encoding": msg.encoding,
+                    "width": msg.width,
+                    "height": msg.height,
+                }
+            else:
+                out[kind.value] = {"format": msg.format}
+        return out
+
+    # -- items and decoding
+    def _image_payload(self, topic: str, msgtype: str, msg: Any) -> ImageMsg | CompressedImageMsg:
+        try:
+            if msgtype in COMPRESSED_TYPES:
+                return compressed_image_from_msg(msg)
+            return image_from_msg(msg)
+        except (LogError, AttributeError, TypeError, ValueError) as exc:
+            raise self._error(f"{topic}: malformed image message ({exc})") from None
+
+    def _items(
+        self, start_ns: int | None, end_ns: int | None, kinds: frozenset[StreamKind]
+    ) -> Iterator[Item]:
+        topic_kind: dict[str, StreamKind] = {}
+        for k in kinds:
+            name = self._detected[k]
+            if name is not None:
+                topic_kind[name] = k
+        margin = round(self.options.reorder_window_s * 1e9) + round(
+            self.options.pair_tolerance_s * 1e9
+        )
+        lo = None if start_ns is None else start_ns - margin
+        hi = None if end_ns is None else end_ns + margin
+        for topic, msgtype, log_time, msg in self._iter_decoded(list(topic_kind), lo, hi):
+            kind = topic_kind[topic]
+            payload: ImageMsg | CompressedImageMsg | ImuSample
+            if kind is StreamKind.IMU:
+                try:
+                    payload = imu_to_sample(msg)
+                except (LogError, AttributeError, TypeError, ValueError) as exc:
+                    raise self._error(f"{topic}: malformed IMU message ({exc})") from None
+                stamp = payload.stamp_ns
+                if stamp == 0:
+                    payload = ImuSample(log_time, payload.gyro_rad_s, payload.accel_m_s2)
+                    stamp = log_time
+            else:
+                payload = self._image_payload(topic, msgtype, msg)
+                stamp = payload.stamp_ns if payload.stamp_ns != 0 else log_time
+            yield Item(kind, stamp, payload, topic)
+
+    def _decode_rgb(self, item: Item) -> NDArray[np.uint8]:
+        m = item.payload
+        try:
+            if isinstance(m, CompressedImageMsg):
+                return codecs.decode_compressed_color(m.format, m.data)
+            return codecs.decode_color(
+                m.encoding, m.height, m.width, m.step, m.data, m.is_bigendian
+            )
+        except VicoError as exc:
+            raise self._error(f"{item.topic} at {item.stamp_ns} ns: {exc}") from None
+
+    def _decode_depth(self, item: Item) -> NDArray[np.float32]:
+        m = item.payload
+        scale = self.options.depth_scale_m or 0.001
+        try:
+            if isinstance(m, CompressedImageMsg):
+                return codecs.decode_compressed_depth(m.format, m.data, depth_scale_m=scale)
+            return codecs.decode_depth(
+                m.encoding, m.height, m.width, m.step, m.data, m.is_bigendian, depth_scale_m=scale
+            )
+        except VicoError as exc:
+            raise self._error(f"{item.topic} at {item.stamp_ns} ns: {exc}") from None

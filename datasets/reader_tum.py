@@ -1,0 +1,248 @@
+"""Reading TUM RGB-D benchmark folders: ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``, ``accelerometer.txt``.
+
+Depth PNGs hold ``depth_factor`` units per metre (5000 by default, ``LogOptions.depth_scale_m``
+overrides). Intrinsics come from the freiburg1/2/3 preset named in the folder, else the ROS
+default 525/525/319.5/239.5; a ``calibration.txt`` (ETH3D style ``fx fy cx cy [k1 k2 p1 p2 k3]``)
+overrides both. The Kinect accelerometer has no gyroscope, so its samples carry NaN rates.
+"""
+
+from __future__ import annotations
+
+import heapq
+import re
+from collections.abc import Iterator
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import DataError, LogError
+from .logs import Item, Log, LogOptions, StreamKind, TopicInfo
+from .types import CameraIntrinsics, ImuSample, Trajectory, seconds_text_to_ns
+
+__all__ = ["TUM_DEPTH_FACTOR", "TUM_INTRINSICS", "TumLog"]
+
+#: Depth PNG units per metre in the TUM RGB-D benchmark.
+TUM_DEPTH_FACTOR = 5000.0
+
+#: Colour-camera calibrations published with the benchmark (fx, fy, cx, cy, d0..d4).
+TUM_INTRINSICS: dict[str, tuple[float, float, float, float, tuple[float, ...]]] = {
+    "freiburg1": (517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
+    "freiburg2": (520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)),
+    "freiburg3": (535.4, 539.2, 320.1, 247.6, ()),
+}
+#: The ROS default the benchmark recommends when the camera is unknown.
+ROS_DEFAULT_INTRINSICS = (525.0, 525.0, 319.5, 239.5, ())
+
+_SEP = re.compile(r"[\s,]+")
+
+
+def _read_list(path: Path, n_fields: int) -> list[tuple[int, list[str]]]:
+    """``(stamp_ns, fields)`` per non-comment line of a TUM list file."""
+    rows: list[tuple[int, list[str]]] = []
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        msg = f"{path}: cannot read ({exc})"
+        raise LogError(msg) from None
+    previous = None
+    for lineno, line in enumerate(text.splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        fields = _SEP.split(s)
+        if len(fields) != n_fields:
+            msg = f"{path}:{lineno}: expected {n_fields} fields, found {len(fields)}"
+            raise LogError(msg)
+        try:
+            stamp = seconds_text_to_ns(fields[0])
+        except DataError:
+            msg = f"{path}:{lineno}: not a time stamp: {fields[0]!r}"
+            raise LogError(msg) from None
+        if previous is not None and stamp < previous:
+            msg = (
+                f"{path}:{lineno}: non-monotonic stamps ({fields[0]} after an earlier, later stamp)"
+            )
+            raise LogError(msg)
+        previous = stamp
+        rows.append((stamp, fields[1:]))
+    return rows
+
+
+class TumLog(Log):
+    """A TUM RGB-D benchmark folder (either of ``rgb.txt`` and ``depth.txt`` may be missing)."""
+
+    format = "TUM RGB-D folder"
+
+    def __init__(self, path: Path, options: LogOptions) -> None:
+        super().__init__(path, options)
+        self._rgb = _read_list(path / "rgb.txt", 2) if (path / "rgb.txt").is_file() else []
+        self._depth = _read_list(path / "depth.txt", 2) if (path / "depth.txt").is_file() else []
+        accel_file = path / "accelerometer.txt"
+        self._accel = _read_list(accel_file, 4) if accel_file.is_file() else []
+        if not self._rgb and not self._depth:
+            raise self._error("rgb.txt and depth.txt list no images")
+        self._scale = options.depth_scale_m or 1.0 / TUM_DEPTH_FACTOR
+
+    def topics(self) -> list[TopicInfo]:
+        out = []
+        for name, rows, kind in (
+            ("rgb.txt", self._rgb, StreamKind.RGB),
+            ("depth.txt", self._depth, StreamKind.DEPTH),
+            ("accelerometer.txt", self._accel, StreamKind.IMU),
+        ):
+            if rows:
+                out.append(TopicInfo(name, "TUM list", len(rows), kind))
+        gt = self.path / "groundtruth.txt"
+        if gt.is_file():
+            out.append(
+                TopicInfo(
+                    "groundtruth.txt",
+                    "TUM trajectory",
+                    len(self._gt_lines),
+                    StreamKind.GROUND_TRUTH,
+                )
+            )
+        return out
+
+    @cached_property
+    def _gt_lines(self) -> list[str]:
+        gt = self.path / "groundtruth.txt"
+        text = gt.read_text(encoding="utf-8", errors="replace")
+        return [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+
+    def streams(self) -> dict[StreamKind, str | None]:
+        gt: str | None = None
+        if self.options.ground_truth_file is not None:
+            gt = self.options.ground_truth_file
+        elif (self.path / "groundtruth.txt").is_file():
+            gt = "groundtruth.txt"
+        return {
+            StreamKind.RGB: "rgb.txt" if self._rgb else None,
+            StreamKind.DEPTH: "depth.txt" if self._depth else None,
+            StreamKind.CAMERA_INFO: self._intrinsics_source,
+            StreamKind.IMU: "accelerometer.txt" if self._accel else None,
+            StreamKind.GROUND_TRUTH: gt,
+        }
+
+    def time_range_ns(self) -> tuple[int, int]:
+        stamps = [
+            rows[i][0] for rows in (self._rgb, self._depth, self._accel) if rows for i in (0, -1)
+        ]
+        return min(stamps), max(stamps)
+
+    # -- camera
+    @cached_property
+    def _image_size(self) -> tuple[int, int]:
+        rows, base = (self._rgb, "rgb") if self._rgb else (self._depth, "depth")
+        image = self._imread(self.path / rows[0][1][0], cv2.IMREAD_UNCHANGED, base)
+        return int(image.shape[1]), int(image.shape[0])
+
+    @cached_property
+    def _intrinsics_source(self) -> str:
+        if self.options.intrinsics is not None:
+            return "given"
+        if (self.path / "calibration.txt").is_file():
+            return "calibration.txt"
+        for name in TUM_INTRINSICS:
+            if name in self.path.name.lower():
+                return f"{name} preset"
+        return "ROS default 525/525/319.5/239.5"
+
+    @cached_property
+    def _intrinsics(self) -> CameraIntrinsics:
+        if self.options.intrinsics is not None:
+            return self.options.intrinsics
+        width, height = self._image_size
+        calib = self.path / "calibration.txt"
+        if calib.is_file():
+            fields = _SEP.split(calib.read_text(encoding="utf-8", errors="replace").strip())
+            try:
+                values = [float(v) for v in fields if v]
+            except ValueError:
+                raise self._error(
+                    "calibration.txt: expected numbers 'fx fy cx cy [distortion...]'"
+                ) from None
+            if len(values) < 4:
+                raise self._error(
+                    f"calibration.txt: expected at least fx fy cx cy, found {len(values)} numbers"
+                )
+            fx, fy, cx, cy = values[:4]
+            dist: tuple[float, ...] = tuple(values[4:])
+        else:
+            preset = next(
+                (v for k, v in TUM_INTRINSICS.items() if k in self.path.name.lower()),
+                ROS_DEFAULT_INTRINSICS,
+            )
+            fx, fy, cx, cy, dist = preset
+        try:
+            return CameraIntrinsics(width, height, fx, fy, cx, cy, "plumb_bob", dist)
+        except DataError as exc:
+            raise self._error(f"{self._intrinsics_source}: {exc}") from None
+
+    def intrinsics(self) -> CameraIntrinsics | None:
+        self._check_open()
+        return self._intrinsics
+
+    # -- items
+    def _items(
+        self, start_ns: int | None, end_ns: int | None, kinds: frozenset[StreamKind]
+    ) -> Iterator[Item]:
+        streams: list[Iterator[tuple[int, int, StreamKind, Any]]] = []
+        if StreamKind.RGB in kinds:
+            streams.append(((s, 0, StreamKind.RGB, f[0]) for s, f in self._rgb))
+        if StreamKind.DEPTH in kinds:
+            streams.append(((s, 1, StreamKind.DEPTH, f[0]) for s, f in self._depth))
+        if StreamKind.IMU in kinds:
+            streams.append(((s, 2, StreamKind.IMU, f) for s, f in self._accel))
+        for stamp, _, kind, payload in heapq.merge(*streams, key=lambda r: (r[0], r[1])):
+            if kind is StreamKind.IMU:
+                try:
+                    accel = np.array([float(v) for v in payload])
+                except ValueError:
+                    raise self._error(
+                        f"accelerometer.txt: not a number in {' '.join(payload)!r}"
+                    ) from None
+                yield Item(
+                    kind, stamp, ImuSample(stamp, np.full(3, np.nan), accel), "accelerometer.txt"
+                )
+            else:
+                yield Item(
+                    kind, stamp, payload, "rgb.txt" if kind is StreamKind.RGB else "depth.txt"
+                )
+
+    def _imread(self, path: Path, flags: int, what: str) -> NDArray[np.generic]:
+        if not path.is_file():
+            raise self._error(f"{what} image {path.name} listed but missing")
+        image = cv2.imread(str(path), flags)
+        if image is None:
+            raise self._error(f"{what} image {path.name} cannot be decoded")
+        return image
+
+    def _decode_rgb(self, item: Item) -> NDArray[np.uint8]:
+        image = self._imread(self.path / item.payload, cv2.IMREAD_COLOR, "colour")
+        if image.dtype != np.uint8:
+            raise self._error(f"colour image {item.payload} is not 8-bit")
+        return np.asarray(
+            cv2.cvtColor(np.asarray(image, dtype=np.uint8), cv2.COLOR_BGR2RGB), dtype=np.uint8
+        )
+
+    def _decode_depth(self, item: Item) -> NDArray[np.float32]:
+        image = self._imread(self.path / item.payload, cv2.IMREAD_UNCHANGED, "depth")
+        if image.ndim != 2 or image.dtype != np.uint16:
+            raise self._error(f"depth image {item.payload} is not a 16-bit single-channel PNG")
+        depth = image.astype(np.float32) * np.float32(self._scale)
+        depth[image == 0] = np.nan
+        return depth
+
+    def ground_truth(self) -> Trajectory | None:
+        self._check_open()
+        if self.options.ground_truth_file is not None:
+            return Trajectory.read_tum(self.options.ground_truth_file)
+        gt = self.path / "groundtruth.txt"
+        if not gt.is_file():
+            return None
+        return Trajectory.read_tum(gt)

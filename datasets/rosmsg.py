@@ -1,0 +1,359 @@
+"""ROS message access shared by the readers: a zero-copy CDR fast path for images, and converters.
+
+Decoded messages come from three decoders (`mcap-ros2-support` for ROS 2 CDR in MCAP, rosbags
+for bags and ROS 1 MCAP, and the fast path below for `Image` / `CompressedImage`). The
+converters here read any of them by attribute, tolerating ROS 1 field spellings (`K` vs `k`,
+`secs` vs `sec`), and turn them into vico's types.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import LogError
+from .geometry import pose_from_pq
+from .types import CameraIntrinsics, ImuSample
+
+__all__ = [
+    "CompressedImageMsg",
+    "ImageMsg",
+    "PoseRecord",
+    "camera_info_to_intrinsics",
+    "compressed_image_from_msg",
+    "image_from_msg",
+    "imu_to_sample",
+    "parse_cdr_compressed_image",
+    "parse_cdr_image",
+    "parse_cdr_imu",
+    "pose_records",
+    "stamp_ns",
+]
+
+F64 = NDArray[np.float64]
+
+IMAGE_TYPES = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/Image"})
+COMPRESSED_TYPES = frozenset({"sensor_msgs/msg/CompressedImage", "sensor_msgs/CompressedImage"})
+CAMERA_INFO_TYPES = frozenset({"sensor_msgs/msg/CameraInfo", "sensor_msgs/CameraInfo"})
+IMU_TYPES = frozenset({"sensor_msgs/msg/Imu", "sensor_msgs/Imu"})
+TF_TYPES = frozenset({"tf2_msgs/msg/TFMessage", "tf2_msgs/TFMessage", "tf/tfMessage"})
+POSE_TYPES = frozenset(
+    {
+        "geometry_msgs/msg/PoseStamped",
+        "geometry_msgs/PoseStamped",
+        "geometry_msgs/msg/PoseWithCovarianceStamped",
+        "geometry_msgs/PoseWithCovarianceStamped",
+        "geometry_msgs/msg/TransformStamped",
+        "geometry_msgs/TransformStamped",
+        "nav_msgs/msg/Odometry",
+        "nav_msgs/Odometry",
+    }
+)
+
+
+def normalize_msgtype(name: str) -> str:
+    """``sensor_msgs/Image`` -> ``sensor_msgs/msg/Image`` (ROS 1 spelling to ROS 2)."""
+    parts = name.split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name
+
+
+class ImageMsg(NamedTuple):
+    """The fields of a ``sensor_msgs/Image``; ``data`` is a view into the message buffer."""
+
+    stamp_ns: int
+    frame_id: str
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: bool
+    step: int
+    data: memoryview
+
+
+class CompressedImageMsg(NamedTuple):
+    """The fields of a ``sensor_msgs/CompressedImage``."""
+
+    stamp_ns: int
+    frame_id: str
+    format: str
+    data: memoryview
+
+
+class PoseRecord(NamedTuple):
+    """A stamped pose from any pose-carrying message: ``T_parent_child``."""
+
+    stamp_ns: int
+    parent: str
+    child: str
+    T: F64
+
+
+# ----------------------------------------------------------------------------- CDR fast path
+
+
+class _Cdr:
+    """Sequential reader of a CDR (XCDR1) buffer; offsets align relative to the payload start."""
+
+    __slots__ = ("buf", "endian", "pos")
+
+    def __init__(self, data: bytes | memoryview) -> None:
+        buf = memoryview(data).cast("B")
+        if len(buf) < 4:
+            msg = "CDR message shorter than its 4-byte encapsulation header"
+            raise LogError(msg)
+        kind = buf[1]
+        if buf[0] != 0 or kind not in (0, 1):
+            msg = f"unsupported CDR encapsulation {bytes(buf[:2]).hex()}"
+            raise LogError(msg)
+        self.endian = "<" if kind == 1 else ">"
+        self.buf = buf[4:]
+        self.pos = 0
+
+    def _align(self, n: int) -> None:
+        self.pos += (-self.pos) % n
+
+    def u32(self) -> int:
+        self._align(4)
+        end = self.pos + 4
+        if end > len(self.buf):
+            msg = "CDR message truncated"
+            raise LogError(msg)
+        (value,) = struct.unpack_from(self.endian + "I", self.buf, self.pos)
+        self.pos = end
+        return int(value)
+
+    def i32(self) -> int:
+        self._align(4)
+        end = self.pos + 4
+        if end > len(self.buf):
+            msg = "CDR message truncated"
+            raise LogError(msg)
+        (value,) = struct.unpack_from(self.endian + "i", self.buf, self.pos)
+        self.pos = end
+        return int(value)
+
+    def u8(self) -> int:
+        if self.pos >= len(self.buf):
+            msg = "CDR message truncated"
+            raise LogError(msg)
+        value = self.buf[self.pos]
+        self.pos += 1
+        return int(value)
+
+    def raw(self, n: int) -> memoryview:
+        end = self.pos + n
+        if n < 0 or end > len(self.buf):
+            msg = "CDR message truncated"
+            raise LogError(msg)
+        view = self.buf[self.pos : end]
+        self.pos = end
+        return view
+
+    def string(self) -> str:
+        n = self.u32()
+        raw = self.raw(n)
+        try:
+            return bytes(raw[:-1] if n and raw[-1] == 0 else raw).decode("utf-8")
+        except UnicodeDecodeError:
+            msg = "CDR string is not UTF-8"
+            raise LogError(msg) from None
+
+    def stamp_ns(self) -> int:
+        sec = self.i32()
+        nanosec = self.u32()
+        return sec * 1_000_000_000 + nanosec
+
+
+def parse_cdr_image(data: bytes | memoryview) -> ImageMsg:
+    """Parse a CDR-serialized ROS 2 ``sensor_msgs/msg/Image`` without copying its pixels."""
+    r = _Cdr(data)
+    stamp = r.stamp_ns()
+    frame_id = r.string()
+    height = r.u32()
+    width = r.u32()
+    encoding = r.string()
+    is_bigendian = bool(r.u8())
+    step = r.u32()
+    n = r.u32()
+    return ImageMsg(stamp, frame_id, height, width, encoding, is_bigendian, step, r.raw(n))
+
+
+def parse_cdr_imu(data: bytes | memoryview) -> ImuSample:
+    """Parse a CDR-serialized ROS 2 ``sensor_msgs/msg/Imu`` into an :class:`ImuSample`."""
+    r = _Cdr(data)
+    stamp = r.stamp_ns()
+    r.string()  # frame_id
+    r._align(8)
+    end = r.pos + 37 * 8
+    if end > len(r.buf):
+        msg = "CDR message truncated"
+        raise LogError(msg)
+    dtype = np.dtype("<f8") if r.endian == "<" else np.dtype(">f8")
+    values = np.frombuffer(r.buf, dtype=dtype, count=37, offset=r.pos)
+    # orientation (4), its covariance (9), angular_velocity (3), covariance (9), linear_acceleration (3), ...
+    return ImuSample(stamp, values[13:16].astype(np.float64), values[25:28].astype(np.float64))
+
+
+def parse_cdr_compressed_image(data: bytes | memoryview) -> CompressedImageMsg:
+    """Parse a CDR-serialized ROS 2 ``sensor_msgs/msg/CompressedImage`` without copying its data."""
+    r = _Cdr(data)
+    stamp = r.stamp_ns()
+    frame_id = r.string()
+    fmt = r.string()
+    n = r.u32()
+    return CompressedImageMsg(stamp, frame_id, fmt, r.raw(n))
+
+
+# ----------------------------------------------------------------------------- converters
+
+
+def _field(msg: Any, *names: str) -> Any:
+    for name in names:
+        if hasattr(msg, name):
+            return getattr(msg, name)
+    msg_text = f"message of type {type(msg).__name__} has none of the fields {', '.join(names)}"
+    raise LogError(msg_text)
+
+
+def stamp_ns(stamp: Any) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time`` (ROS 2 ``sec/nanosec`` or ROS 1 ``secs/nsecs``)."""
+    sec = int(_field(stamp, "sec", "secs"))
+    nsec = int(_field(stamp, "nanosec", "nsecs"))
+    return sec * 1_000_000_000 + nsec
+
+
+def _buffer(data: Any) -> memoryview:
+    if isinstance(data, np.ndarray):
+        return memoryview(np.ascontiguousarray(data, dtype=np.uint8).data).cast("B")
+    if isinstance(data, list | tuple):
+        return memoryview(bytes(data))
+    return memoryview(data).cast("B")
+
+
+def image_from_msg(msg: Any) -> ImageMsg:
+    """:class:`ImageMsg` of a decoded ``sensor_msgs/Image`` (any decoder)."""
+    if isinstance(msg, ImageMsg):
+        return msg
+    return ImageMsg(
+        stamp_ns(msg.header.stamp),
+        str(msg.header.frame_id),
+        int(msg.height),
+        int(msg.width),
+        str(msg.encoding),
+        bool(msg.is_bigendian),
+        int(msg.step),
+        _buffer(msg.data),
+    )
+
+
+def compressed_image_from_msg(msg: Any) -> CompressedImageMsg:
+    """:class:`CompressedImageMsg` of a decoded ``sensor_msgs/CompressedImage`` (any decoder)."""
+    if isinstance(msg, CompressedImageMsg):
+        return msg
+    return CompressedImageMsg(
+        stamp_ns(msg.header.stamp), str(msg.header.frame_id), str(msg.format), _buffer(msg.data)
+    )
+
+
+def camera_info_to_intrinsics(msg: Any) -> CameraIntrinsics:
+    """Pinhole intrinsics of a ``sensor_msgs/CameraInfo`` (``K``, ``D``; ROS 1 or ROS 2 names)."""
+    K = np.asarray(_field(msg, "k", "K"), dtype=float).reshape(-1)
+    if K.shape != (9,):
+        msg_text = f"camera_info K has {K.shape[0]} values, not 9"
+        raise LogError(msg_text)
+    D = tuple(float(v) for v in np.asarray(_field(msg, "d", "D"), dtype=float).reshape(-1))
+    return CameraIntrinsics(
+        width=int(msg.width),
+        height=int(msg.height),
+        fx=float(K[0]),
+        fy=float(K[4]),
+        cx=float(K[2]),
+        cy=float(K[5]),
+        distortion_model=str(msg.distortion_model) or "plumb_bob",
+        distortion=D,
+    )
+
+
+def _xyz(v: Any) -> F64:
+    return np.array([float(v.x), float(v.y), float(v.z)])
+
+
+def _quat(q: Any) -> F64:
+    return np.array([float(q.x), float(q.y), float(q.z), float(q.w)])
+
+
+def imu_to_sample(msg: Any) -> ImuSample:
+    """:class:`ImuSample` of a ``sensor_msgs/Imu`` (stamped by its header)."""
+    if isinstance(msg, ImuSample):
+        return msg
+    return ImuSample(
+        stamp_ns(msg.header.stamp), _xyz(msg.angular_velocity), _xyz(msg.linear_acceleration)
+    )
+
+
+def _pose_T(pose: Any) -> F64:
+    q = _quat(pose.orientation)
+    norm = float(np.linalg.norm(q))
+    if not np.isfinite(norm) or norm < 1e-9:
+        msg = "pose with a zero or NaN quaternion"
+        raise LogError(msg)
+    return pose_from_pq(_xyz(pose.position), q / norm)
+
+
+def _transform_T(tr: Any) -> F64:
+    q = _quat(tr.rotation)
+    norm = float(np.linalg.norm(q))
+    if not np.isfinite(norm) or norm < 1e-9:
+        msg = "transform with a zero or NaN quaternion"
+        raise LogError(msg)
+    return pose_from_pq(_xyz(tr.translation), q / norm)
+
+
+def pose_records(msgtype: str, msg: Any) -> list[PoseRecord]:
+    """The stamped poses a pose-carrying message holds (``tf`` messages may hold several)."""
+    kind = normalize_msgtype(msgtype).split("/")[-1]
+    if kind == "PoseStamped":
+        return [
+            PoseRecord(stamp_ns(msg.header.stamp), str(msg.header.frame_id), "", _pose_T(msg.pose))
+        ]
+    if kind == "PoseWithCovarianceStamped":
+        return [
+            PoseRecord(
+                stamp_ns(msg.header.stamp), str(msg.header.frame_id), "", _pose_T(msg.pose.pose)
+            )
+        ]
+    if kind == "Odometry":
+        return [
+            PoseRecord(
+                stamp_ns(msg.header.stamp),
+                str(msg.header.frame_id),
+                str(msg.child_frame_id),
+                _pose_T(msg.pose.pose),
+            )
+        ]
+    if kind == "TransformStamped":
+        return [
+            PoseRecord(
+                stamp_ns(msg.header.stamp),
+                str(msg.header.frame_id),
+                str(msg.child_frame_id),
+                _transform_T(msg.transform),
+            )
+        ]
+    if kind in ("TFMessage", "tfMessage"):
+        return [
+            PoseRecord(
+                stamp_ns(t.header.stamp),
+                str(t.header.frame_id),
+                str(t.child_frame_id),
+                _transform_T(t.transform),
+            )
+            for t in msg.transforms
+        ]
+    msg_text = f"message type {msgtype!r} carries no pose"
+    raise LogError(msg_text)

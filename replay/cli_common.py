@@ -1,0 +1,89 @@
+"""Options and helpers shared by the ``vico`` commands: log stream selection, console output."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+if TYPE_CHECKING:
+    from vico.datasets.logs import LogOptions
+
+__all__ = [
+    "CameraInfoTopic",
+    "DepthScale",
+    "DepthTopic",
+    "GroundTruthFile",
+    "GtFrames",
+    "GtTopic",
+    "ImuTopic",
+    "PairTolerance",
+    "RgbTopic",
+    "make_log_options",
+]
+
+RgbTopic = Annotated[
+    str | None, typer.Option("--rgb-topic", help="Colour image topic (auto-detected when omitted).")
+]
+DepthTopic = Annotated[
+    str | None, typer.Option("--depth-topic", help="Depth image topic, registered to colour.")
+]
+CameraInfoTopic = Annotated[
+    str | None, typer.Option("--camera-info-topic", help="camera_info topic of the colour camera.")
+]
+ImuTopic = Annotated[str | None, typer.Option("--imu-topic", help="IMU topic.")]
+GtTopic = Annotated[
+    str | None,
+    typer.Option("--gt-topic", help="Ground-truth pose topic (PoseStamped, Odometry, tf, ...)."),
+]
+GtFrames = Annotated[
+    tuple[str, str] | None,
+    typer.Option(
+        "--gt-frames", help="Ground truth as the tf transform PARENT CHILD.", metavar="PARENT CHILD"
+    ),
+]
+GroundTruthFile = Annotated[
+    Path | None, typer.Option("--ground-truth", help="Ground truth from a TUM trajectory file.")
+]
+PairTolerance = Annotated[
+    float, typer.Option("--pair-tolerance", help="Colour/depth pairing tolerance [s].")
+]
+DepthScale = Annotated[
+    float | None,
+    typer.Option(
+        "--depth-scale", help="Metres per unit of integer depth images (0.001 ROS, 0.0002 TUM)."
+    ),
+]
+
+
+def make_log_options(
+    rgb_topic: str | None = None,
+    depth_topic: str | None = None,
+    camera_info_topic: str | None = None,
+    imu_topic: str | None = None,
+    gt_topic: str | None = None,
+    gt_frames: tuple[str, str] | None = None,
+    ground_truth: Path | None = None,
+    pair_tolerance: float = 0.02,
+    depth_scale: float | None = None,
+) -> LogOptions:
+    """:class:`LogOptions` from the shared command-line options (bad values raise ``LogError``)."""
+    from vico.datasets.errors import DataError, LogError
+    from vico.datasets.logs import LogOptions
+
+    kwargs: dict[str, Any] = {
+        "rgb_topic": rgb_topic,
+        "depth_topic": depth_topic,
+        "camera_info_topic": camera_info_topic,
+        "imu_topic": imu_topic,
+        "gt_topic": gt_topic,
+        "gt_frames": tuple(gt_frames) if gt_frames else None,
+        "ground_truth_file": str(ground_truth) if ground_truth is not None else None,
+        "pair_tolerance_s": pair_tolerance,
+        "depth_scale_m": depth_scale,
+    }
+    try:
+        return LogOptions(**kwargs)
+    except DataError as exc:
+        raise LogError(str(exc)) from None

@@ -1,0 +1,154 @@
+"""``vico inspect`` and ``vico demo``: what a log holds, and a first run on a generated sample log."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from .cli_common import (
+    CameraInfoTopic,
+    DepthScale,
+    DepthTopic,
+    GroundTruthFile,
+    GtFrames,
+    GtTopic,
+    ImuTopic,
+    PairTolerance,
+    RgbTopic,
+    make_log_options,
+)
+
+__all__ = ["print_summary", "register"]
+
+
+def _rate(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    """Print a log summary (as :meth:`Log.summary` gives it) as tables; log text is never markup."""
+    from rich.table import Table
+    from rich.text import Text
+
+    from .cli import out_console
+
+    out_console.print(
+        Text(
+            f"{summary['path']}  ({summary['format']}, {summary['duration_s']:.2f} s)", style="bold"
+        )
+    )
+    table = Table(show_edge=False, header_style="bold")
+    for column in ("topic", "type", "messages", "rate [Hz]", "used as"):
+        table.add_column(
+            column,
+            justify="right" if column in ("messages", "rate [Hz]") else "left",
+            overflow="fold",
+        )
+    for t in summary["topics"]:
+        table.add_row(
+            Text(t["name"]), Text(t["type"]), str(t["count"]), _rate(t["rate_hz"]), t["kind"] or ""
+        )
+    out_console.print(table)
+    detected = Table(show_edge=False, show_header=False)
+    detected.add_column(style="bold", overflow="fold")
+    detected.add_column(overflow="fold")
+    for kind, value in summary["detected"].items():
+        detected.add_row(kind, Text(str(value) if value is not None else "none"))
+    for kind, details in summary["images"].items():
+        text = ", ".join(f"{k} {v}" for k, v in details.items())
+        detected.add_row(f"{kind} image", Text(text))
+    k = summary["intrinsics"]
+    if k and "error" not in k:
+        detected.add_row(
+            "intrinsics",
+            f"{k['width']}x{k['height']} fx {k['fx']:.2f} fy {k['fy']:.2f} cx {k['cx']:.2f} cy {k['cy']:.2f}",
+        )
+    elif k:
+        detected.add_row("intrinsics", Text(k["error"]))
+    mm = summary["marker_map"]
+    detected.add_row(
+        "marker map", "none" if mm is None else f"{mm['markers']} markers, ids {mm['ids']}"
+    )
+    detected.add_row("T_cam_imu", "none" if summary["T_cam_imu"] is None else "given")
+    for name, record in summary["metadata"].items():
+        detected.add_row(Text(f"metadata {name}"), Text(", ".join(sorted(record))))
+    out_console.print(detected)
+
+
+def inspect(
+    log: Annotated[
+        Path,
+        typer.Argument(
+            help="An .mcap file, a ROS 1 .bag, a ROS 2 bag folder or a TUM RGB-D folder."
+        ),
+    ],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    rgb_topic: RgbTopic = None,
+    depth_topic: DepthTopic = None,
+    camera_info_topic: CameraInfoTopic = None,
+    imu_topic: ImuTopic = None,
+    gt_topic: GtTopic = None,
+    gt_frames: GtFrames = None,
+    ground_truth: GroundTruthFile = None,
+    pair_tolerance: PairTolerance = 0.02,
+    depth_scale: DepthScale = None,
+) -> int:
+    """Streams, message counts, rates, duration, resolution, encodings, what was detected, metadata."""
+    from vico.datasets.logs import open_log
+
+    from .cli import out_console
+
+    options = make_log_options(
+        rgb_topic,
+        depth_topic,
+        camera_info_topic,
+        imu_topic,
+        gt_topic,
+        gt_frames,
+        ground_truth,
+        pair_tolerance,
+        depth_scale,
+    )
+    with open_log(log, options) as opened:
+        summary = opened.summary()
+    if as_json:
+        out_console.print_json(json.dumps(summary), highlight=False)
+    else:
+        print_summary(summary)
+    return 0
+
+
+def demo(
+    out: Annotated[Path, typer.Option("--out", help="Folder for the demo's files.")] = Path(
+        "vico-demo"
+    ),
+) -> int:
+    """Generate a sample log into OUT and print what vico reads from it."""
+    from vico.datasets.errors import LogError
+    from vico.datasets.logs import open_log
+    from vico.datasets.sample import write_sample_log
+
+    from .cli import out_console
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = f"{out}: cannot create the demo folder ({exc.strerror})"
+        raise LogError(msg) from None
+    path = write_sample_log(out / "sample.mcap", frames=90, size=(320, 240))
+    with open_log(path) as opened:
+        print_summary(opened.summary())
+        frames = sum(1 for e in opened.events() if hasattr(e, "rgb"))
+        stats = opened.stats
+    out_console.print(
+        f"read {frames} RGB-D frames ({stats.paired} paired, {stats.imu} IMU samples) from {path}"
+    )
+    return 0
+
+
+def register(app: typer.Typer) -> None:
+    app.command("inspect")(inspect)
+    app.command("demo")(demo)

@@ -1,0 +1,698 @@
+"""Log readers: round trips through every container and encoding, stream detection, pairing, ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+from rosfixtures import (
+    CONTAINERS,
+    DT,
+    T0,
+    H,
+    K,
+    LogBuilder,
+    W,
+    camera_info_msg,
+    image_msg,
+    imu_msg,
+    log_path,
+    pose_message,
+    rng_images,
+    sensor_log,
+    transform_stamped,
+)
+
+from vico.datasets import codecs
+from vico.datasets.errors import LogError
+from vico.datasets.logs import LogOptions, StreamKind, open_log
+from vico.datasets.mcap_writer import McapLogWriter
+from vico.datasets.sample import SAMPLE_TOPICS, write_sample_log
+from vico.datasets.types import CameraIntrinsics, ImuSample, RGBDFrame
+
+
+def frames_of(path: Path, **options: Any) -> list[RGBDFrame]:
+    with open_log(path, **options) as log:
+        return [e for e in log.events() if isinstance(e, RGBDFrame)]
+
+
+# ----------------------------------------------------------------------------- encodings
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "rgba8", "bgra8", "mono8"])
+def test_colour_encodings_round_trip(tmp_path: Path, encoding: str) -> None:
+    rgb, _ = rng_images()
+    written = {
+        "rgb8": rgb,
+        "bgr8": rgb[:, :, ::-1],
+        "rgba8": np.dstack([rgb, np.full((H, W), 7, np.uint8)]),
+        "bgra8": np.dstack([rgb[:, :, ::-1], np.full((H, W), 7, np.uint8)]),
+        "mono8": rgb[:, :, 0],
+    }[encoding]
+    expected = np.repeat(rgb[:, :, :1], 3, axis=2) if encoding == "mono8" else rgb
+    path = tmp_path / "c.mcap"
+    with McapLogWriter(path) as w:
+        w.write_camera_info("/camera/color/camera_info", T0, K)
+        w.write_image("/camera/color/image_raw", T0, written, encoding=encoding)
+    (frame,) = frames_of(path)
+    assert frame.depth_m is None
+    np.testing.assert_array_equal(frame.rgb, expected)
+
+
+@pytest.mark.parametrize("encoding", ["16UC1", "mono16", "32FC1"])
+def test_depth_encodings_round_trip(tmp_path: Path, encoding: str) -> None:
+    _, mm = rng_images()
+    metres = np.where(mm == 0, np.nan, mm.astype(np.float32) / np.float32(1000.0)).astype(
+        np.float32
+    )
+    path = tmp_path / "d.mcap"
+    with McapLogWriter(path) as w:
+        w.write_camera_info("/camera/depth/camera_info", T0, K)
+        data = metres if encoding == "32FC1" else mm
+        w.write_image("/camera/depth/image_rect_raw", T0, data, encoding=encoding)
+    (frame,) = frames_of(path)
+    assert frame.rgb is None
+    np.testing.assert_array_equal(np.isnan(frame.depth_m), mm == 0)
+    np.testing.assert_allclose(frame.depth_m, metres, rtol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["png", "jpeg"])
+def test_compressed_colour_round_trip(tmp_path: Path, method: str) -> None:
+    rgb, _ = rng_images()
+    rgb = cv2.GaussianBlur(rgb, (5, 5), 0)  # JPEG-friendly content
+    ok, buf = cv2.imencode(f".{'jpg' if method == 'jpeg' else 'png'}", rgb[:, :, ::-1])
+    assert ok
+    path = tmp_path / "cc.mcap"
+    with McapLogWriter(path) as w:
+        w.write_camera_info("/camera/color/camera_info", T0, K)
+        w.write_compressed_image("/camera/color/image_raw/compressed", T0, method, buf.tobytes())
+    (frame,) = frames_of(path)
+    if method == "png":
+        np.testing.assert_array_equal(frame.rgb, rgb)
+    else:  # lossy: what libjpeg decodes, and close to the original
+        np.testing.assert_array_equal(frame.rgb, cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1])
+        assert np.abs(frame.rgb.astype(int) - rgb).mean() < 10.0
+
+
+@pytest.mark.parametrize(
+    ("encoding", "method"), [("16UC1", "png"), ("16UC1", "rvl"), ("32FC1", "png")]
+)
+def test_compressed_depth_round_trip(tmp_path: Path, encoding: str, method: str) -> None:
+    _, mm = rng_images()
+    metres = np.where(mm == 0, np.nan, mm / 1000.0).astype(np.float32)
+    fmt, data = codecs.encode_compressed_depth(metres, encoding=encoding, method=method)
+    path = tmp_path / "cd.mcap"
+    with McapLogWriter(path) as w:
+        w.write_camera_info("/camera/depth/camera_info", T0, K)
+        w.write_compressed_image("/camera/depth/image_rect_raw/compressedDepth", T0, fmt, data)
+    (frame,) = frames_of(path)
+    np.testing.assert_array_equal(np.isnan(frame.depth_m), mm == 0)
+    # 16UC1 is exact; 32FC1 goes through the inverse-depth quantization
+    tol = 1e-6 if encoding == "16UC1" else 5e-3
+    np.testing.assert_allclose(frame.depth_m, metres, rtol=tol)
+
+
+# ----------------------------------------------------------------------------- containers
+
+
+@pytest.mark.parametrize("container", CONTAINERS)
+def test_containers_round_trip_bit_exact(tmp_path: Path, container: str) -> None:
+    b, rgbs, depths = sensor_log(container)
+    path = b.write(log_path(tmp_path, container))
+    with open_log(path) as log:
+        assert log.streams()[StreamKind.RGB] == "/camera/color/image_raw"
+        assert log.intrinsics() == CameraIntrinsics(
+            W, H, K.fx, K.fy, K.cx, K.cy, "plumb_bob", (0.0,) * 5
+        )
+        events = list(log.events())
+        stats = log.stats
+        gt = log.ground_truth()
+    frames = [e for e in events if isinstance(e, RGBDFrame)]
+    imus = [e for e in events if isinstance(e, ImuSample)]
+    assert stats.paired == len(frames) == 4
+    assert stats.unpaired_rgb == stats.unpaired_depth == 0
+    for frame, rgb, mm in zip(frames, rgbs, depths, strict=True):
+        np.testing.assert_array_equal(frame.rgb, rgb)
+        np.testing.assert_array_equal(np.isnan(frame.depth_m), mm == 0)
+        np.testing.assert_allclose(frame.depth_m[mm > 0], mm[mm > 0] / 1000.0, rtol=1e-6)
+        assert frame.frame_id == "cam"
+    assert [e.stamp_ns for e in frames] == [T0 + i * DT for i in range(4)]
+    stamps = [e.stamp_ns for e in events]
+    assert stamps == sorted(stamps)
+    assert len(imus) == 24
+    np.testing.assert_allclose(imus[3].gyro_rad_s, [0.03, 0, 0])
+    assert gt is not None
+    np.testing.assert_allclose(gt.positions[:, 0], [0.0, 0.1, 0.2, 0.3])
+
+
+def test_vico_writer_output_reads_back_through_rosbags_and_evo(tmp_path: Path) -> None:
+    from evo.tools import file_interface
+    from rosbags.rosbag2 import Reader
+
+    path = write_sample_log(tmp_path / "s.mcap", frames=10, size=(32, 24))
+    with open_log(path) as log:
+        ours = log.ground_truth()
+    assert ours is not None
+    with Reader(path) as reader:
+        assert set(SAMPLE_TOPICS.values()) <= set(reader.topics)
+        theirs = file_interface.read_bag_trajectory(reader, SAMPLE_TOPICS["ground_truth"])
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        (conn,) = [c for c in reader.connections if c.topic == SAMPLE_TOPICS["rgb"]]
+        _, _, raw = next(reader.messages(connections=[conn]))
+        msg = reader.deserialize(raw, conn.msgtype)
+        assert (msg.width, msg.height, msg.encoding) == (32, 24, "rgb8")
+    # (evo reads tf only with a ROS installation's tf2_py, so the PoseStamped topic is compared)
+    np.testing.assert_allclose(
+        theirs.timestamps, ours.timestamps_s, rtol=0, atol=1e-6
+    )  # float64 s at 1.7e9
+    np.testing.assert_allclose(theirs.positions_xyz, ours.positions, atol=1e-12)
+    np.testing.assert_allclose(
+        theirs.orientations_quat_wxyz[:, [1, 2, 3, 0]], ours.quats_xyzw, atol=1e-12
+    )
+
+
+def test_mcap_metadata_and_compressions(tmp_path: Path) -> None:
+    sizes = {}
+    for compression in ("zstd", "lz4", "none"):
+        path = write_sample_log(
+            tmp_path / f"{compression}.mcap", frames=5, size=(64, 48), compression=compression
+        )
+        sizes[compression] = path.stat().st_size
+        with open_log(path) as log:
+            assert len(frames_of(path)) == 5
+            np.testing.assert_array_equal(log.T_cam_imu(), np.eye(4))
+            assert log.metadata()["vico.info"]["generator"] == "vico.datasets.sample"
+    assert sizes["zstd"] < sizes["none"]
+    assert sizes["lz4"] < sizes["none"]
+
+
+def test_writer_is_atomic(tmp_path: Path) -> None:
+    path = tmp_path / "x.mcap"
+
+    def fail_midway() -> None:
+        with McapLogWriter(path) as w:
+            w.write_pose("/p", T0, np.eye(4))
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        fail_midway()
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------------------- detection
+
+LAYOUTS: dict[str, dict[str, Any]] = {
+    "realsense-ros1": {
+        "topics": {
+            "/camera/color/image_raw": "rgb8",
+            "/camera/aligned_depth_to_color/image_raw": "16UC1",
+            "/camera/depth/image_rect_raw": "16UC1",
+            "/camera/infra1/image_rect_raw": "mono8",
+            "/camera/color/camera_info": "info",
+            "/camera/aligned_depth_to_color/camera_info": "info",
+            "/camera/depth/camera_info": "info",
+            "/camera/imu": "imu",
+        },
+        "container": "bag1",
+        "expect": (
+            "/camera/color/image_raw",
+            "/camera/aligned_depth_to_color/image_raw",
+            "/camera/color/camera_info",
+            "/camera/imu",
+        ),
+    },
+    "realsense-ros2": {
+        "topics": {
+            "/camera/camera/color/image_raw": "rgb8",
+            "/camera/camera/aligned_depth_to_color/image_raw": "16UC1",
+            "/camera/camera/color/camera_info": "info",
+            "/camera/camera/aligned_depth_to_color/camera_info": "info",
+            "/camera/camera/imu": "imu",
+        },
+        "container": "bag2-sqlite3",
+        "expect": (
+            "/camera/camera/color/image_raw",
+            "/camera/camera/aligned_depth_to_color/image_raw",
+            "/camera/camera/color/camera_info",
+            "/camera/camera/imu",
+        ),
+    },
+    "azure-kinect": {
+        "topics": {
+            "rgb/image_raw": "rgb8",
+            "depth_to_rgb/image_raw": "16UC1",
+            "depth/image_raw": "16UC1",
+            "ir/image_raw": "mono16",
+            "rgb_to_depth/image_raw": "rgb8",
+            "rgb/camera_info": "info",
+            "depth_to_rgb/camera_info": "info",
+            "depth/camera_info": "info",
+            "imu": "imu",
+        },
+        "container": "mcap-ros2",
+        "expect": ("rgb/image_raw", "depth_to_rgb/image_raw", "rgb/camera_info", "imu"),
+    },
+    "tum-bag": {
+        "topics": {
+            "/camera/rgb/image_color": "rgb8",
+            "/camera/depth/image": "32FC1",
+            "/camera/rgb/camera_info": "info",
+            "/camera/depth/camera_info": "info",
+            "/imu": "imu",
+            "/tf": "tf",
+        },
+        "container": "bag1",
+        "expect": (
+            "/camera/rgb/image_color",
+            "/camera/depth/image",
+            "/camera/rgb/camera_info",
+            "/imu",
+        ),
+    },
+}
+
+
+def layout_log(tmp_path: Path, name: str) -> Path:
+    spec = LAYOUTS[name]
+    b = LogBuilder(spec["container"])
+    s = b.store
+    rgb, mm = rng_images()
+    for i in range(2):
+        t = T0 + i * DT
+        for topic, what in spec["topics"].items():
+            if what == "info":
+                m = camera_info_msg(s, t, W, H, K.fx, K.fy, K.cx, K.cy)
+                b.add(topic, "sensor_msgs/msg/CameraInfo", t, m)
+            elif what == "imu":
+                b.add(topic, "sensor_msgs/msg/Imu", t, imu_msg(s, t, (0, 0, 0), (0, 0, 9.8)))
+            elif what == "tf":
+                m = pose_message(s, "tf2_msgs/msg/TFMessage", t, (i, 0, 0), (0, 0, 0, 1))
+                m.transforms[0].header.frame_id = "/world"
+                m.transforms[0].child_frame_id = "/kinect"
+                m.transforms.append(
+                    transform_stamped(s, t, "/kinect", "/openni_camera", (0, 0, 0.1), (0, 0, 0, 1))
+                )
+                b.add(topic, "tf2_msgs/msg/TFMessage", t, m)
+            else:
+                data = {
+                    "rgb8": rgb,
+                    "mono8": rgb[:, :, 0],
+                    "mono16": mm,
+                    "16UC1": mm,
+                    "32FC1": mm / np.float32(1000.0),
+                }[what]
+                b.add(topic, "sensor_msgs/msg/Image", t, image_msg(s, t, np.asarray(data), what))
+    return b.write(log_path(tmp_path, spec["container"], name))
+
+
+@pytest.mark.parametrize("name", list(LAYOUTS))
+def test_common_topic_layouts_are_detected(tmp_path: Path, name: str) -> None:
+    path = layout_log(tmp_path, name)
+    with open_log(path) as log:
+        streams = log.sensor_streams()
+        got = (
+            streams[StreamKind.RGB],
+            streams[StreamKind.DEPTH],
+            streams[StreamKind.CAMERA_INFO],
+            streams[StreamKind.IMU],
+        )
+        assert got == LAYOUTS[name]["expect"]
+        frames = [e for e in log.events() if isinstance(e, RGBDFrame)]
+        assert len(frames) == 2
+        assert frames[0].rgb is not None
+        assert frames[0].depth_m is not None
+        if name == "tum-bag":
+            assert log.streams()[StreamKind.GROUND_TRUTH] == "tf /world -> /kinect"
+            gt = log.ground_truth()
+            assert gt is not None
+            np.testing.assert_allclose(gt.positions[:, 0], [0.0, 1.0])
+
+
+def test_ambiguous_colour_topics_list_the_candidates(tmp_path: Path) -> None:
+    b = LogBuilder("mcap-ros2")
+    rgb, _ = rng_images()
+    for topic in ("/left/color/image_raw", "/right/color/image_raw"):
+        b.add(topic, "sensor_msgs/msg/Image", T0, image_msg(b.store, T0, rgb, "rgb8"))
+    path = b.write(tmp_path / "two.mcap")
+    with (
+        open_log(path) as log,
+        pytest.raises(
+            LogError,
+            match=r"ambiguous colour stream: /left/color/image_raw, /right/color/image_raw; choose one with --rgb-topic",
+        ),
+    ):
+        log.streams()
+    with open_log(path, rgb_topic="/right/color/image_raw") as log:
+        assert log.sensor_streams()[StreamKind.RGB] == "/right/color/image_raw"
+
+
+def test_explicit_missing_topic_is_named(tmp_path: Path) -> None:
+    path = write_sample_log(tmp_path / "s.mcap", frames=2, size=(16, 12))
+    with (
+        open_log(path, imu_topic="/imu/data") as log,
+        pytest.raises(
+            LogError, match=r"no topic '/imu/data' in this log \(IMU topics: /camera/imu\)"
+        ),
+    ):
+        log.sensor_streams()
+    with (
+        open_log(path, imu_topic="/ground_truth/pose") as log,
+        pytest.raises(LogError, match="is geometry_msgs/msg/PoseStamped, not a IMU message"),
+    ):
+        log.sensor_streams()
+
+
+# ----------------------------------------------------------------------------- ground truth
+
+
+@pytest.mark.parametrize(
+    "msgtype",
+    [
+        "geometry_msgs/msg/PoseStamped",
+        "geometry_msgs/msg/PoseWithCovarianceStamped",
+        "geometry_msgs/msg/TransformStamped",
+        "nav_msgs/msg/Odometry",
+        "tf2_msgs/msg/TFMessage",
+    ],
+)
+@pytest.mark.parametrize("container", ["mcap-ros2", "bag1"])
+def test_ground_truth_from_each_message_type(tmp_path: Path, msgtype: str, container: str) -> None:
+    b = LogBuilder(container)
+    q = np.array([0.1, -0.2, 0.3, 0.9])
+    q /= np.linalg.norm(q)
+    topic = "/tf" if msgtype.endswith("TFMessage") else "/mocap/pose"
+    for i in range(5):
+        t = T0 + i * 10_000_000
+        b.add(topic, msgtype, t, pose_message(b.store, msgtype, t, (i, 2.0 * i, -1.0), q))
+    path = b.write(log_path(tmp_path, container))
+    with open_log(path) as log:
+        gt = log.ground_truth()
+    assert gt is not None
+    np.testing.assert_array_equal(gt.stamps_ns, T0 + np.arange(5) * 10_000_000)
+    np.testing.assert_allclose(gt.positions[:, 1], 2.0 * np.arange(5))
+    np.testing.assert_allclose(np.abs(gt.quats_xyzw @ q), 1.0)
+
+
+def test_ground_truth_from_named_tf_frames_and_external_file(tmp_path: Path) -> None:
+    path = write_sample_log(tmp_path / "s.mcap", frames=6, size=(16, 12))
+    with open_log(path, gt_frames=("world", "camera_gt")) as log:
+        from_tf = log.ground_truth()
+        assert log.streams()[StreamKind.GROUND_TRUTH] == "tf world -> camera_gt"
+    with open_log(path) as log:
+        from_topic = log.ground_truth()
+    assert from_tf is not None
+    assert from_topic is not None
+    np.testing.assert_allclose(from_tf.positions, from_topic.positions)
+    tum = tmp_path / "gt.tum"
+    from_topic.write_tum(tum)
+    with open_log(path, ground_truth_file=str(tum)) as log:
+        ext = log.ground_truth()
+    assert ext is not None
+    np.testing.assert_array_equal(ext.stamps_ns, from_topic.stamps_ns)
+    with (
+        open_log(path, gt_frames=("world", "nobody")) as log,
+        pytest.raises(
+            LogError, match=r"no tf transform world -> nobody \(tf has: world->camera_gt\)"
+        ),
+    ):
+        log.ground_truth()
+
+
+# ----------------------------------------------------------------------------- pairing and order
+
+
+def paired_log(
+    tmp_path: Path, rgb_stamps: list[int], depth_stamps: list[int], imu_stamps: list[int] = ()
+) -> Path:  # type: ignore[assignment]
+    path = tmp_path / "p.mcap"
+    rgb, mm = rng_images()
+    with McapLogWriter(path) as w:
+        w.write_camera_info("/camera/color/camera_info", T0, K)
+        events = (
+            [(t, "rgb") for t in rgb_stamps]
+            + [(t, "depth") for t in depth_stamps]
+            + [(t, "imu") for t in imu_stamps]
+        )
+        for t, what in sorted(events):
+            if what == "rgb":
+                w.write_image("/camera/color/image_raw", T0 + t, rgb)
+            elif what == "depth":
+                w.write_image(
+                    "/camera/aligned_depth_to_color/image_raw", T0 + t, mm, encoding="16UC1"
+                )
+            else:
+                w.write_imu("/camera/imu", T0 + t, (0, 0, 0), (0, 0, 9.8))
+    return path
+
+
+def test_pairing_by_nearest_stamp_within_tolerance(tmp_path: Path) -> None:
+    ms = 1_000_000
+    path = paired_log(
+        tmp_path, [0, 33 * ms, 66 * ms, 100 * ms], [5 * ms, 30 * ms, 36 * ms, 90 * ms, 130 * ms]
+    )
+    with open_log(path) as log:
+        frames = [e for e in log.events() if isinstance(e, RGBDFrame)]
+        stats = log.stats
+    # 0 pairs with 5; 33 with its nearest 36 (30 is dropped); 66 has nothing within 20 ms;
+    # 100 pairs with 90; 130 is left over.
+    assert [f.stamp_ns - T0 for f in frames] == [0, 33 * ms, 100 * ms]
+    assert (stats.paired, stats.unpaired_rgb, stats.unpaired_depth) == (3, 1, 2)
+    with open_log(path, pair_tolerance_s=0.04) as log:
+        frames = [e for e in log.events() if isinstance(e, RGBDFrame)]
+    assert len(frames) == 4
+
+
+def test_events_interleave_imu_in_time_order_and_respect_range(tmp_path: Path) -> None:
+    ms = 1_000_000
+    path = paired_log(
+        tmp_path, [0, 40 * ms, 80 * ms], [0, 40 * ms, 80 * ms], list(range(0, 100 * ms, 10 * ms))
+    )
+    with open_log(path) as log:
+        kinds = [(e.stamp_ns - T0, type(e).__name__) for e in log.events()]
+        ranged = [e.stamp_ns - T0 for e in log.events(T0 + 30 * ms, T0 + 60 * ms)]
+        no_imu = [type(e).__name__ for e in log.events(imu=False)]
+    assert kinds[:3] == [(0, "ImuSample"), (0, "RGBDFrame"), (10 * ms, "ImuSample")]
+    assert [k for k, _ in kinds] == sorted(k for k, _ in kinds)
+    assert ranged == [30 * ms, 40 * ms, 40 * ms, 50 * ms, 60 * ms]
+    assert no_imu == ["RGBDFrame"] * 3
+
+
+def test_colour_only_and_depth_only_logs(tmp_path: Path) -> None:
+    path = paired_log(tmp_path, [0, DT], [5 * DT])
+    with open_log(path) as log:
+        rgb_only = list(log.events(depth=False))
+        depth_only = list(log.events(rgb=False, imu=False))
+    assert all(isinstance(e, RGBDFrame) and e.depth_m is None for e in rgb_only)
+    assert len(rgb_only) == 2
+    assert len(depth_only) == 1
+    assert depth_only[0].rgb is None
+
+
+# ----------------------------------------------------------------------------- TUM folders
+
+
+def tum_folder(
+    tmp_path: Path,
+    name: str,
+    *,
+    rgb: bool = True,
+    depth: bool = True,
+    calibration: str | None = None,
+) -> Path:
+    folder = tmp_path / name
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    image, mm = rng_images()
+    lines_rgb, lines_depth = ["# color images"], ["# depth maps"]
+    for i in range(3):
+        s = f"1305031102.{175304 + 33333 * i:06d}"
+        cv2.imwrite(str(folder / "rgb" / f"{s}.png"), image[:, :, ::-1])
+        cv2.imwrite(str(folder / "depth" / f"{s}.png"), (mm * 5).astype(np.uint16))
+        lines_rgb.append(f"{s} rgb/{s}.png")
+        lines_depth.append(f"{s} depth/{s}.png")
+    if rgb:
+        (folder / "rgb.txt").write_text("\n".join(lines_rgb) + "\n")
+    if depth:
+        (folder / "depth.txt").write_text("\n".join(lines_depth) + "\n")
+    (folder / "groundtruth.txt").write_text(
+        "# timestamp tx ty tz qx qy qz qw\n1305031102.1753 1.0 2.0 3.0 0 0 0 1\n1305031102.2753 1.1 2.0 3.0 0 0 0 1\n"
+    )
+    (folder / "accelerometer.txt").write_text(
+        "# accel\n1305031102.180000 0.1 -9.8 0.2\n1305031102.190000 0.1 -9.7 0.2\n"
+    )
+    if calibration is not None:
+        (folder / "calibration.txt").write_text(calibration)
+    return folder
+
+
+def test_tum_folder_reads_images_depth_factor_gt_and_accelerometer(tmp_path: Path) -> None:
+    folder = tum_folder(tmp_path, "rgbd_dataset_freiburg1_xyz")
+    image, mm = rng_images()
+    with open_log(folder) as log:
+        intr = log.intrinsics()
+        events = list(log.events())
+        gt = log.ground_truth()
+    assert intr is not None
+    assert (intr.fx, intr.fy, intr.cx, intr.cy) == (517.3, 516.5, 318.6, 255.3)
+    assert intr.distortion[0] == 0.2624
+    assert (intr.width, intr.height) == (W, H)
+    frames = [e for e in events if isinstance(e, RGBDFrame)]
+    imus = [e for e in events if isinstance(e, ImuSample)]
+    assert len(frames) == 3
+    assert len(imus) == 2
+    assert frames[0].stamp_ns == 1_305_031_102_175_304_000
+    np.testing.assert_array_equal(frames[1].rgb, image)
+    np.testing.assert_allclose(
+        frames[1].depth_m[mm > 0], mm[mm > 0] / 1000.0, rtol=1e-6
+    )  # 5000 per metre
+    assert np.isnan(frames[1].depth_m[mm == 0]).all()
+    np.testing.assert_allclose(imus[0].accel_m_s2, [0.1, -9.8, 0.2])
+    assert np.isnan(imus[0].gyro_rad_s).all()
+    assert gt is not None
+    assert len(gt) == 2
+
+
+def test_tum_folder_defaults_calibration_and_partial_folders(tmp_path: Path) -> None:
+    with open_log(tum_folder(tmp_path, "my_scene")) as log:
+        intr = log.intrinsics()
+        assert intr is not None
+        assert (intr.fx, intr.cx) == (525.0, 319.5)
+    with open_log(
+        tum_folder(tmp_path, "calibrated", calibration="500 501 16 12 0.1 0.01 0 0\n")
+    ) as log:
+        intr = log.intrinsics()
+        assert intr is not None
+        assert (intr.fx, intr.fy, intr.cx, intr.cy) == (
+            500.0,
+            501.0,
+            16.0,
+            12.0,
+        )
+        assert intr.distortion == (0.1, 0.01, 0.0, 0.0)
+    only_rgb = tum_folder(tmp_path, "only_rgb", depth=False)
+    assert all(f.depth_m is None for f in frames_of(only_rgb))
+    only_depth = tum_folder(tmp_path, "only_depth", rgb=False)
+    depth_frames = frames_of(only_depth, depth_scale_m=0.001)
+    assert all(f.rgb is None for f in depth_frames)
+    _, mm = rng_images()
+    np.testing.assert_allclose(depth_frames[0].depth_m[mm > 0], mm[mm > 0] * 5 / 1000.0, rtol=1e-6)
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def test_bad_paths(tmp_path: Path) -> None:
+    with pytest.raises(LogError, match="no such file or folder"):
+        open_log(tmp_path / "missing.mcap")
+    (tmp_path / "notes.txt").write_text("hi")
+    with pytest.raises(LogError, match=r"unknown log format '\.txt'"):
+        open_log(tmp_path / "notes.txt")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(LogError, match="not a log folder"):
+        open_log(tmp_path / "empty")
+
+
+def test_truncated_and_corrupt_mcap(tmp_path: Path) -> None:
+    good = write_sample_log(tmp_path / "good.mcap", frames=8, size=(32, 24))
+    data = good.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(LogError, match=r"cut\.mcap: not a valid MCAP file, truncated or corrupt"):
+        open_log(cut)
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"\x89MCAP0\r\n" + bytes(range(256)) * 4)
+    with pytest.raises(LogError, match=r"garbage\.mcap: "):
+        open_log(garbage)
+
+
+def test_truncated_bag(tmp_path: Path) -> None:
+    b, _, _ = sensor_log("bag1")
+    path = b.write(tmp_path / "x.bag")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    with pytest.raises(LogError, match=r"x\.bag: "), open_log(path) as log:
+        list(log.events())
+
+
+def test_unknown_encoding_names_topic(tmp_path: Path) -> None:
+    b = LogBuilder("mcap-ros2")
+    s = b.store
+    b.add(
+        "/camera/color/camera_info",
+        "sensor_msgs/msg/CameraInfo",
+        T0,
+        camera_info_msg(s, T0, W, H, 30, 30, 15.5, 11.5),
+    )
+    m = image_msg(s, T0, np.zeros((H, W, 2), np.uint8), "yuv422")
+    b.add("/camera/color/image_raw", "sensor_msgs/msg/Image", T0, m)
+    path = b.write(tmp_path / "yuv.mcap")
+    with (
+        open_log(path) as log,
+        pytest.raises(LogError, match=r"yuv\.mcap: /camera/color/image_raw at \d+ ns: .*yuv422"),
+    ):
+        list(log.events())
+
+
+def test_non_monotonic_stamps(tmp_path: Path) -> None:
+    b = LogBuilder("mcap-ros2")
+    s = b.store
+    rgb, _ = rng_images()
+    b.add(
+        "/camera/color/camera_info",
+        "sensor_msgs/msg/CameraInfo",
+        T0,
+        camera_info_msg(s, T0, W, H, 30, 30, 15.5, 11.5),
+    )
+    b.add(
+        "/camera/color/image_raw", "sensor_msgs/msg/Image", T0, image_msg(s, T0 + DT, rgb, "rgb8")
+    )
+    b.add(
+        "/camera/color/image_raw", "sensor_msgs/msg/Image", T0 + DT, image_msg(s, T0, rgb, "rgb8")
+    )
+    path = b.write(tmp_path / "back.mcap")
+    with (
+        open_log(path) as log,
+        pytest.raises(
+            LogError, match=r"back\.mcap: non-monotonic stamps on /camera/color/image_raw"
+        ),
+    ):
+        list(log.events())
+
+
+def test_missing_camera_info_and_size_mismatch(tmp_path: Path) -> None:
+    b = LogBuilder("mcap-ros2")
+    rgb, _ = rng_images()
+    b.add(
+        "/camera/color/image_raw", "sensor_msgs/msg/Image", T0, image_msg(b.store, T0, rgb, "rgb8")
+    )
+    path = b.write(tmp_path / "noinfo.mcap")
+    with open_log(path) as log, pytest.raises(LogError, match="no camera_info"):
+        list(log.events())
+    with (
+        open_log(path, intrinsics=CameraIntrinsics(64, 48, 50, 50, 32, 24)) as log,
+        pytest.raises(LogError, match="colour image is 32x24 but the camera_info says 64x48"),
+    ):
+        list(log.events())
+
+
+def test_closed_log_refuses_use(tmp_path: Path) -> None:
+    path = write_sample_log(tmp_path / "s.mcap", frames=2, size=(16, 12))
+    log = open_log(path)
+    log.close()
+    with pytest.raises(LogError, match="log is closed"):
+        list(log.events())
+
+
+def test_options_are_validated(tmp_path: Path) -> None:
+    path = write_sample_log(tmp_path / "s.mcap", frames=2, size=(16, 12))
+    with pytest.raises(LogError, match="pair tolerance must be a non-negative"):
+        open_log(path, pair_tolerance_s=-1.0)
+    with pytest.raises(LogError, match="unexpected keyword"):
+        open_log(path, colour_topic="/x")
+    assert LogOptions().pair_tolerance_s == 0.02

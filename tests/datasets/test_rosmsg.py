@@ -1,0 +1,95 @@
+"""The zero-copy CDR fast path gives the same fields as mcap-ros2-support's generic decoder."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.records import Schema
+from mcap_ros2.decoder import DecoderFactory
+from rosfixtures import compressed_msg, image_msg, imu_msg, typestore
+
+from vico.datasets.errors import LogError
+from vico.datasets.mcap_writer import ros2_msgdef
+from vico.datasets.rosmsg import (
+    normalize_msgtype,
+    parse_cdr_compressed_image,
+    parse_cdr_image,
+    parse_cdr_imu,
+)
+
+
+def generic(msgtype: str, data: bytes) -> object:
+    schema = Schema(id=1, name=msgtype, encoding="ros2msg", data=ros2_msgdef(msgtype).encode())
+    return DecoderFactory().decoder_for("cdr", schema)(data)  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("frame_id", ["", "cam", "camera_color_optical_frame_x"])
+@pytest.mark.parametrize(
+    ("shape", "encoding"), [((3, 5, 3), "rgb8"), ((4, 7), "16UC1"), ((2, 3), "32FC1")]
+)
+def test_image_fast_path_matches_generic_decoder(
+    frame_id: str, shape: tuple[int, ...], encoding: str
+) -> None:
+    store = typestore(ros1=False)
+    rng = np.random.default_rng(0)
+    array = rng.integers(0, 255, shape).astype(
+        {"rgb8": np.uint8, "16UC1": np.uint16, "32FC1": np.float32}[encoding]
+    )
+    msg = image_msg(store, 1_234_567_890_123, array, encoding, frame_id)
+    data = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+    fast = parse_cdr_image(data)
+    slow = generic("sensor_msgs/msg/Image", data)
+    assert fast.stamp_ns == slow.header.stamp.sec * 10**9 + slow.header.stamp.nanosec  # type: ignore[attr-defined]
+    assert (fast.frame_id, fast.height, fast.width, fast.encoding, fast.step) == (
+        slow.header.frame_id,  # type: ignore[attr-defined]
+        slow.height,  # type: ignore[attr-defined]
+        slow.width,  # type: ignore[attr-defined]
+        slow.encoding,  # type: ignore[attr-defined]
+        slow.step,  # type: ignore[attr-defined]
+    )
+    assert bytes(fast.data) == bytes(slow.data) == array.tobytes()  # type: ignore[attr-defined]
+
+
+def test_compressed_and_imu_fast_paths() -> None:
+    store = typestore(ros1=False)
+    msg = compressed_msg(store, 5_000_000_001, "16UC1; compressedDepth png", b"\x01\x02\x03")
+    data = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
+    fast = parse_cdr_compressed_image(data)
+    assert (fast.stamp_ns, fast.format, bytes(fast.data)) == (
+        5_000_000_001,
+        "16UC1; compressedDepth png",
+        b"\x01\x02\x03",
+    )
+    imu = imu_msg(store, 7_000_000_002, (0.1, -0.2, 0.3), (1.0, 2.0, 9.81))
+    data = bytes(store.serialize_cdr(imu, "sensor_msgs/msg/Imu"))
+    sample = parse_cdr_imu(data)
+    slow = generic("sensor_msgs/msg/Imu", data)
+    assert sample.stamp_ns == 7_000_000_002
+    np.testing.assert_array_equal(
+        sample.gyro_rad_s,
+        [slow.angular_velocity.x, slow.angular_velocity.y, slow.angular_velocity.z],
+    )  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(sample.accel_m_s2, [1.0, 2.0, 9.81])
+
+
+def test_big_endian_cdr_is_read() -> None:
+    store = typestore(ros1=False)
+    imu = imu_msg(store, 3, (0.5, 0.0, 0.0), (0.0, 0.0, 9.81))
+    little = bytes(store.serialize_cdr(imu, "sensor_msgs/msg/Imu"))
+    big = bytes(store.serialize_cdr(imu, "sensor_msgs/msg/Imu", little_endian=False))
+    assert big[:2] == b"\x00\x00"
+    assert parse_cdr_imu(big).gyro_rad_s[0] == parse_cdr_imu(little).gyro_rad_s[0] == 0.5
+
+
+def test_truncated_cdr_raises_log_error() -> None:
+    store = typestore(ros1=False)
+    msg = image_msg(store, 1, np.zeros((2, 2, 3), np.uint8), "rgb8")
+    data = bytes(store.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+    for cut in (0, 3, 10, len(data) - 1):
+        with pytest.raises(LogError, match="CDR"):
+            parse_cdr_image(data[:cut])
+
+
+def test_normalize_msgtype() -> None:
+    assert normalize_msgtype("sensor_msgs/Image") == "sensor_msgs/msg/Image"
+    assert normalize_msgtype("sensor_msgs/msg/Image") == "sensor_msgs/msg/Image"
