@@ -24,7 +24,7 @@ from vico.datasets.paths import CameraPath, PaperCircle, PaperYaw
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
 from .config import ControlConfig
-from .laws import Controller, dls_pinv
+from .laws import Controller, StepResult, dls_pinv
 from .limits import STATE_CODES, STATES, Reference, TaskLimitSphere, TaskState
 from .robot import KukaLWR4
 
@@ -470,42 +470,41 @@ def simulate(
             raise ControlError(msg)
 
     K = len(t)
-    n = robot.n
-    Q = np.zeros((K, n))
-    QD = np.zeros((K, n))
-    EP = np.zeros((K, 3))
-    ERP = np.zeros(K)
-    F = np.zeros(K)
-    RATIO = np.zeros(K)
-    SIGMA = np.zeros(K)
-    AT = np.zeros(K, dtype=bool)
     lower, upper = robot.limits.lower, robot.limits.upper
     bounds = list(zip(lower.tolist(), upper.tolist(), strict=True))
     ts = config.ts
     ref = Reference(X_d[0], Z_d[0], X_d_dot[0], Z_d_dot[0], TaskState.FEASIBLE)
     step = controller.step
     the_law = controller.law
-    for k in range(K):
-        ref.x_d = X_d[k]
-        ref.z_d = Z_d[k]
-        ref.x_d_dot = X_d_dot[k]
-        ref.z_d_dot = Z_d_dot[k]
+    # per-step records kept as Python lists of the fresh arrays each step makes, stacked after
+    qs: list[F64] = []
+    outs: list[StepResult] = []
+    sigmas: list[float] = []
+    clamped: list[int] = []
+    rows = zip(list(X_d), list(Z_d), list(X_d_dot), list(Z_d_dot), strict=True)
+    for k, (x_d, z_d, x_d_dot, z_d_dot) in enumerate(rows):
+        ref.x_d, ref.z_d, ref.x_d_dot, ref.z_d_dot = x_d, z_d, x_d_dot, z_d_dot
         out = step(q, ref)
-        Q[k] = q
-        QD[k] = out.q_dot
-        EP[k] = out.e_P
-        ERP[k] = out.e_rp
-        F[k] = out.f
-        RATIO[k] = out.speed_ratio
-        SIGMA[k] = the_law.sigma_min
+        qs.append(q)
+        outs.append(out)
+        sigmas.append(the_law.sigma_min)
         q = q + ts * out.q_dot
         for value, (lo, hi) in zip(q.tolist(), bounds, strict=True):
             if value < lo or value > hi:  # clamp the integrated configuration to the limits
                 q = np.minimum(np.maximum(q, lower), upper)
-                AT[k] = True
+                clamped.append(k)
                 break
         if progress is not None and (k % 500 == 0 or k == K - 1):
             progress(k + 1, K)
+    Q = np.array(qs)
+    QD = np.array([o.q_dot for o in outs])
+    EP = np.array([o.e_P for o in outs])
+    ERP = np.array([o.e_rp for o in outs])
+    F = np.array([o.f for o in outs])
+    RATIO = np.array([o.speed_ratio for o in outs])
+    SIGMA = np.array(sigmas)
+    AT = np.zeros(K, dtype=bool)
+    AT[clamped] = True
     # at_joint_limit: the step ended with a joint at (clamped to) its limit, or started there
     AT |= ((lower >= Q) | (upper <= Q)).any(axis=1)
     x = X_d - EP
