@@ -22,6 +22,7 @@ from mcap.writer import CompressionType
 from mcap_ros2.writer import Writer as Ros2Writer
 from numpy.typing import ArrayLike, NDArray
 
+from .codecs import encode_depth_16uc1
 from .errors import LogError
 from .geometry import pose_to_pq
 from .types import CameraIntrinsics, MarkerMap
@@ -99,13 +100,6 @@ def _transform(T: ArrayLike) -> dict[str, Any]:
 def _vector3(v: ArrayLike) -> dict[str, float]:
     x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
     return {"x": x, "y": y, "z": z}
-
-
-def _depth_to_mm(depth_m: NDArray[np.float32]) -> NDArray[np.uint16]:
-    mm = np.nan_to_num(
-        np.asarray(depth_m, dtype=np.float64) * 1000.0, nan=0.0, posinf=0.0, neginf=0.0
-    )
-    return np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
 
 
 class McapLogWriter:
@@ -270,7 +264,7 @@ class McapLogWriter:
     ) -> None:
         """A depth image [m, NaN invalid] as ``16UC1`` (mm, 0 invalid) or ``32FC1`` (m, NaN invalid)."""
         if encoding == "16UC1":
-            data: NDArray[Any] = _depth_to_mm(depth_m)
+            data: NDArray[Any] = encode_depth_16uc1(depth_m)
         elif encoding == "32FC1":
             data = np.asarray(depth_m, dtype=np.float32)
         else:

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from . import codecs
 from .errors import DataError, LogError
 from .logs import Item, Log, LogOptions, StreamKind, TopicInfo
 from .types import CameraIntrinsics, ImuSample, Trajectory, seconds_text_to_ns
@@ -234,9 +235,9 @@ class TumLog(Log):
         image = self._imread(self.path / item.payload, cv2.IMREAD_UNCHANGED, "depth")
         if image.ndim != 2 or image.dtype != np.uint16:
             raise self._error(f"depth image {item.payload} is not a 16-bit single-channel PNG")
-        depth = image.astype(np.float32) * np.float32(self._scale)
-        depth[image == 0] = np.nan
-        return depth
+        return codecs.decode_depth(
+            "16UC1", image.shape[0], image.shape[1], image.strides[0], image.data, depth_scale_m=self._scale
+        )
 
     def ground_truth(self) -> Trajectory | None:
         self._check_open()

@@ -226,9 +226,10 @@ class Trajectory:
     quats_xyzw: F64
 
     def __post_init__(self) -> None:
-        stamps = np.asarray(self.stamps_ns, dtype=np.int64).reshape(-1)
-        positions = np.asarray(self.positions, dtype=np.float64)
-        quats = np.asarray(self.quats_xyzw, dtype=np.float64)
+        # own copies: the arrays are made read-only, which must not touch the caller's
+        stamps = np.array(self.stamps_ns, dtype=np.int64).reshape(-1)
+        positions = np.array(self.positions, dtype=np.float64)
+        quats = np.array(self.quats_xyzw, dtype=np.float64)
         n = stamps.shape[0]
         if positions.shape != (n, 3) or quats.shape != (n, 4):
             msg = f"trajectory shapes disagree: stamps {stamps.shape}, positions {positions.shape}, quaternions {quats.shape}"

@@ -272,3 +272,12 @@ def test_quaternion_conversions_and_inverse() -> None:
     # 90 deg about z (x, y, z, w): x axis goes to y
     Rz = quat_to_rotmat([0, 0, np.sqrt(0.5), np.sqrt(0.5)])
     np.testing.assert_allclose(Rz @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+
+
+def test_trajectory_copies_the_callers_arrays() -> None:
+    positions = np.zeros((2, 3))
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+    traj = Trajectory(np.array([0, 1]), positions, quats)
+    positions[0, 0] = 5.0  # still writable, and the trajectory keeps its own values
+    assert traj.positions[0, 0] == 0.0
+    assert not traj.positions.flags.writeable
