@@ -50,6 +50,10 @@ class Gains:
     k_limits: float = doc(
         "null-space gain pushing joints out of the band near their limits [1/s]", default=50.0
     )
+    k_joint: float = doc(
+        "QP: rate at which a joint may approach its position limit [1/s] (at most 1/Ts)",
+        default=20.0,
+    )
     k_cone: float = doc(
         "QP: rate at which the cone constraint may be approached [1/s]", default=20.0
     )
@@ -112,6 +116,9 @@ class ControlConfig:
     qp_regularization: float = doc(
         "QP: weight of |q_dot|^2 beside the positional objective [m^2/rad^2]", default=1e-4
     )
+    qp_smoothing: float = doc(
+        "QP: weight of |q_dot - last q_dot|^2 (no chattering) [m^2/rad^2]", default=1e-4
+    )
 
     def __post_init__(self) -> None:
         if not isinstance(self.gains, Gains):
@@ -129,7 +136,7 @@ class ControlConfig:
             "max_extrapolation_s",
         ):
             _positive(name, getattr(self, name))
-        for name in ("h", "tool_offset", "joint_margin_deg", "cone_margin_deg"):
+        for name in ("h", "tool_offset", "joint_margin_deg", "cone_margin_deg", "qp_smoothing"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 msg = f"{name} must be zero or positive, got {value}"

@@ -202,19 +202,24 @@ class QPLaw(_DLSLaw):
     as bounds; solved with ``qpsolvers`` (daqp or proxqp).
 
     Decision variables ``(q_dot, s)``: minimize
-    ``1/2 |J_P q_dot - (x_d_dot + K_P e_P)|^2 + w/2 |q_dot|^2 + c s`` subject to
+    ``1/2 |J_P q_dot - (x_d_dot + K_P e_P)|^2 + w/2 |q_dot|^2 + w_s/2 |q_dot - q_dot_prev|^2
+    + c s`` (``w`` a small regularization, ``w_s`` damps step-to-step chattering of the
+    solution when constraints switch, ``q_dot_prev`` the last step's command) subject to
 
     - the cone ``angle(z_e, z_d) <= alpha_max``, i.e. ``f = z_d^T z_e >= c = cos(alpha_max -
       margin)``, linearized as ``df/dt = J_rp q_dot + z_d_dot^T z_e >= -k_cone (f - c) - s``
-      (the boundary is approached at most exponentially, and regained from outside); the small
-      ``margin`` (``cone_margin_deg``) and a residual term absorb the error of the
-      linearization: when the configuration is the one the last step commanded, the shortfall
-      of ``f`` against the last step's linear prediction (the curvature of ``f`` along the
-      motion, or an unmodelled motion of ``z_d``) is added to the next step's demand;
+      (the boundary is approached at most exponentially, and regained from outside). Three
+      terms absorb the error of the linearization over one period: the small ``margin``
+      (``cone_margin_deg``); the second-order bound ``Ts^2 |omega|^2 / 2`` of the step, with
+      the tool's angular speed ``omega`` of the last step; and, when the configuration is the
+      one the last step commanded, the shortfall of ``f`` against the last step's linear
+      prediction (an unmodelled motion of ``z_d``, say) added to the next step's demand;
       ``s >= 0`` with the exact penalty ``c`` keeps the problem feasible when the cone cannot
       be regained within the velocity limits, and is zero otherwise;
-    - ``max(-q_dot_max, (q_min - q) / Ts) <= q_dot <= min(q_dot_max, (q_max - q) / Ts)``, so the
-      integrated configuration stays within its limits and no joint exceeds its speed.
+    - ``max(-q_dot_max, k_joint (q_min - q)) <= q_dot <= min(q_dot_max, k_joint (q_max - q))``
+      with ``k_joint <= 1 / Ts``: the integrated configuration stays within its limits, joints
+      slow down as they approach them (no sudden stop that the cone could not follow), and no
+      joint exceeds its speed.
     """
 
     name: ClassVar[str] = "qp"
@@ -250,9 +255,16 @@ class QPLaw(_DLSLaw):
         self._lb = np.zeros(n + 1)
         self._ub = np.full(n + 1, np.inf)
         self._reg = self.w * np.eye(n)
+        self.w_smooth = config.qp_smoothing
+        self._smooth = self.w_smooth * np.eye(n)
+        self._q_dot_prev = np.zeros(n)
+        self._omega2_prev = 0.0
         self._neg_speed = -robot.limits.velocity
-        self._lower_ts = robot.limits.lower / self.ts
-        self._upper_ts = robot.limits.upper / self.ts
+        # joints approach their position limits at most exponentially at rate k_joint, and no
+        # faster than reaching them in one period
+        self.k_joint = min(config.gains.k_joint, 1.0 / self.ts)
+        self._lower_k = robot.limits.lower * self.k_joint
+        self._upper_k = robot.limits.upper * self.k_joint
         # one qpsolvers Problem over these buffers, which each step refills in place
         self._problem = qpsolvers.Problem(
             self._P, self._c, self._G, self._h, lb=self._lb, ub=self._ub
@@ -269,23 +281,31 @@ class QPLaw(_DLSLaw):
         J_P = self.position.jacobian_at(kin)
         v_P = ref.x_d_dot + self.K_P * e_P
         P, c, G, h = self._P, self._c, self._G, self._h
+        # continuing from the configuration the last step commanded?
+        continued = abs(q - self._q_next).max() <= 1e-9
         P[:n, :n] = J_P.T @ J_P + self._reg
         P[n, n] = self.SLACK_CURVATURE
         c[:n] = -(J_P.T @ v_P)
         c[n] = self.SLACK_COST
+        if continued:  # w_s/2 |q_dot - q_dot_prev|^2: no step-to-step chattering
+            P[:n, :n] += self._smooth
+            c[:n] -= self.w_smooth * self._q_dot_prev
         f = self.f_d - e_rp
         G[0, :n] = -J_rp
         ff = float(ref.z_d_dot @ kin.z_e)
         residual = 0.0
-        if abs(q - self._q_next).max() <= 1e-9:
+        if continued:
             # what the linear prediction of the last step missed (curvature of f, unmodelled
             # motion of z_d); only a shortfall tightens the constraint, by at most 1e-3 a step
             residual = min(0.0, max(f - self._f_next, -1e-3))
-        h[0] = self.k_cone * (f - self.cos_max) + ff + residual / self.ts
+        # second-order bound of the step: |f(q + Ts q_dot) - linear| <= Ts^2 |omega|^2 / 2,
+        # with the last step's tool angular speed as the estimate of omega
+        curvature = 0.5 * self.ts * self._omega2_prev if continued else 0.0
+        h[0] = self.k_cone * (f - self.cos_max) + ff + residual / self.ts - curvature
         lb, ub = self._lb[:n], self._ub[:n]
-        q_ts = q / self.ts
-        np.maximum(self._neg_speed, self._lower_ts - q_ts, out=lb)
-        np.minimum(self.robot.limits.velocity, self._upper_ts - q_ts, out=ub)
+        q_k = q * self.k_joint
+        np.maximum(self._neg_speed, self._lower_k - q_k, out=lb)
+        np.minimum(self.robot.limits.velocity, self._upper_k - q_k, out=ub)
         np.minimum(lb, ub, out=lb)  # q exactly at a limit: keep lb <= ub
         solution = self._solve_problem(self._problem, solver=self.solver, **self._options)
         x = solution.x if solution.found else None
@@ -298,6 +318,9 @@ class QPLaw(_DLSLaw):
         self.slack = float(x[n])
         # the box is exact: remove the solver's tolerance-level excursions from it
         q_dot = np.minimum(np.maximum(np.asarray(x[:n], dtype=np.float64), lb), ub)
+        self._q_dot_prev = q_dot
+        omega = kin.J_O @ q_dot
+        self._omega2_prev = float(omega @ omega)
         self._q_next = q + self.ts * q_dot
         self._f_next = f + self.ts * (float(J_rp @ q_dot) + ff)
         return q_dot

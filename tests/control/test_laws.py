@@ -14,7 +14,7 @@ from vico.control.limits import Reference, TaskState
 from vico.control.robot import JointLimits, KukaLWR4
 from vico.control.simulate import initial_configuration, simulate
 from vico.datasets.errors import ControlError
-from vico.datasets.paths import PaperCircle
+from vico.datasets.paths import PaperCircle, PaperYaw
 from vico.datasets.types import Trajectory
 
 TS = 0.005
@@ -204,17 +204,24 @@ def test_pg_pointing_stays_in_the_null_space_of_the_position_task(
         np.testing.assert_allclose(kin.J_P @ slow, K_P * (x_d - kin.x), atol=1e-10)
 
 
-def narrowed_joint_5(robot: KukaLWR4) -> KukaLWR4:
+def narrowed_joint_5(robot: KukaLWR4, limit: float = 0.6) -> KukaLWR4:
     lower, upper = robot.limits.lower.copy(), robot.limits.upper.copy()
-    lower[4], upper[4] = -0.6, 0.6
+    lower[4], upper[4] = -limit, limit
     return KukaLWR4(limits=JointLimits(lower, upper, robot.limits.velocity))
 
 
-@pytest.mark.parametrize("case", ["paper-circle", "joint-5-narrowed"])
+@pytest.mark.parametrize(
+    "case", ["paper-circle", "joint-5-narrowed", "joint-5-narrower", "yaw-joint-5-narrowed"]
+)
 def test_qp_keeps_cone_and_joint_limits_where_ta_does_not(robot: KukaLWR4, case: str) -> None:
-    model = robot if case == "paper-circle" else narrowed_joint_5(robot)
+    model = {
+        "paper-circle": robot,
+        "joint-5-narrowed": narrowed_joint_5(robot, 0.6),
+        "joint-5-narrower": narrowed_joint_5(robot, 0.4),
+        "yaw-joint-5-narrowed": narrowed_joint_5(robot, 0.6),
+    }[case]
     config = ControlConfig(alpha_max_deg=5.0)
-    path = PaperCircle()
+    path = PaperYaw() if case.startswith("yaw") else PaperCircle()
     ta = simulate(path, "ta", config, robot=model)
     qp = simulate(path, "qp", config, robot=model)
     cos_max = math.cos(math.radians(5.0))
@@ -225,7 +232,7 @@ def test_qp_keeps_cone_and_joint_limits_where_ta_does_not(robot: KukaLWR4, case:
 
     # TA leaves the cone, and with the narrowed joint its command runs into the limit
     assert (np.cos(ta.alpha) < cos_max - 1e-4).any()
-    if case == "joint-5-narrowed":
+    if case != "paper-circle":
         assert (next_q(ta)[:, 4] > limits.upper[4] + 1e-6).any() or (
             next_q(ta)[:, 4] < limits.lower[4] - 1e-6
         ).any()
@@ -235,7 +242,11 @@ def test_qp_keeps_cone_and_joint_limits_where_ta_does_not(robot: KukaLWR4, case:
     assert ((nq >= limits.lower - 1e-9) & (nq <= limits.upper + 1e-9)).all()
     assert (np.abs(qp.q_dot) <= limits.velocity * (1 + 1e-9)).all()
     assert qp.qp_failures == 0
-    assert qp.summary()["e_P_max"] < 3e-3
+    if case == "yaw-joint-5-narrowed":
+        # joint 5 cannot follow the swing: the position gives way, the cone and limits hold
+        assert qp.summary()["e_P_max"] > 1e-2
+    else:
+        assert qp.summary()["e_P_max"] < 3e-3
 
 
 def test_qp_backends_agree(
