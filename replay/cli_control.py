@@ -175,7 +175,7 @@ def control(
         list[str] | None,
         typer.Option(
             "--gains",
-            help="Gains as key=value items, comma-separated or repeated: K_P=[20,30,30] (or K_P=1.5), k_rp, k_g, k_limits, k_cone.",
+            help="Gains as key=value items, comma-separated or repeated: K_P=[20,30,30] (or K_P=1.5), k_rp, k_g, k_limits, k_joint, k_cone.",
             metavar="KEY=VALUE",
         ),
     ] = None,
