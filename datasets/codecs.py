@@ -51,7 +51,6 @@ U8 = NDArray[np.uint8]
 U16 = NDArray[np.uint16]
 F32 = NDArray[np.float32]
 
-_NAN32 = np.float32(np.nan)
 _INF32 = np.float32(np.inf)
 
 
@@ -204,13 +203,17 @@ def decode_color(
     return cv2.cvtColor(view, getattr(cv2, layout.to_rgb))
 
 
-@functools.lru_cache(maxsize=8)
-def _units_lut(depth_scale_m: float) -> F32:
-    """Lookup table uint16 units -> float32 metres, NaN for 0 (one gather per frame)."""
-    lut = (np.arange(65536, dtype=np.float64) * depth_scale_m).astype(np.float32)
-    lut[0] = np.nan
-    lut.flags.writeable = False
-    return lut
+def _metres_from_units(units: NDArray[np.unsignedinteger], depth_scale_m: float) -> F32:
+    """``float32(units) * float32(depth_scale_m)`` [m], NaN where ``units == 0``.
+
+    Branch-free, so its speed does not depend on how many pixels are invalid: the product, then
+    a division by the 0/1 mask of valid pixels (x / 1 = x exactly, 0 / 0 = NaN). A 65536-entry
+    lookup table and ``astype`` + multiply + masked NaN assignment were slower (see the report).
+    """
+    out = np.multiply(units, np.float32(depth_scale_m), dtype=np.float32)
+    with np.errstate(invalid="ignore"):
+        np.divide(out, (units != 0).view(np.uint8), out=out)
+    return out
 
 
 def _check_scale(depth_scale_m: float) -> float:
@@ -222,10 +225,17 @@ def _check_scale(depth_scale_m: float) -> float:
 
 
 def _metres_from_float(depth: NDArray[np.floating]) -> F32:
-    """float32 metres with NaN where ``depth`` is 0, negative or non-finite (one new array)."""
+    """float32 metres with NaN where ``depth`` is 0, negative or non-finite.
+
+    Branch-free like :func:`_metres_from_units`: ``0 / valid`` is 0 or NaN, added to the depth
+    (``np.where`` and masked assignment slow down with the number of invalid pixels).
+    """
     valid = depth > 0
     valid &= depth < _INF32
-    return np.where(valid, depth, _NAN32).astype(np.float32, copy=False)
+    with np.errstate(invalid="ignore"):
+        out = np.divide(np.float32(0.0), valid.view(np.uint8), dtype=np.float32)
+    out += depth
+    return out
 
 
 def decode_depth(
@@ -241,7 +251,8 @@ def decode_depth(
     """Depth image ``float32 (H, W)`` [m] from the fields of a ``sensor_msgs/Image``.
 
     ``16UC1`` and ``mono16`` hold integers in units of ``depth_scale_m`` metres (mm by default;
-    TUM RGB-D PNGs use 1/5000 m); ``32FC1`` holds metres. Stored zeros, negative and non-finite
+    TUM RGB-D PNGs use 1/5000 m), converted in float32 (``float32(units) * float32(scale)``,
+    within one float32 ulp of the exact product); ``32FC1`` holds metres. Stored zeros, negative and non-finite
     values become NaN. ``step`` (row padding) and ``is_bigendian`` are honoured.
     """
     layout = DEPTH_ENCODINGS.get(encoding)
@@ -254,7 +265,7 @@ def decode_depth(
     scale = _check_scale(depth_scale_m)
     view = _raw_view(encoding, layout, height, width, step, data, is_bigendian)
     if layout.kind == "u":
-        return _units_lut(scale).take(view)
+        return _metres_from_units(view, scale)
     return _metres_from_float(view)
 
 
@@ -580,7 +591,7 @@ def decode_compressed_depth(
         image = _imdecode(buf, _cv2().IMREAD_UNCHANGED, f"compressed {method} depth")
         _check_shape(image, expected_shape, "compressed depth image")
         if image.ndim == 2 and image.dtype == np.uint16:
-            return _units_lut(scale).take(image)
+            return _metres_from_units(image, scale)
         if image.ndim == 2 and image.dtype == np.float32:
             return _metres_from_float(image)
         msg = f"compressed depth image is {_describe(image)}, expected 16-bit or float32 single-channel"
@@ -605,7 +616,7 @@ def decode_compressed_depth(
             msg = f"compressedDepth header has unusable inverse-depth parameters depthQuantA={a}, depthQuantB={b}"
             raise LogError(msg)
         return _inverse_depth_lut(a, b).take(quantized)
-    return _units_lut(scale).take(quantized)
+    return _metres_from_units(quantized, scale)
 
 
 def _describe(image: NDArray[Any]) -> str:

@@ -241,8 +241,10 @@ def test_16bit_depth_units(encoding: str, bigendian: bool) -> None:
     out = decode_depth(encoding, 2, 6, 15, row * 2, bigendian)
     assert out.dtype == np.float32
     assert out.shape == (2, 6)
-    expected = np.array([np.nan, 0.001, 0.999, 1.0, 4.321, 65.535], np.float32)
-    np.testing.assert_array_equal(out, np.stack([expected, expected]))
+    decimal = np.array([np.nan, 0.001, 0.999, 1.0, 4.321, 65.535], np.float32)
+    np.testing.assert_array_max_ulp(out, np.stack([decimal, decimal]), maxulp=1)
+    assert np.isnan(out[:, 0]).all()
+    assert out[0, 3] == 1.0
 
 
 def test_16bit_depth_scale_tum() -> None:
@@ -251,12 +253,19 @@ def test_16bit_depth_scale_tum() -> None:
     np.testing.assert_array_equal(out, np.array([[1.0, 0.5, np.nan]], np.float32))
 
 
-def test_16bit_lookup_table_matches_direct_arithmetic() -> None:
+def test_16bit_conversion_of_every_value() -> None:
     units = np.arange(65536, dtype=np.uint16).reshape(256, 256)
     out = decode_depth("16UC1", 256, 256, 512, units.tobytes())
-    expected = (units.astype(np.float64) * 0.001).astype(np.float32)
-    expected[0, 0] = np.nan
-    np.testing.assert_array_equal(out, expected)
+    exact = units.astype(np.float64) * 0.001
+    assert np.isnan(out[0, 0])
+    assert not np.isnan(out.reshape(-1)[1:]).any()
+    # float32(units) * float32(0.001): within one ulp of the correctly rounded product
+    np.testing.assert_array_max_ulp(
+        out.reshape(-1)[1:], exact.reshape(-1)[1:].astype(np.float32), maxulp=1
+    )
+    assert np.abs(out.reshape(-1)[1:] - exact.reshape(-1)[1:]).max() < 7.7e-6  # [m]: 1 ulp at 64 m
+    # each unit count comes back from its metres
+    np.testing.assert_array_equal(encode_depth_16uc1(out), units)
 
 
 @pytest.mark.parametrize("bigendian", [False, True])
@@ -478,8 +487,9 @@ def test_compressed_depth_16uc1_png_vector(format: str) -> None:
     mm = depth_mm()
     data = header(0, 0.0, 0.0) + png(mm)
     out = decode_compressed_depth(format, data)
-    expected = np.where(mm == 0, np.nan, mm.astype(np.float64) / 1000.0).astype(np.float32)
-    np.testing.assert_array_equal(out, expected)
+    np.testing.assert_array_equal(np.isnan(out), mm == 0)
+    np.testing.assert_array_equal(out, decode_depth("16UC1", H, W, 2 * W, mm.tobytes()))
+    np.testing.assert_array_max_ulp(out[mm > 0], (mm[mm > 0] / 1000.0).astype(np.float32), maxulp=1)
 
 
 def test_compressed_depth_16uc1_ignores_uninitialised_params() -> None:
@@ -488,7 +498,7 @@ def test_compressed_depth_16uc1_ignores_uninitialised_params() -> None:
     data = struct.pack("<i", 0) + b"\xff\xff\xff\x7f\x12\x34\x56\x78" + png(mm)
     out = decode_compressed_depth("16UC1; compressedDepth png", data, depth_scale_m=0.002)
     np.testing.assert_array_equal(np.isnan(out), mm == 0)
-    np.testing.assert_array_equal(out[mm > 0], (mm[mm > 0] * 0.002).astype(np.float32))
+    np.testing.assert_array_max_ulp(out[mm > 0], (mm[mm > 0] * 0.002).astype(np.float32), maxulp=1)
 
 
 def quantize_by_hand(
