@@ -232,9 +232,9 @@ def _metres_from_float(depth: NDArray[np.floating]) -> F32:
     """
     valid = depth > 0
     valid &= depth < _INF32
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # 0 / 0, and signalling NaNs in the input
         out = np.divide(np.float32(0.0), valid.view(np.uint8), dtype=np.float32)
-    out += depth
+        out += depth
     return out
 
 

@@ -4,6 +4,7 @@ description (header packed by hand, PNG by cv2, RVL by a word-level reference), 
 from __future__ import annotations
 
 import struct
+import warnings
 
 import cv2
 import numpy as np
@@ -278,6 +279,14 @@ def test_32fc1_metres_and_invalid_values(bigendian: bool) -> None:
     assert out.dtype.isnative
     expected = np.array([1.5, np.nan, np.nan, np.nan, np.nan, np.nan, 3.25e-3, 80.0], np.float32)
     np.testing.assert_array_equal(out, np.stack([expected] * 3))
+
+
+def test_32fc1_signalling_nans_decode_quietly() -> None:
+    bits = [0x7F800001, 0xFF800001, 0x7FC00000, 0x3F800000, 0x80000000]  # sNaN, -sNaN, NaN, 1, -0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = decode_depth("32FC1", 1, 5, 20, struct.pack("<5I", *bits))
+    np.testing.assert_array_equal(out, [[np.nan, np.nan, np.nan, 1.0, np.nan]])
 
 
 def test_depth_errors() -> None:
