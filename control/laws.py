@@ -148,8 +148,13 @@ class TaskAugmentation(_DLSLaw):
         J_A, v = self._J_A, self._v
         J_A[:3] = self.position.jacobian_at(kin)
         J_A[3] = J_rp
-        v[:3] = ref.x_d_dot + self.K_P * e_P
-        v[3] = self.k_rp * e_rp - float(ref.z_d_dot @ kin.z_e)  # r_d_dot = -z_d_dot^T z_e
+        v_P = v[:3]
+        np.multiply(self.K_P, e_P, out=v_P)
+        v_P += ref.x_d_dot
+        zdd0, zdd1, zdd2 = ref.z_d_dot.tolist()
+        ze0, ze1, ze2 = kin.z_e.tolist()
+        r_d_dot = -(zdd0 * ze0 + zdd1 * ze1 + zdd2 * ze2)  # eq. (7)
+        v[3] = self.k_rp * e_rp + r_d_dot
         U, w, Vt, sigma = dls_svd(J_A, self.epsilon, self.lambda_max)
         self.sigma_min = float(sigma[-1])
         V = Vt.T
