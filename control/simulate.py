@@ -25,7 +25,14 @@ from vico.datasets.types import PoseEstimate, Status, Trajectory
 
 from .config import ControlConfig
 from .laws import Controller, StepResult, dls_pinv
-from .limits import STATE_CODES, STATES, Reference, TaskLimitSphere, TaskState
+from .limits import (
+    STATE_CODES,
+    STATES,
+    Reference,
+    TaskLimitSphere,
+    TaskState,
+    joint_limit_gradient,
+)
 from .robot import KukaLWR4
 
 __all__ = [
@@ -271,6 +278,44 @@ def seed_configuration(
     return np.clip(q, robot.limits.lower + 0.05, robot.limits.upper - 0.05)
 
 
+def _solve_task(
+    robot: KukaLWR4,
+    x_d: F64,
+    z_d: F64,
+    f_d: float,
+    q: F64,
+    epsilon: float,
+    lambda_max: float,
+    tolerance: float,
+    max_iterations: int,
+) -> tuple[F64, float]:
+    """Damped Gauss-Newton on the augmented task from ``q``; a null-space step keeps joints out
+    of the last 10 deg before their limits. Returns the last ``q`` and its residual."""
+    limits = robot.limits
+    margin = math.radians(10.0)
+    e = np.zeros(4)
+    J_A = np.zeros((4, robot.n))
+    residual = math.inf
+    for _ in range(max_iterations):
+        kin = robot.kinematics(q)
+        e[:3] = x_d - kin.x
+        e[3] = f_d - float(z_d @ kin.z_e)
+        residual = float(np.abs(e).max())
+        if residual <= tolerance:
+            break
+        J_A[:3] = kin.J_P
+        J_A[3] = np.cross(kin.z_e, z_d) @ kin.J_O
+        J_pinv, _ = dls_pinv(J_A, epsilon, lambda_max)
+        g = -0.5 * joint_limit_gradient(q, limits, margin)
+        dq = J_pinv @ e + g - J_pinv @ (J_A @ g)
+        # steps limited to 0.2 rad so the iteration follows the task rather than jumping
+        norm = float(np.abs(dq).max())
+        if norm > 0.2:
+            dq *= 0.2 / norm
+        q = np.clip(q + dq, limits.lower, limits.upper)
+    return q, residual
+
+
 def initial_configuration(
     robot: KukaLWR4,
     x_d: ArrayLike,
@@ -280,48 +325,49 @@ def initial_configuration(
     epsilon: float = 0.02,
     lambda_max: float = 0.02,
     tolerance: float = 1e-12,
-    max_iterations: int = 500,
+    max_iterations: int = 300,
 ) -> F64:
     """A configuration [rad] with ``e_P = 0`` and ``e_rp = 0`` for the task ``(x_d, z_d)``.
 
-    Damped Gauss-Newton on the augmented task from ``q_seed`` (default
-    :func:`seed_configuration`), staying inside the joint limits; raises :class:`ControlError`
-    when it does not converge to ``|e_P|, |e_rp| <= tolerance``.
+    Damped Gauss-Newton on the augmented task, inside the joint limits, from ``q_seed``; without
+    a seed from :func:`seed_configuration` and, should that not converge, from variants of it
+    (joints 3 and 5 turned, the other lean) and a few seeded random configurations. Raises
+    :class:`ControlError` when none converges to ``|e_P|, |e_rp| <= tolerance``.
     """
     x_d = np.asarray(x_d, dtype=np.float64).reshape(3)
     z_d = np.asarray(z_d, dtype=np.float64).reshape(3)
-    q = (
-        seed_configuration(robot, x_d, z_d, alpha_d)
-        if q_seed is None
-        else np.array(q_seed, dtype=np.float64).reshape(robot.n)
-    )
-    if not np.isfinite(q).all():
-        msg = f"initial configuration seed {q.tolist()} is not finite"
-        raise ControlError(msg)
     f_d = math.cos(alpha_d)
-    limits = robot.limits
-    e = np.zeros(4)
-    J_A = np.zeros((4, robot.n))
-    step = 1.0
-    for _ in range(max_iterations):
-        kin = robot.kinematics(q)
-        e[:3] = x_d - kin.x
-        e[3] = f_d - float(z_d @ kin.z_e)
-        if np.abs(e).max() <= tolerance:
+    if q_seed is not None:
+        seeds = [np.array(q_seed, dtype=np.float64).reshape(robot.n)]
+        if not np.isfinite(seeds[0]).all():
+            msg = f"initial configuration seed {seeds[0].tolist()} is not finite"
+            raise ControlError(msg)
+    else:
+        base = seed_configuration(robot, x_d, z_d, alpha_d)
+        seeds = [base]
+        for j, delta in ((4, 0.8), (4, -0.8), (2, 0.8), (2, -0.8)):
+            variant = base.copy()
+            variant[j] += delta
+            seeds.append(variant)
+        rng = np.random.default_rng(0)
+        margin = math.radians(20.0)
+        seeds.extend(
+            rng.uniform(robot.limits.lower + margin, robot.limits.upper - margin, (6, robot.n))
+        )
+    best_q, best_residual = seeds[0], math.inf
+    for seed in seeds:
+        q0 = np.clip(seed, robot.limits.lower, robot.limits.upper)
+        q, residual = _solve_task(
+            robot, x_d, z_d, f_d, q0, epsilon, lambda_max, tolerance, max_iterations
+        )
+        if residual <= tolerance:
             return q
-        J_A[:3] = kin.J_P
-        J_A[3] = np.cross(kin.z_e, z_d) @ kin.J_O
-        J_pinv, _ = dls_pinv(J_A, epsilon, lambda_max)
-        # steps limited to 0.2 rad so the iteration follows the task rather than jumping
-        dq = J_pinv @ e
-        norm = float(np.abs(dq).max())
-        if norm > 0.2:
-            dq *= 0.2 / norm
-        q = np.clip(q + step * dq, limits.lower, limits.upper)
+        if residual < best_residual:
+            best_q, best_residual = q, residual
     msg = (
         f"cannot solve the initial task x_d = {np.round(x_d, 4).tolist()} m, "
-        f"z_d = {np.round(z_d, 4).tolist()} from seed {np.round(q, 3).tolist()} "
-        f"(residual {np.abs(e).max():.2g}); give another seed"
+        f"z_d = {np.round(z_d, 4).tolist()} (best residual {best_residual:.2g} at "
+        f"q = {np.round(best_q, 3).tolist()}); give a seed configuration"
     )
     raise ControlError(msg)
 

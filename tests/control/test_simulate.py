@@ -10,7 +10,12 @@ import pytest
 from vico.control.config import ControlConfig, Gains, control_config, gains_from
 from vico.control.limits import STATE_CODES, TaskState
 from vico.control.robot import KukaLWR4
-from vico.control.simulate import initial_configuration, pose_stream, simulate
+from vico.control.simulate import (
+    initial_configuration,
+    pose_stream,
+    seed_configuration,
+    simulate,
+)
 from vico.control.tasks import desired_task
 from vico.datasets.errors import ControlError
 from vico.datasets.paths import PaperCircle, PaperYaw, look_at_rotation, sample_trajectory
@@ -240,6 +245,15 @@ def test_initial_configuration_solves_or_says_why(robot: KukaLWR4) -> None:
     assert float(z_d @ robot.approach_axis(q)) == pytest.approx(
         math.cos(math.radians(5.0)), abs=1e-11
     )
+    # above the robot, pointing back over its base: the planar seed stalls at joint 6's limit,
+    # a variant converges
+    x_d, z_d = np.array([0.2, 0.0, 0.95]), np.array([-1.0, 0.0, 0.0])
+    seed = seed_configuration(robot, x_d, z_d, math.radians(5.0))
+    with pytest.raises(ControlError, match="best residual"):
+        initial_configuration(robot, x_d, z_d, math.radians(5.0), q_seed=seed)
+    q = initial_configuration(robot, x_d, z_d, math.radians(5.0))
+    np.testing.assert_allclose(robot.position(q), x_d, atol=1e-11)
+    assert robot.limits.contains(q)
     with pytest.raises(ControlError, match="cannot solve the initial task"):
         initial_configuration(
             robot, robot.shoulder + np.array([1.1, 0, 0]), np.array([1.0, 0, 0]), 0.1
