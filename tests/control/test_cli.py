@@ -186,3 +186,14 @@ def test_gain_items_split_outside_brackets() -> None:
         "k_g=5",
         "k_cone=4",
     ]
+
+
+def test_ground_truth_of_a_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sample = pytest.importorskip("vico.datasets.sample")
+    path = sample.write_sample_log(tmp_path / "sample.mcap", frames=30, size=(160, 120))
+    out = tmp_path / "run"
+    code, _, err = run(["control", "--poses", str(path), "--law", "pg", "--out", str(out)], capsys)
+    assert code == 0, err
+    frame = pd.read_parquet(out / "control.parquet")
+    assert frame["t"].iloc[-1] == pytest.approx(29 / 30, abs=0.005)  # the log's 30 poses at 30 Hz
+    assert frame["e_P_norm"].iloc[0] < 1e-12
