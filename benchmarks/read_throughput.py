@@ -89,8 +89,12 @@ def main() -> None:
                 size=(640, 480),
                 compression=compression,
             )
-            ours = min(time_events(path)[0] for _ in range(args.repeat))
-            bare = min(time_bare(path)[0] for _ in range(args.repeat))
+            # interleaved, best of N: the machine is shared, so both see the same load
+            ours_runs, bare_runs = [], []
+            for _ in range(args.repeat):
+                bare_runs.append(time_bare(path)[0])
+                ours_runs.append(time_events(path)[0])
+            ours, bare = min(ours_runs), min(bare_runs)
             _, frames = time_events(path)
             row = {
                 "frames": frames,

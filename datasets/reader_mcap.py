@@ -8,15 +8,20 @@ ROS 1 messages by rosbags' typesystem built from the schemas in the file.
 
 from __future__ import annotations
 
+import heapq
 import io
+import os
+import struct
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import cached_property
+from itertools import islice
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.exceptions import McapError
 from mcap.reader import McapReader, NonSeekingReader, make_reader
-from mcap.records import Channel, Schema
+from mcap.records import Channel, ChunkIndex, Schema
 from mcap.summary import Summary
 
 from .errors import LogError, VicoError
@@ -33,6 +38,19 @@ from .rosmsg import (
 )
 
 __all__ = ["McapLog"]
+
+_RECORD = struct.Struct("<BQ")  # opcode, record length
+_MESSAGE = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK = struct.Struct("<QQQI")  # message start/end time, uncompressed size, uncompressed crc
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_OP_MESSAGE = 0x05
+_OP_CHUNK = 0x06
+_MAX_CHUNK = 4 * 2**30  # the mcap library's record size limit
+
+
+def _first(item: tuple[int, int, memoryview]) -> int:
+    return item[0]
 
 
 def _describe(exc: BaseException) -> str:
@@ -62,6 +80,7 @@ class McapLog(RosLog):
         if summary is None:
             summary = self._scan_summary()
         self._summary: Summary = summary
+        self._fd = self._file.fileno()
         self._decoders: dict[int, Callable[[bytes | memoryview], Any] | None] = {}
 
     def _scan_summary(self) -> Summary:
@@ -210,25 +229,153 @@ class McapLog(RosLog):
         channels = {cid: ch for cid, ch in self._summary.channels.items() if ch.topic in wanted}
         types = {cid: self._channel_type(ch) for cid, ch in channels.items()}
         decoders = {cid: self._decoder(ch) for cid, ch in channels.items()}
-        try:
-            messages = self._reader.iter_messages(
-                topics=list(wanted),
-                log_time_order=True,
-                starting_at=start_ns,
-                ending_at=end_ns,
+        if self._summary.chunk_indexes:
+            messages: Iterator[tuple[int, int, bytes | memoryview]] = self._iter_chunks(
+                set(channels), start_ns, end_ns
             )
-            for _, channel, message in messages:
-                cid = channel.id
+        else:
+            messages = self._iter_unindexed(wanted, start_ns, end_ns)
+        try:
+            for cid, log_time, data in messages:
                 try:
-                    decoded = decoders[cid](message.data)
+                    decoded = decoders[cid](data)
                 except VicoError as exc:
-                    raise self._error(f"{channel.topic}: {exc}") from None
+                    raise self._error(f"{channels[cid].topic}: {exc}") from None
                 except Exception as exc:
                     raise self._error(
-                        f"{channel.topic}: cannot decode message at {message.log_time} ns ({_describe(exc)})"
+                        f"{channels[cid].topic}: cannot decode message at {log_time} ns ({_describe(exc)})"
                     ) from None
-                yield channel.topic, types[cid], int(message.log_time), decoded
+                yield channels[cid].topic, types[cid], log_time, decoded
         except VicoError:
             raise
-        except (McapError, Exception) as exc:
+        except Exception as exc:
             raise self._error(f"truncated or corrupt MCAP ({_describe(exc)})") from None
+
+    def _iter_unindexed(
+        self, topics: set[str], start_ns: int | None, end_ns: int | None
+    ) -> Iterator[tuple[int, int, bytes | memoryview]]:
+        """Messages through the mcap library (files without a chunk index)."""
+        for _, channel, message in self._reader.iter_messages(
+            topics=list(topics), log_time_order=True, starting_at=start_ns, ending_at=end_ns
+        ):
+            yield channel.id, int(message.log_time), message.data
+
+    def _iter_chunks(
+        self, channel_ids: set[int], start_ns: int | None, end_ns: int | None
+    ) -> Iterator[tuple[int, int, memoryview]]:
+        """Messages of ``channel_ids`` in log-time order, straight from the chunk index.
+
+        The order is the mcap library's (log time, then chunk offset, then position in the
+        chunk). Chunks are read and decompressed one or two ahead in a worker thread (file
+        reads and zstd/lz4 release the GIL, so this overlaps the decoding of the current
+        chunk), and records are split with ``struct`` over a memoryview of the decompressed
+        data, several times cheaper per message than the library's record objects.
+        """
+        lo = -1 if start_ns is None else start_ns
+        hi = 2**64 if end_ns is None else end_ns
+        chunks = sorted(
+            (
+                c
+                for c in self._summary.chunk_indexes
+                if c.message_end_time >= lo
+                and c.message_start_time <= hi
+                and (
+                    not c.message_index_offsets
+                    or not channel_ids.isdisjoint(c.message_index_offsets)
+                )
+            ),
+            key=lambda c: (c.message_start_time, c.chunk_start_offset),
+        )
+        loaded = self._prefetch_chunks(chunks)
+        heap: list[tuple[int, int, int, int, memoryview]] = []
+        opened = 0
+        while True:
+            # open every chunk that starts no later than the earliest pending message
+            while opened < len(chunks) and (
+                not heap or chunks[opened].message_start_time <= heap[0][0]
+            ):
+                index, records = next(loaded)
+                offset = index.chunk_start_offset
+                for position, (log_time, cid, data) in enumerate(
+                    self._split_records(records, channel_ids, lo, hi)
+                ):
+                    heapq.heappush(heap, (log_time, offset, position, cid, data))
+                opened += 1
+            if not heap:
+                return
+            log_time, _, _, cid, data = heapq.heappop(heap)
+            yield cid, log_time, data
+
+    def _prefetch_chunks(self, chunks: list[ChunkIndex]) -> Iterator[tuple[ChunkIndex, memoryview]]:
+        """The decompressed records of ``chunks`` in order, loaded up to two ahead."""
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vico-mcap")
+        pending: deque[Future[tuple[ChunkIndex, memoryview]]] = deque()
+        upcoming = iter(chunks)
+        try:
+            for index in islice(upcoming, 2):
+                pending.append(pool.submit(self._load_chunk, index))
+            while pending:
+                done = pending.popleft()
+                following = next(upcoming, None)
+                if following is not None:
+                    pending.append(pool.submit(self._load_chunk, following))
+                yield done.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def _load_chunk(self, index: ChunkIndex) -> tuple[ChunkIndex, memoryview]:
+        """Read one chunk record with ``pread`` (no shared file position) and decompress it."""
+        data = memoryview(os.pread(self._fd, index.chunk_length, index.chunk_start_offset))
+        if len(data) < 9 + 28 + 4 or data[0] != _OP_CHUNK:
+            raise self._error(f"no chunk record at offset {index.chunk_start_offset}")
+        _, _, uncompressed_size, _ = _CHUNK.unpack_from(data, 9)
+        pos = 9 + _CHUNK.size
+        (n,) = _U32.unpack_from(data, pos)
+        compression = bytes(data[pos + 4 : pos + 4 + n]).decode("ascii", errors="replace")
+        pos += 4 + n
+        (n_records,) = _U64.unpack_from(data, pos)
+        pos += 8
+        records = data[pos : pos + n_records]
+        if len(records) != n_records:
+            raise self._error(f"chunk at offset {index.chunk_start_offset} is truncated")
+        if uncompressed_size > _MAX_CHUNK:
+            raise self._error(
+                f"chunk at offset {index.chunk_start_offset} claims {uncompressed_size} bytes"
+            )
+        if compression == "zstd":
+            import zstandard
+
+            return index, memoryview(
+                zstandard.ZstdDecompressor().decompress(records, max_output_size=uncompressed_size)
+            )
+        if compression == "lz4":
+            import lz4.frame
+
+            return index, memoryview(lz4.frame.decompress(records))
+        if compression == "":
+            return index, records
+        raise self._error(f"unsupported chunk compression {compression!r}")
+
+    def _split_records(
+        self, view: memoryview, channel_ids: set[int], lo: int, hi: int
+    ) -> list[tuple[int, int, memoryview]]:
+        """``(log_time, channel id, data)`` of the wanted messages of one chunk, in file order.
+
+        ``data`` are views into the decompressed chunk (no copies); whoever keeps decoded
+        pixels past the chunk must own them (the reader copies zero-copy colour images).
+        """
+        end = len(view)
+        out: list[tuple[int, int, memoryview]] = []
+        pos = 0
+        while pos < end:
+            opcode, length = _RECORD.unpack_from(view, pos)
+            body = pos + _RECORD.size
+            pos = body + length
+            if pos > end:
+                raise self._error("a chunk holds a truncated record")
+            if opcode == _OP_MESSAGE:
+                cid, _, log_time, _ = _MESSAGE.unpack_from(view, body)
+                if cid in channel_ids and lo <= log_time <= hi:
+                    out.append((log_time, cid, view[body + _MESSAGE.size : pos]))
+        out.sort(key=_first)  # stable: equal log times keep their file order
+        return out

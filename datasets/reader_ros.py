@@ -369,9 +369,9 @@ class RosLog(Log):
         try:
             if isinstance(m, CompressedImageMsg):
                 return codecs.decode_compressed_color(m.format, m.data)
-            return codecs.decode_color(
-                m.encoding, m.height, m.width, m.step, m.data, m.is_bigendian
-            )
+            rgb = codecs.decode_color(m.encoding, m.height, m.width, m.step, m.data, m.is_bigendian)
+            # a zero-copy view would keep the whole message buffer (a decompressed chunk) alive
+            return rgb if rgb.flags.owndata else rgb.copy()
         except VicoError as exc:
             raise self._error(f"{item.topic} at {item.stamp_ns} ns: {exc}") from None
 

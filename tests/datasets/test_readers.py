@@ -696,3 +696,49 @@ def test_options_are_validated(tmp_path: Path) -> None:
     with pytest.raises(LogError, match="unexpected keyword"):
         open_log(path, colour_topic="/x")
     assert LogOptions().pair_tolerance_s == 0.02
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_chunk_iteration_matches_the_mcap_library(tmp_path: Path, compression: str) -> None:
+    """vico's own chunk walk yields what mcap's iter_messages yields, in the same order,
+    also when chunks overlap in time, with equal log times, and for time ranges."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    from vico.datasets.reader_mcap import McapLog
+
+    path = tmp_path / "overlap.mcap"
+    rng = np.random.default_rng(7)
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}[
+        compression
+    ]
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=300, compression=kind)
+        w.start(profile="ros2", library="test")
+        schema = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        channels = [w.register_channel(f"/t{i}", "cdr", schema) for i in range(3)]
+        # log times jump back and forth, so chunks overlap; some times repeat exactly
+        times = rng.integers(0, 2_000, 400) * 1_000_000
+        for i, t in enumerate(times):
+            w.add_message(
+                channels[i % 3], int(t), bytes([i % 256]) * int(rng.integers(1, 90)), int(t)
+            )
+        w.finish()
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    assert len(summary.chunk_indexes) > 10
+    with path.open("rb") as f:
+        expected = [
+            (c.id, m.log_time, m.data)
+            for _, c, m in make_reader(f).iter_messages(log_time_order=True)
+        ]
+    log = McapLog(path, LogOptions())
+    ids = {c.id for c in summary.channels.values()}
+    got = [(cid, t, bytes(d)) for cid, t, d in log._iter_chunks(ids, None, None)]
+    assert got == expected
+    lo, hi = 500_000_000, 900_000_000
+    in_range = [m for m in expected if lo <= m[1] <= hi and m[0] != channels[1]]
+    got = [(cid, t, bytes(d)) for cid, t, d in log._iter_chunks(ids - {channels[1]}, lo, hi)]
+    assert got == in_range
+    log.close()
