@@ -25,7 +25,12 @@ EXIT_FAILED = 1  # a run failed
 EXIT_BAD_INPUT = 2  # bad input or usage
 
 #: Modules that each define ``register(app)``; one line per area.
-_COMMAND_MODULES = ("vico.replay.cli_logs", "vico.replay.cli_evaluate", "vico.replay.cli_control")
+_COMMAND_MODULES = (
+    "vico.replay.cli_logs",
+    "vico.replay.cli_localizers",
+    "vico.replay.cli_evaluate",
+    "vico.replay.cli_control",
+)
 
 app = typer.Typer(
     name="vico",
