@@ -1,0 +1,39 @@
+"""Rewrite one section of ``benchmarks/RESULTS.md`` in place (atomically), leaving the others alone.
+
+Each benchmark owns a section between ``<!-- BEGIN name -->`` and ``<!-- END name -->``;
+``update_section("read_throughput", markdown)`` replaces that section's body (appending the
+section when it does not exist yet). Every body is stamped with the date and the machine.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+import re
+from pathlib import Path
+
+from vico.datasets.fileio import atomic_write_text
+
+RESULTS = Path(__file__).resolve().parent / "RESULTS.md"
+_HEADER = "# vico benchmark results\n\nWritten by the scripts in `benchmarks/` (`make bench` runs them all).\n"
+
+
+def machine() -> str:
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, load {load:.2f}"
+
+
+def update_section(name: str, body: str, *, path: Path = RESULTS) -> None:
+    """Replace (or append) the section ``name`` with ``body``, stamped with date and machine."""
+    stamp = f"_{datetime.date.today().isoformat()}, {machine()}_\n\n"
+    block = f"<!-- BEGIN {name} -->\n{stamp}{body.rstrip()}\n<!-- END {name} -->"
+    text = path.read_text(encoding="utf-8") if path.exists() else _HEADER
+    pattern = re.compile(
+        rf"<!-- BEGIN {re.escape(name)} -->.*?<!-- END {re.escape(name)} -->", re.DOTALL
+    )
+    if pattern.search(text):
+        text = pattern.sub(lambda _: block, text)
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    atomic_write_text(path, text)

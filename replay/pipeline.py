@@ -1,0 +1,125 @@
+"""Running a localizer over a log: events in time order in, one ``PoseEstimate`` per frame out.
+
+This is the inner loop of ``vico replay`` and ``vico benchmark``: it decodes only the streams
+the localizer needs, times the localizer's own calls separately from reading, and can start an
+odometry localizer at the true pose of the first frame.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vico.datasets.errors import EvaluationError
+from vico.datasets.logs import EventStats, Log
+from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame, Status, Trajectory
+from vico.localizers.base import Localizer, Need
+
+__all__ = ["LocalizerRun", "first_frame_stamp", "pose_at", "run_localizer"]
+
+
+@dataclass(slots=True)
+class LocalizerRun:
+    """The estimates of one localizer on one log, and where the time went [s]."""
+
+    estimates: list[PoseEstimate] = field(default_factory=list)
+    frames: int = 0
+    imu_samples: int = 0
+    localizer_seconds: float = 0.0  # inside update_frame / update_imu
+    wall_seconds: float = 0.0  # the whole loop, reading and decoding included
+    stats: EventStats = field(default_factory=EventStats)
+
+    @property
+    def fps(self) -> float:
+        """Frames per second of the whole loop."""
+        return self.frames / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+
+
+def first_frame_stamp(
+    log: Log, start_ns: int | None = None, end_ns: int | None = None
+) -> int | None:
+    """Stamp of the first frame ``events`` would yield, or ``None`` when there is none."""
+    for event in log.events(start_ns, end_ns, imu=False):
+        if isinstance(event, RGBDFrame):
+            return event.stamp_ns
+    return None
+
+
+def pose_at(trajectory: Trajectory, stamp_ns: int, max_gap_s: float = 0.1) -> PoseEstimate:
+    """The trajectory's pose at ``stamp_ns``: linear in position, slerp in rotation.
+
+    Raises :class:`EvaluationError` when the stamp lies outside the trajectory or inside a gap
+    longer than ``max_gap_s``.
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    stamps = trajectory.stamps_ns
+    if len(trajectory) == 0 or stamp_ns < stamps[0] or stamp_ns > stamps[-1]:
+        span = f"{stamps[0] * 1e-9:.3f}..{stamps[-1] * 1e-9:.3f} s" if len(trajectory) else "empty"
+        msg = f"no ground truth at {stamp_ns * 1e-9:.3f} s (ground truth covers {span})"
+        raise EvaluationError(msg)
+    i = int(np.searchsorted(stamps, stamp_ns))
+    if stamps[i] == stamp_ns:
+        T = trajectory.pose(i)
+    else:
+        a, b = i - 1, i
+        gap = (stamps[b] - stamps[a]) * 1e-9
+        if gap > max_gap_s:
+            msg = f"ground truth has a {gap:.3f} s gap at {stamp_ns * 1e-9:.3f} s"
+            raise EvaluationError(msg)
+        w = (stamp_ns - stamps[a]) / (stamps[b] - stamps[a])
+        slerp = Slerp([0.0, 1.0], Rotation.from_quat(trajectory.quats_xyzw[[a, b]]))
+        T = np.eye(4)
+        T[:3, :3] = slerp([w]).as_matrix()[0]
+        T[:3, 3] = (1 - w) * trajectory.positions[a] + w * trajectory.positions[b]
+    return PoseEstimate(stamp_ns, T, None, Status.TRACKING)
+
+
+def run_localizer(
+    log: Log,
+    localizer: Localizer,
+    *,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    initial: PoseEstimate | None = None,
+    progress: Callable[[RGBDFrame], None] | None = None,
+) -> LocalizerRun:
+    """Reset ``localizer`` (at ``initial`` when given), feed it the log, collect its estimates.
+
+    Only the streams in ``localizer.needs`` are decoded. ``progress`` is called after each
+    frame.
+    """
+    needs = frozenset(localizer.needs)
+    run = LocalizerRun()
+    localizer.reset(initial)
+    clock = time.perf_counter
+    t_start = clock()
+    in_localizer = 0.0
+    events = log.events(
+        start_ns,
+        end_ns,
+        rgb=Need.RGB in needs,
+        depth=Need.DEPTH in needs,
+        imu=Need.IMU in needs,
+    )
+    for event in events:
+        if isinstance(event, ImuSample):
+            t0 = clock()
+            localizer.update_imu(event)
+            in_localizer += clock() - t0
+            run.imu_samples += 1
+            continue
+        t0 = clock()
+        estimate = localizer.update_frame(event)
+        in_localizer += clock() - t0
+        run.estimates.append(estimate)
+        run.frames += 1
+        if progress is not None:
+            progress(event)
+    run.wall_seconds = clock() - t_start
+    run.localizer_seconds = in_localizer
+    run.stats = log.stats
+    return run
