@@ -21,7 +21,7 @@ import yaml
 from numpy.typing import NDArray
 
 from .errors import DataError, LogError
-from .fileio import atomic_write_text
+from .fileio import atomic_write_text, read_text
 from .geometry import pose_from_pq
 
 __all__ = ["check_rigid", "load_T_cam_imu", "save_T_cam_imu"]
@@ -70,14 +70,9 @@ def _from_mapping(data: Any) -> Any:
 def load_T_cam_imu(path: str | Path) -> NDArray[np.float64]:
     """Read ``T_cam_imu`` from a YAML file; any problem is a :class:`LogError` naming the file."""
     path = Path(path)
+    text = read_text(path)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        msg = f"{path}: no such file"
-        raise LogError(msg) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        msg = f"{path}: cannot read ({exc})"
-        raise LogError(msg) from None
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         msg = f"{path}: not valid YAML ({str(exc).splitlines()[0]})"
         raise LogError(msg) from None

@@ -12,6 +12,7 @@ __all__ = [
     "ReportError",
     "ScenarioError",
     "VicoError",
+    "describe_exception",
 ]
 
 
@@ -49,3 +50,10 @@ class ControlError(VicoError):
 
 class ReportError(VicoError):
     """A results directory cannot be written or rendered."""
+
+
+def describe_exception(exc: BaseException) -> str:
+    """``"Type: first line of the message"`` of a foreign exception, for one-line error messages."""
+    text = str(exc).strip()
+    first = text.splitlines()[0] if text else ""
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__

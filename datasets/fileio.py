@@ -10,7 +10,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_directory", "atomic_open", "atomic_write_bytes", "atomic_write_text"]
+__all__ = [
+    "atomic_directory",
+    "atomic_open",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "read_text",
+]
 
 
 @contextlib.contextmanager
@@ -35,6 +41,25 @@ def atomic_open(path: str | os.PathLike[str], mode: str = "w") -> Iterator[IO[An
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def read_text(path: str | os.PathLike[str], error: type[Exception] | None = None) -> str:
+    """The UTF-8 text of ``path``; a missing or unreadable file raises ``error`` (default
+    :class:`~vico.datasets.errors.LogError`) with one line naming the file."""
+    from .errors import LogError
+
+    exc_type = error or LogError
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        msg = f"{path}: no such file"
+        raise exc_type(msg) from None
+    except IsADirectoryError:
+        msg = f"{path}: is a folder, not a file"
+        raise exc_type(msg) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        msg = f"{path}: cannot read ({exc})"
+        raise exc_type(msg) from None
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

@@ -24,7 +24,7 @@ from mcap.reader import McapReader, NonSeekingReader, make_reader
 from mcap.records import Channel, ChunkIndex, Schema
 from mcap.summary import Summary
 
-from .errors import LogError, VicoError
+from .errors import LogError, VicoError, describe_exception
 from .logs import LogOptions
 from .reader_ros import RawMessage, RosLog
 from .rosmsg import (
@@ -53,11 +53,6 @@ def _first(item: tuple[int, int, memoryview]) -> int:
     return item[0]
 
 
-def _describe(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-
-
 class McapLog(RosLog):
     """An MCAP file of ROS 1 or ROS 2 messages."""
 
@@ -75,7 +70,7 @@ class McapLog(RosLog):
         except Exception as exc:
             self._file.close()
             raise self._error(
-                f"not a valid MCAP file, truncated or corrupt ({_describe(exc)})"
+                f"not a valid MCAP file, truncated or corrupt ({describe_exception(exc)})"
             ) from None
         if summary is None:
             summary = self._scan_summary()
@@ -101,7 +96,7 @@ class McapLog(RosLog):
                 end = message.log_time if end is None else max(end, message.log_time)
         except Exception as exc:
             self._file.close()
-            raise self._error(f"truncated or corrupt MCAP ({_describe(exc)})") from None
+            raise self._error(f"truncated or corrupt MCAP ({describe_exception(exc)})") from None
         from mcap.records import Statistics
 
         summary.statistics = Statistics(
@@ -155,7 +150,7 @@ class McapLog(RosLog):
             for record in self._reader.iter_metadata():
                 out[record.name] = dict(record.metadata)
         except Exception as exc:
-            raise self._error(f"corrupt MCAP metadata ({_describe(exc)})") from None
+            raise self._error(f"corrupt MCAP metadata ({describe_exception(exc)})") from None
         return out
 
     def metadata(self) -> dict[str, dict[str, str]]:
@@ -201,7 +196,7 @@ class McapLog(RosLog):
             decode = DecoderFactory().decoder_for("cdr", schema)
         except Exception as exc:
             raise self._error(
-                f"cannot parse the schema of {schema.name!r} ({_describe(exc)})"
+                f"cannot parse the schema of {schema.name!r} ({describe_exception(exc)})"
             ) from None
         if decode is None:
             raise self._error(f"no CDR decoder for schema {schema.name!r}")
@@ -215,7 +210,7 @@ class McapLog(RosLog):
             store.register(get_types_from_msg(schema.data.decode("utf-8"), msgtype))
         except Exception as exc:
             raise self._error(
-                f"cannot parse the ROS 1 schema of {schema.name!r} ({_describe(exc)})"
+                f"cannot parse the ROS 1 schema of {schema.name!r} ({describe_exception(exc)})"
             ) from None
         return lambda data: store.deserialize_ros1(bytes(data), msgtype)
 
@@ -243,13 +238,13 @@ class McapLog(RosLog):
                     raise self._error(f"{channels[cid].topic}: {exc}") from None
                 except Exception as exc:
                     raise self._error(
-                        f"{channels[cid].topic}: cannot decode message at {log_time} ns ({_describe(exc)})"
+                        f"{channels[cid].topic}: cannot decode message at {log_time} ns ({describe_exception(exc)})"
                     ) from None
                 yield channels[cid].topic, types[cid], log_time, decoded
         except VicoError:
             raise
         except Exception as exc:
-            raise self._error(f"truncated or corrupt MCAP ({_describe(exc)})") from None
+            raise self._error(f"truncated or corrupt MCAP ({describe_exception(exc)})") from None
 
     def _iter_unindexed(
         self, topics: set[str], start_ns: int | None, end_ns: int | None

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from .errors import VicoError
+from .errors import VicoError, describe_exception
 from .logs import LogOptions
 from .reader_ros import RawMessage, RosLog
 from .rosmsg import (
@@ -20,11 +20,6 @@ from .rosmsg import (
 )
 
 __all__ = ["RosbagLog"]
-
-
-def _describe(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 class RosbagLog(RosLog):
@@ -45,7 +40,7 @@ class RosbagLog(RosLog):
             self._reader.open()
         except Exception as exc:
             raise self._error(
-                f"not a readable ROS bag, truncated or corrupt ({_describe(exc)})"
+                f"not a readable ROS bag, truncated or corrupt ({describe_exception(exc)})"
             ) from None
         self._ros2 = bool(getattr(self._reader, "is2", path.is_dir()))
 
@@ -91,10 +86,10 @@ class RosbagLog(RosLog):
                     raise self._error(f"{conn.topic}: {exc}") from None
                 except Exception as exc:
                     raise self._error(
-                        f"{conn.topic}: cannot decode message at {timestamp} ns ({_describe(exc)})"
+                        f"{conn.topic}: cannot decode message at {timestamp} ns ({describe_exception(exc)})"
                     ) from None
                 yield conn.topic, msgtype, int(timestamp), decoded
         except VicoError:
             raise
         except Exception as exc:
-            raise self._error(f"truncated or corrupt bag ({_describe(exc)})") from None
+            raise self._error(f"truncated or corrupt bag ({describe_exception(exc)})") from None

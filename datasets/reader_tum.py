@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from . import codecs
 from .errors import DataError, LogError
+from .fileio import read_text
 from .logs import Item, Log, LogOptions, StreamKind, TopicInfo
 from .types import CameraIntrinsics, ImuSample, Trajectory, seconds_text_to_ns
 
@@ -44,11 +45,7 @@ _SEP = re.compile(r"[\s,]+")
 def _read_list(path: Path, n_fields: int) -> list[tuple[int, list[str]]]:
     """``(stamp_ns, fields)`` per non-comment line of a TUM list file."""
     rows: list[tuple[int, list[str]]] = []
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        msg = f"{path}: cannot read ({exc})"
-        raise LogError(msg) from None
+    text = read_text(path)
     previous = None
     for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()
@@ -236,7 +233,12 @@ class TumLog(Log):
         if image.ndim != 2 or image.dtype != np.uint16:
             raise self._error(f"depth image {item.payload} is not a 16-bit single-channel PNG")
         return codecs.decode_depth(
-            "16UC1", image.shape[0], image.shape[1], image.strides[0], image.data, depth_scale_m=self._scale
+            "16UC1",
+            image.shape[0],
+            image.shape[1],
+            image.strides[0],
+            image.data,
+            depth_scale_m=self._scale,
         )
 
     def ground_truth(self) -> Trajectory | None:

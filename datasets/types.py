@@ -23,7 +23,7 @@ import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import DataError, LogError
-from .fileio import atomic_open, atomic_write_text
+from .fileio import atomic_open, atomic_write_text, read_text
 from .geometry import pose_from_pq, pose_to_pq, poses_from_pq, poses_to_pq
 
 __all__ = [
@@ -337,14 +337,7 @@ class Trajectory:
         path = Path(path)
         stamps: list[int] = []
         rows: list[list[float]] = []
-        try:
-            lines = path.read_text(encoding="utf-8").splitlines()
-        except FileNotFoundError:
-            msg = f"{path}: no such file"
-            raise LogError(msg) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            msg = f"{path}: cannot read ({exc})"
-            raise LogError(msg) from None
+        lines = read_text(path).splitlines()
         for lineno, line in enumerate(lines, 1):
             text = line.strip()
             if not text or text.startswith("#"):
@@ -384,14 +377,7 @@ class Trajectory:
     def read_kitti(cls, path: str | Path, stamps_ns: ArrayLike | None = None) -> Trajectory:
         """Read a KITTI pose file; without ``stamps_ns`` the poses are stamped 0, 1, 2, ... s."""
         path = Path(path)
-        try:
-            lines = [ln for ln in path.read_text(encoding="utf-8").splitlines() if ln.strip()]
-        except FileNotFoundError:
-            msg = f"{path}: no such file"
-            raise LogError(msg) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            msg = f"{path}: cannot read ({exc})"
-            raise LogError(msg) from None
+        lines = [ln for ln in read_text(path).splitlines() if ln.strip()]
         poses = np.tile(np.eye(4), (len(lines), 1, 1))
         for i, line in enumerate(lines):
             fields = _SEPARATOR.split(line.strip())
@@ -612,14 +598,7 @@ class MarkerMap:
     def load(cls, path: str | Path) -> MarkerMap:
         """Read a marker-map YAML file; any problem is a :class:`LogError` naming the file."""
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            msg = f"{path}: no such file"
-            raise LogError(msg) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            msg = f"{path}: cannot read ({exc})"
-            raise LogError(msg) from None
+        text = read_text(path)
         try:
             return cls.from_yaml(text, str(path))
         except DataError as exc:

@@ -54,11 +54,15 @@ def _clear_of_boundaries(ref: Trajectory, est: Trajectory) -> bool:
     d = np.abs(e[:, None] - r[None, :]) * 1e-9
     if (np.abs(d - TOL_S) < 1e-6).any():
         return False
-    two = np.sort(d, axis=1)[:, :2]
-    d2 = np.sort(d, axis=0)[:2, :]
-    return bool(
-        (np.abs(two[:, 1] - two[:, 0]) > 1e-6).all() and (np.abs(d2[1] - d2[0]) > 1e-6).all()
-    )
+    rows_clear = True
+    if d.shape[1] >= 2:  # each estimate stamp has a unique nearest reference stamp
+        two = np.sort(d, axis=1)[:, :2]
+        rows_clear = bool((np.abs(two[:, 1] - two[:, 0]) > 1e-6).all())
+    cols_clear = True
+    if d.shape[0] >= 2:  # and each reference stamp a unique nearest estimate stamp
+        d2 = np.sort(d, axis=0)[:2, :]
+        cols_clear = bool((np.abs(d2[1] - d2[0]) > 1e-6).all())
+    return rows_clear and cols_clear
 
 
 def _pair(tools: SimpleNamespace, seed: int, n: int) -> tuple[Trajectory, Trajectory]:
