@@ -78,6 +78,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument(
+        "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
+    )
     args = parser.parse_args()
     results: dict[str, object] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -125,6 +128,33 @@ def main() -> None:
         results["peak_memory_mib"] = memory
     if args.json:
         print(json.dumps(results, indent=2))
+    if not args.no_write:
+        from results_md import update_section
+
+        lines = [
+            "## Reading logs (`benchmarks/read_throughput.py`)",
+            "",
+            f"640x480 rgb8 + 16UC1 at 30 Hz with 200 Hz IMU, {args.frames} frames; `Log.events()` (decode, depth to",
+            "float32 metres, pairing, time order) against a bare `mcap` iteration of every message without decoding;",
+            f"interleaved, best of {args.repeat}. Targets: >= 300 frames/s, ratio >= 0.8.",
+            "",
+            "| compression | file [MiB] | events() [frames/s] | bare mcap [frames/s] | ratio |",
+            "| --- | ---: | ---: | ---: | ---: |",
+        ]
+        for name in ("zstd", "lz4", "none"):
+            r = results[name]
+            assert isinstance(r, dict)
+            lines.append(
+                f"| {name} | {r['file_mib']:.0f} | {r['events_fps']:.0f} | {r['bare_fps']:.0f} | {r['ratio']:.2f} |"
+            )
+        lines += [
+            "",
+            "| frames read | peak traced allocation [MiB] | process peak RSS [MiB] |",
+            "| ---: | ---: | ---: |",
+        ]
+        for n, m in memory.items():
+            lines.append(f"| {n} | {m['traced_peak_mib']:.1f} | {m['max_rss_mib']:.0f} |")
+        update_section("read_throughput", "\n".join(lines))
 
 
 if __name__ == "__main__":
