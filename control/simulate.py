@@ -326,13 +326,17 @@ def initial_configuration(
     lambda_max: float = 0.02,
     tolerance: float = 1e-12,
     max_iterations: int = 300,
+    *,
+    strict: bool = True,
 ) -> F64:
     """A configuration [rad] with ``e_P = 0`` and ``e_rp = 0`` for the task ``(x_d, z_d)``.
 
     Damped Gauss-Newton on the augmented task, inside the joint limits, from ``q_seed``; without
     a seed from :func:`seed_configuration` and, should that not converge, from variants of it
     (joints 3 and 5 turned, the other lean) and a few seeded random configurations. Raises
-    :class:`ControlError` when none converges to ``|e_P|, |e_rp| <= tolerance``.
+    :class:`ControlError` when none converges to ``|e_P|, |e_rp| <= tolerance``, or with
+    ``strict=False`` returns the configuration of smallest residual (the closed loop then starts
+    with an error, as a real robot facing an unreachable first pose would).
     """
     x_d = np.asarray(x_d, dtype=np.float64).reshape(3)
     z_d = np.asarray(z_d, dtype=np.float64).reshape(3)
@@ -364,6 +368,8 @@ def initial_configuration(
             return q
         if residual < best_residual:
             best_q, best_residual = q, residual
+    if not strict:
+        return best_q
     msg = (
         f"cannot solve the initial task x_d = {np.round(x_d, 4).tolist()} m, "
         f"z_d = {np.round(z_d, 4).tolist()} (best residual {best_residual:.2g} at "
@@ -483,6 +489,7 @@ def simulate(
     q_seed: ArrayLike | None = None,
     q0: ArrayLike | None = None,
     progress: Callable[[int, int], None] | None = None,
+    strict_start: bool = True,
 ) -> TrackingResult:
     """Run the closed loop on ``source`` with the law ``law`` (``ta``, ``pg``, ``qp``).
 
@@ -490,8 +497,10 @@ def simulate(
     ``velocity`` used as feed-forward when ``config.feed_forward``) or a :class:`CameraPath`
     (sampled exactly at the control times, its exact velocities as the ideal feed-forward). The
     robot starts at ``q0`` if given, else at a configuration solving the first task exactly from
-    ``q_seed``. Each step: errors and command at ``q_k``, then ``q_{k+1} = q_k + Ts q_dot_k``
-    clamped to the joint limits. ``progress(done, total)`` is called every 500 steps.
+    ``q_seed`` (with ``strict_start=False``, at the closest configuration when the first task
+    cannot be solved, e.g. a replayed camera pose the arm cannot reach). Each step: errors and
+    command at ``q_k``, then ``q_{k+1} = q_k + Ts q_dot_k`` clamped to the joint limits.
+    ``progress(done, total)`` is called every 500 steps.
     """
     config = ControlConfig() if config is None else config
     robot = KukaLWR4(tool_offset=config.tool_offset) if robot is None else robot
@@ -507,7 +516,14 @@ def simulate(
     controller = Controller(robot, law, config)
     if q0 is None:
         q = initial_configuration(
-            robot, X_d[0], Z_d[0], config.alpha_d, q_seed, config.epsilon, config.lambda_max
+            robot,
+            X_d[0],
+            Z_d[0],
+            config.alpha_d,
+            q_seed,
+            config.epsilon,
+            config.lambda_max,
+            strict=strict_start,
         )
     else:
         q = np.array(q0, dtype=np.float64).reshape(robot.n)

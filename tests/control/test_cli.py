@@ -154,10 +154,8 @@ def test_good_quaternion_file_runs(tmp_path: Path, capsys: pytest.CaptureFixture
 
 
 def test_pose_topic_of_a_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    logs = pytest.importorskip("vico.datasets.logs")
-    writer_module = pytest.importorskip("vico.datasets.mcap_writer")
-    if not hasattr(logs, "open_log") or not hasattr(writer_module, "McapLogWriter"):
-        pytest.skip("the log readers are not installed")
+    from vico.datasets import mcap_writer as writer_module
+
     traj = sample_trajectory(PaperCircle(duration=2.0), 30.0)
     path = tmp_path / "poses.mcap"
     with writer_module.McapLogWriter(path) as writer:
@@ -189,7 +187,8 @@ def test_gain_items_split_outside_brackets() -> None:
 
 
 def test_ground_truth_of_a_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    sample = pytest.importorskip("vico.datasets.sample")
+    from vico.datasets import sample
+
     path = sample.write_sample_log(tmp_path / "sample.mcap", frames=30, size=(160, 120))
     out = tmp_path / "run"
     code, _, err = run(["control", "--poses", str(path), "--law", "pg", "--out", str(out)], capsys)

@@ -252,7 +252,7 @@ def test_qp_keeps_cone_and_joint_limits_where_ta_does_not(robot: KukaLWR4, case:
 def test_qp_backends_agree(
     robot: KukaLWR4, circle_start: tuple[np.ndarray, np.ndarray, np.ndarray]
 ) -> None:
-    pytest.importorskip("proxsuite")  # proxqp is optional; daqp comes with qpsolvers[daqp]
+    # proxsuite comes with the dev extra, so both backends run in CI
     q, x_d, z_d = circle_start
     rng = np.random.default_rng(4)
     q = q + rng.uniform(-0.05, 0.05, 7)

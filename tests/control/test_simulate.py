@@ -258,3 +258,19 @@ def test_initial_configuration_solves_or_says_why(robot: KukaLWR4) -> None:
         initial_configuration(
             robot, robot.shoulder + np.array([1.1, 0, 0]), np.array([1.0, 0, 0]), 0.1
         )
+
+
+def test_unreachable_first_pose_starts_at_the_closest_configuration() -> None:
+    """A replayed first pose the arm cannot reach: strict start refuses, relaxed start runs."""
+    from vico.control import simulate
+    from vico.datasets.errors import ControlError
+    from vico.datasets.types import Trajectory
+
+    # camera at the base looking straight up: x_d right above the base, pointing down
+    traj = Trajectory(np.array([0, 100_000_000]), np.zeros((2, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)))
+    with pytest.raises(ControlError, match="cannot solve the initial task"):
+        simulate(traj, "ta")
+    result = simulate(traj, "ta", strict_start=False)
+    assert len(result) > 0
+    assert np.isfinite(result.q).all()
+    assert result.e_P_norm[0] > 1e-3  # it starts with an error instead of failing

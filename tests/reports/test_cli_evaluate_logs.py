@@ -9,14 +9,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from vico.datasets import mcap_writer
 from vico.datasets.types import Trajectory
 from vico.replay.cli import main
 from vico.reports import evaluate
-
-pytest.importorskip(
-    "vico.datasets.logs", reason="the log readers (datasets/logs.py) are not installed"
-)
-mcap_writer = pytest.importorskip("vico.datasets.mcap_writer")
 
 
 @pytest.fixture
