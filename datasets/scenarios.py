@@ -581,7 +581,8 @@ def _stop_path(
         z_min=_Z_READING_MARKERS,
     )
     wps += back[1:]
-    env = smooth_envelope([0.0, 0.5, b - 0.4, b, c, c + 0.4], [0.0, 1.0, 1.0, 0.0, 0.0, 1.0])
+    ramp = min(0.4, 0.25 * b)  # sway fades out before the stop and back in after it
+    env = smooth_envelope([0.0, ramp, b - ramp, b, c, c + ramp], [0.0, 1.0, 1.0, 0.0, 0.0, 1.0])
     return path_from_waypoints(wps, duration, [_sway(rng, env)])
 
 

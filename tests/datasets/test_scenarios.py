@@ -223,3 +223,13 @@ def test_short_logs_keep_the_design(name: str) -> None:
     assert plan.stretches
     for st in plan.stretches:
         assert 0.0 <= st.start_s < st.end_s <= 3.0
+
+
+@pytest.mark.parametrize("name", list(SCENARIOS))
+@pytest.mark.parametrize("duration", [0.2, 0.9, 1.7, 2.6, 61.0])
+def test_any_duration_builds(name: str, duration: float) -> None:
+    for seed in (0, 4):
+        plan = plan_scenario(name, duration, seed)
+        s = plan.path.sample(np.linspace(0.0, duration, 50))
+        assert np.isfinite(s.position).all() and np.isfinite(s.alpha).all()
+        assert plan.path.duration_s == duration
