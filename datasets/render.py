@@ -284,8 +284,9 @@ class Renderer:
         o = T_world_cam[:3, 3].astype(np.float32)
         d = grid.world_dirs(R)
         rays = np.empty((grid.size, 6), np.float32)
-        rays[:, :3] = o
-        rays[:, 3:] = d.T
+        for c in range(3):  # column by column: numpy is slow on (N, 3) broadcasts
+            rays[:, c] = o[c]
+            rays[:, 3 + c] = d[c]
         out = self._static_rc.cast_rays(_tensor(rays))
         t = out["t_hit"].numpy()
         prim = out["primitive_ids"].numpy()
@@ -384,11 +385,13 @@ class Renderer:
         frac = lod - lo
         shape = (grid.height, grid.width) if hit is None else None
         samples = []
+        w0_px, h0_px = np.float32(scene.atlas[0].shape[1]), np.float32(scene.atlas[0].shape[0])
         for level in (lo, lo + 1):
-            scale = np.take(self._mip_offset[2], level)
-            # cv2.pyrDown keeps the even samples: texel i of level l sits at 2^l i on level 0
-            x = np.take(self._mip_offset[0], level) + ux * scale
-            y = np.take(self._mip_offset[1], level) + uy * scale
+            # level l >= 1 sits below level 0 at x = w0 (1 - 2^(1-l)); cv2.pyrDown keeps the
+            # even samples, so texel i of level l is at 2^l i on level 0
+            scale = np.ldexp(np.float32(1.0), -level)
+            x = np.maximum(np.float32(1.0) - 2 * scale, np.float32(0.0)) * w0_px + ux * scale
+            y = np.minimum(level, 1).astype(np.float32) * h0_px + uy * scale
             samples.append(_remap_points(self._mip, x, y, cv2, shape))
         albedo = cv2.blendLinear(
             samples[0], samples[1], _as_map(1.0 - frac, samples[0]), _as_map(frac, samples[0])
@@ -466,12 +469,13 @@ class Renderer:
             level, blur = self._motion_blur(level, centre, T, velocity, omega, poses, t_s, cv2)
         if sensor.color_noise_sigma or sensor.color_shot_noise:
             assert rng is not None
-            variance = np.float32(sensor.color_shot_noise) * level
-            variance += np.float32(sensor.color_noise_sigma**2)
-            level = level + np.asarray(cv2.sqrt(variance), np.float32) * gaussian_noise(
-                rng, level.shape
+            # sigma^2 = read^2 + shot * level [grey levels]; OpenCV's arithmetic is vectorised
+            variance = cv2.addWeighted(
+                level, sensor.color_shot_noise, level, 0.0, sensor.color_noise_sigma**2
             )
-        rgb = np.asarray(cv2.convertScaleAbs(np.maximum(level, 0.0)), np.uint8)  # round, saturate
+            noise = cv2.multiply(cv2.sqrt(variance), gaussian_noise(rng, level.shape))
+            level = np.asarray(cv2.add(level, noise), np.float32)
+        rgb = np.asarray(cv2.convertScaleAbs(cv2.max(level, 0.0)), np.uint8)  # round, saturate
         depth = self._depth(centre, rng).reshape(H, W)
         obj = np.full(H * W, -1, np.int32)
         valid = centre.tri >= 0

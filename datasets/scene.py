@@ -349,11 +349,13 @@ def _fractal_noise(
 
     out = np.zeros((h, w), np.float32)
     total = 0.0
-    for cell in cells:
+    for requested in cells:
+        cell = max(1.5, float(requested))  # finer than a texel and a half is only aliasing
         gh, gw = max(2, math.ceil(h / cell) + 2), max(2, math.ceil(w / cell) + 2)
-        grid = rng.standard_normal((gh, gw)).astype(np.float32)
-        big = cv2.resize(grid, (int(gw * cell), int(gh * cell)), interpolation=cv2.INTER_CUBIC)
-        amp = float(cell) ** beta
+        grid = rng.standard_normal((gh, gw), dtype=np.float32)
+        smooth = cv2.INTER_CUBIC if cell >= 6 else cv2.INTER_LINEAR  # fine octaves: no matter
+        big = cv2.resize(grid, (int(gw * cell), int(gh * cell)), interpolation=smooth)
+        amp = cell**beta
         out += amp * big[:h, :w]
         total += amp * amp
     return out / np.float32(math.sqrt(total))
@@ -499,10 +501,14 @@ def procedural_texture(
         n = int(area_m2 * (3000 if kind == "table" else 600))
         xs, ys = rng.integers(0, w, n), rng.integers(0, h, n)
         radius = max(1, int(0.25 * px))
-        shades = rng.uniform(0.45, 1.35, n)
-        for x, y, k in zip(xs, ys, shades, strict=True):
-            c = tuple(float(min(255.0, v * k)) for v in base.reshape(3))
-            cv2.circle(img, (int(x), int(y)), radius, c, -1, cv2.LINE_AA)
+        # a disc of shade k (0.45-1.35 of the base colour) at each point, softened at the rim
+        shade = np.zeros((h, w), np.float32)
+        shade[ys, xs] = rng.uniform(0.45, 1.35, n).astype(np.float32)
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        shade = np.asarray(cv2.dilate(shade, disc), np.float32)
+        cover = cv2.GaussianBlur((shade > 0).astype(np.float32), (3, 3), 0.6)[..., None]
+        speckled = np.minimum(base * shade[..., None], 255.0)
+        img = (img * (1.0 - cover) + speckled * cover).astype(np.uint8)
         _draw_clutter(img, rng, int(area_m2 * (40 if kind == "table" else 8)), 0.06 * density)
     elif kind in ("cardboard", "paint", "robot"):
         _draw_clutter(img, rng, max(3, int(area_m2 * 150)), 0.05 * density)
