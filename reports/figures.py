@@ -1,0 +1,871 @@
+"""Plotly figures of a run's report: top view, errors, NEES, controller (Fig. 5, 9, 10, 12), 3D view.
+
+Builders take arrays and tables already read from the results directory and return plotly
+``Figure`` objects; long series are decimated (min/max per bucket for time series, stride plus
+status changes and jumps for paths) and each figure says so in its title.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+
+from vico.datasets.types import Status
+
+__all__ = [
+    "AXIS_COLOURS",
+    "JOINT_COLOURS",
+    "MAX_POINTS",
+    "STATUS_COLOURS",
+    "ControlSummary",
+    "Decimation",
+    "StatusRun",
+    "Timeline",
+    "break_gaps",
+    "control_figures",
+    "control_summary",
+    "error_figure",
+    "minmax_indices",
+    "nees_figure",
+    "pan_tilt_deg",
+    "path_indices",
+    "status_intervals",
+    "status_runs",
+    "top_view_figure",
+    "view_3d_figure",
+]
+
+F64 = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+#: Points per trace above which a series is decimated.
+MAX_POINTS = 2000
+
+STATUS_COLOURS: dict[str, str] = {
+    Status.TRACKING.value: "#2ca02c",
+    Status.PREDICTED.value: "#ff7f0e",
+    Status.LOST.value: "#d62728",
+}
+REFERENCE_COLOUR = "#404040"
+OUTLIER_COLOUR = "#9467bd"
+AXIS_COLOURS = ("#d62728", "#2ca02c", "#1f77b4")  # x, y, z
+NORM_COLOUR = "#111111"
+JOINT_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
+EE_COLOURS = {"estimate": "#1f77b4", "ground truth": "#8c564b"}
+_SHADE_ALPHA = 0.18
+
+
+# ----------------------------------------------------------------------------- decimation
+
+
+@dataclass(frozen=True, slots=True)
+class Decimation:
+    """How a figure's longest series was thinned: ``kept`` of ``total`` points per trace."""
+
+    kept: int
+    total: int
+    method: str
+
+    @property
+    def decimated(self) -> bool:
+        return self.kept < self.total
+
+    def note(self) -> str:
+        if not self.decimated:
+            return ""
+        return (
+            f"decimated for display: {self.kept} of {self.total} points per trace ({self.method})"
+        )
+
+
+def minmax_indices(values: ArrayLike, max_points: int = MAX_POINTS) -> IntArray:
+    """Sorted indices of a series ``(N,)`` or ``(N, k)`` that keep its shape on screen.
+
+    The series is cut into equal buckets; each keeps its smallest and largest sample (of every
+    column), so peaks survive. The first and last samples and the edges of NaN stretches (gaps
+    in a line) are kept too. All indices when ``N <= max_points``.
+    """
+    y = np.asarray(values, dtype=np.float64)
+    if y.ndim == 1:
+        y = y[:, None]
+    n = y.shape[0]
+    if n <= max_points:
+        return np.arange(n, dtype=np.intp)
+    k = y.shape[1]
+    buckets = max(1, (max_points - 2) // (2 * k))
+    size = math.ceil(n / buckets)
+    buckets = math.ceil(n / size)
+    pad = buckets * size - n
+    keep = [np.array([0, n - 1], dtype=np.intp)]
+    for j in range(k):
+        col = y[:, j]
+        finite = np.isfinite(col)
+        lo = np.concatenate([np.where(finite, col, np.inf), np.full(pad, np.inf)])
+        hi = np.concatenate([np.where(finite, col, -np.inf), np.full(pad, -np.inf)])
+        base = np.arange(buckets, dtype=np.intp) * size
+        keep.append(base + np.argmin(lo.reshape(buckets, size), axis=1))
+        keep.append(base + np.argmax(hi.reshape(buckets, size), axis=1))
+        edges = np.flatnonzero(np.diff(finite.astype(np.int8)))
+        keep.extend((edges, edges + 1))
+    out = np.unique(np.concatenate(keep))
+    return out[out < n]
+
+
+def path_indices(
+    positions: ArrayLike,
+    status: ArrayLike | None = None,
+    max_points: int = MAX_POINTS,
+) -> IntArray:
+    """Sorted indices of a path ``(N, d)`` to draw: a uniform stride, every status change
+    (first and last index of each run) and both ends of the largest steps (jumps), so short
+    PREDICTED/LOST stretches and outliers stay visible. All indices when ``N <= max_points``."""
+    p = np.asarray(positions, dtype=np.float64)
+    n = p.shape[0]
+    if n <= max_points:
+        return np.arange(n, dtype=np.intp)
+    budget = max(2, max_points * 3 // 4)
+    keep = [np.arange(0, n, math.ceil(n / budget), dtype=np.intp), np.array([n - 1], np.intp)]
+    if status is not None:
+        s = np.asarray(status)
+        change = np.flatnonzero(s[1:] != s[:-1])
+        keep.extend((change, change + 1))
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    steps = np.where(np.isfinite(steps), steps, -np.inf)
+    n_jumps = min(steps.size, max(1, max_points // 8))
+    big = np.argpartition(steps, steps.size - n_jumps)[steps.size - n_jumps :]
+    big = big[np.isfinite(steps[big])]
+    keep.extend((big, big + 1))
+    return np.unique(np.concatenate(keep))
+
+
+# ----------------------------------------------------------------------------- status
+
+
+@dataclass(frozen=True, slots=True)
+class StatusRun:
+    """Rows ``start <= i < stop`` of a status series that all have ``status``."""
+
+    status: str
+    start: int
+    stop: int
+
+
+def status_runs(status: ArrayLike) -> list[StatusRun]:
+    """The maximal runs of equal values of a status series, in order."""
+    s = np.asarray(status).astype(str)
+    if s.size == 0:
+        return []
+    change = np.flatnonzero(s[1:] != s[:-1]) + 1
+    starts = np.concatenate([[0], change])
+    stops = np.concatenate([change, [s.size]])
+    return [
+        StatusRun(str(s[a]), int(a), int(b))
+        for a, b in zip(starts.tolist(), stops.tolist(), strict=True)
+    ]
+
+
+def status_intervals(
+    t: ArrayLike, status: ArrayLike, wanted: Sequence[str], min_gap: float = 0.0
+) -> dict[str, list[tuple[float, float]]]:
+    """Time intervals ``[t_start, t_end)`` [s] during which the status is each of ``wanted``.
+
+    A run of estimates covers the time from its first estimate to the next estimate after it
+    (the last run: one median step past its last estimate). Intervals of the same status less
+    than ``min_gap`` [s] apart are merged, which bounds their number on long, flickering logs.
+    """
+    times = np.asarray(t, dtype=np.float64)
+    out: dict[str, list[tuple[float, float]]] = {w: [] for w in wanted}
+    if times.size == 0:
+        return out
+    step = float(np.median(np.diff(times))) if times.size > 1 else 0.0
+    for run in status_runs(status):
+        if run.status not in out:
+            continue
+        start = float(times[run.start])
+        end = float(times[run.stop]) if run.stop < times.size else float(times[-1]) + step
+        spans = out[run.status]
+        if spans and start - spans[-1][1] < min_gap:
+            spans[-1] = (spans[-1][0], end)
+        else:
+            spans.append((start, end))
+    return out
+
+
+def _status_segments(points: F64, status: NDArray[np.str_], which: str) -> F64:
+    """Polyline ``(M, d)`` of the runs of ``which`` in ``points`` ``(N, d)``: each run joined to
+    the point before it (so the segment into a point has that point's colour), runs separated
+    by a NaN row (a gap in the line)."""
+    parts: list[F64] = []
+    gap = np.full((1, points.shape[1]), np.nan)
+    for run in status_runs(status):
+        if run.status != which:
+            continue
+        parts.append(points[max(run.start - 1, 0) : run.stop])
+        parts.append(gap)
+    return np.vstack(parts) if parts else np.zeros((0, points.shape[1]))
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+@dataclass(frozen=True, slots=True)
+class Timeline:
+    """The common time axis of a report: seconds since ``t0_ns``."""
+
+    t0_ns: int
+
+    def seconds(self, stamps_ns: ArrayLike) -> F64:
+        return (np.asarray(stamps_ns, dtype=np.int64) - self.t0_ns).astype(np.float64) * 1e-9
+
+
+def break_gaps(t: ArrayLike, columns: ArrayLike, factor: float = 3.0) -> tuple[F64, F64]:
+    """Times ``(N,)`` and columns ``(N, k)`` with a NaN row inserted into every gap longer than
+    ``factor`` times the median step, so a line stops where the samples stop (LOST stretches)."""
+    times = np.asarray(t, dtype=np.float64)
+    cols = np.asarray(columns, dtype=np.float64)
+    if cols.ndim == 1:
+        cols = cols[:, None]
+    if times.size < 3:
+        return times, cols
+    steps = np.diff(times)
+    gaps = np.flatnonzero(steps > factor * float(np.median(steps))) + 1
+    if gaps.size == 0:
+        return times, cols
+    return (
+        np.insert(times, gaps, np.nan),
+        np.insert(cols, gaps, np.full(cols.shape[1], np.nan), axis=0),
+    )
+
+
+def _f32(values: ArrayLike) -> NDArray[np.float32]:
+    """Plot data as float32 (half the page size; ample for metres, seconds since start, errors)."""
+    return np.ascontiguousarray(values, dtype=np.float32)
+
+
+def _title(text: str, *notes: str) -> dict[str, Any]:
+    extra = "; ".join(n for n in notes if n)
+    full = f"{text}<br><sup>{extra}</sup>" if extra else text
+    return {"text": full, "x": 0.0, "xanchor": "left"}
+
+
+def _new_figure() -> Any:
+    import plotly.graph_objects as go
+
+    return go.Figure(layout={"template": "none"})
+
+
+def pan_tilt_deg(z_d: ArrayLike) -> tuple[F64, F64]:
+    """Pan and tilt [deg] of pointing directions ``z_d`` ``(N, 3)`` (world frame, z up).
+
+    Pan is the heading ``atan2(z_y, z_x)``, unwrapped so it stays continuous through +-180 deg
+    (the paper's ``z_d = (-1, 0, 0)`` sits there) and shifted by whole turns so that its median
+    lies in ``[-90, 270)`` deg, the same branch for runs that point alike; tilt is the elevation
+    above the horizontal plane ``atan2(z_z, hypot(z_x, z_y))``.
+    """
+    z = np.asarray(z_d, dtype=np.float64).reshape(-1, 3)
+    tilt = np.degrees(np.arctan2(z[:, 2], np.hypot(z[:, 0], z[:, 1])))
+    if len(z) == 0:
+        return np.zeros(0), tilt
+    pan = np.degrees(np.unwrap(np.arctan2(z[:, 1], z[:, 0])))
+    pan -= 360.0 * np.floor((float(np.median(pan)) + 90.0) / 360.0)
+    return pan, tilt
+
+
+# ----------------------------------------------------------------------------- control summary
+
+
+@dataclass(frozen=True, slots=True)
+class ControlSummary:
+    """Tracking figures of one controller run (``TrackingResult.summary`` from its table)."""
+
+    e_P_max: float  # [m]
+    e_P_rms: float  # [m]
+    e_rp_max: float
+    e_rp_rms: float
+    q_dot_peak_ratio: float
+    time_holding_s: float
+    time_at_joint_limits_s: float
+    alpha_max_deg: float
+    duration_s: float
+    steps: int
+
+
+def control_summary(table: pd.DataFrame) -> ControlSummary:
+    """Max and RMS of ``||e_P||`` [m] and ``|e_rp|``, the peak speed ratio, the time holding and
+    at joint limits [s] (steps times the control period), the largest pointing angle [deg]."""
+    t = table["t"].to_numpy(np.float64)
+    ts = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    e_P = table["e_P_norm"].to_numpy(np.float64)
+    e_rp = np.abs(table["e_rp"].to_numpy(np.float64))
+    holding = table["state"].astype(str).to_numpy() == "holding"
+    at_limit = table["at_joint_limit"].to_numpy(bool)
+    return ControlSummary(
+        e_P_max=float(e_P.max()),
+        e_P_rms=float(np.sqrt(np.mean(e_P**2))),
+        e_rp_max=float(e_rp.max()),
+        e_rp_rms=float(np.sqrt(np.mean(e_rp**2))),
+        q_dot_peak_ratio=float(table["speed_ratio"].to_numpy(np.float64).max()),
+        time_holding_s=float(holding.sum()) * ts,
+        time_at_joint_limits_s=float(at_limit.sum()) * ts,
+        alpha_max_deg=float(table["alpha_deg"].to_numpy(np.float64).max()),
+        duration_s=float(t[-1] - t[0]) if t.size else 0.0,
+        steps=len(table),
+    )
+
+
+# ----------------------------------------------------------------------------- top view / 3D
+
+
+@dataclass(frozen=True, eq=False)
+class PathData:
+    """What the path figures draw, world frame [m], times [s] on the report's timeline.
+
+    ``estimate_t``/``estimate_xyz``/``estimate_status``: every estimate (NaN rows for LOST),
+    aligned to the reference when the evaluation aligned it; ``reference_*``: ground truth;
+    ``outlier_xyz``: estimates flagged as outliers; ``lost_xyz``: the true positions at the
+    LOST stamps.
+    """
+
+    estimate_t: F64
+    estimate_xyz: F64
+    estimate_status: NDArray[np.str_]
+    reference_t: F64 | None = None
+    reference_xyz: F64 | None = None
+    outlier_xyz: F64 | None = None
+    lost_xyz: F64 | None = None
+    estimate_label: str = "estimate"
+
+
+def _estimate_path_traces(
+    data: PathData, dims: tuple[int, ...], max_points: int, three_d: bool
+) -> tuple[list[Any], Decimation]:
+    import plotly.graph_objects as go
+
+    traces: list[Any] = []
+    n = len(data.estimate_t)
+    idx = path_indices(data.estimate_xyz, data.estimate_status, max_points)
+    xyz = data.estimate_xyz[idx]
+    status = data.estimate_status[idx]
+    for which in (Status.TRACKING.value, Status.PREDICTED.value):
+        if not (status == which).any():
+            continue
+        seg = _f32(_status_segments(xyz[:, list(dims)], status, which))
+        name = f"{data.estimate_label}: {which}"
+        colour = STATUS_COLOURS[which]
+        if three_d:
+            traces.append(
+                go.Scatter3d(
+                    x=seg[:, 0],
+                    y=seg[:, 1],
+                    z=seg[:, 2],
+                    mode="lines",
+                    name=name,
+                    line={"color": colour, "width": 4},
+                    connectgaps=False,
+                )
+            )
+        else:
+            traces.append(
+                go.Scatter(
+                    x=seg[:, 0],
+                    y=seg[:, 1],
+                    mode="lines+markers",
+                    name=name,
+                    line={"color": colour, "width": 2},
+                    marker={"color": colour, "size": 3},
+                    connectgaps=False,
+                )
+            )
+    return traces, Decimation(len(idx), n, "stride, status changes and jumps kept")
+
+
+def top_view_figure(data: PathData, max_points: int = MAX_POINTS) -> Any:
+    """Fig. 5: x-y projection of the ground truth and the estimate coloured by status, LOST
+    stamps marked at the true position, outliers marked, the robot base at the origin."""
+    import plotly.graph_objects as go
+
+    fig = _new_figure()
+    notes: list[str] = []
+    if data.reference_xyz is not None and len(data.reference_xyz):
+        ridx = path_indices(data.reference_xyz, None, max_points)
+        ref = data.reference_xyz[ridx]
+        fig.add_trace(
+            go.Scatter(
+                x=_f32(ref[:, 0]),
+                y=_f32(ref[:, 1]),
+                mode="lines",
+                name="ground truth",
+                line={"color": REFERENCE_COLOUR, "width": 1.5},
+            )
+        )
+        notes.append(Decimation(len(ridx), len(data.reference_xyz), "stride").note())
+    traces, dec = _estimate_path_traces(data, (0, 1), max_points, three_d=False)
+    for tr in traces:
+        fig.add_trace(tr)
+    notes.append(dec.note())
+    if data.lost_xyz is not None and len(data.lost_xyz):
+        lidx = path_indices(data.lost_xyz, None, max_points)
+        fig.add_trace(
+            go.Scatter(
+                x=_f32(data.lost_xyz[lidx, 0]),
+                y=_f32(data.lost_xyz[lidx, 1]),
+                mode="markers",
+                name="LOST (at the true position)",
+                marker={"color": STATUS_COLOURS["LOST"], "symbol": "x", "size": 6},
+            )
+        )
+    if data.outlier_xyz is not None and len(data.outlier_xyz):
+        fig.add_trace(
+            go.Scatter(
+                x=_f32(data.outlier_xyz[:, 0]),
+                y=_f32(data.outlier_xyz[:, 1]),
+                mode="markers",
+                name="outliers",
+                marker={
+                    "color": OUTLIER_COLOUR,
+                    "symbol": "circle-open",
+                    "size": 12,
+                    "line": {"width": 2},
+                },
+            )
+        )
+    fig.add_trace(
+        go.Scatter(
+            x=[0.0],
+            y=[0.0],
+            mode="markers",
+            name="robot base (world origin)",
+            marker={"color": "#555555", "symbol": "circle", "size": 14, "opacity": 0.5},
+        )
+    )
+    fig.update_layout(
+        title=_title("Top view (x-y), coloured by status", *notes),
+        xaxis={"title": {"text": "x [m]"}},
+        yaxis={"title": {"text": "y [m]"}, "scaleanchor": "x", "scaleratio": 1},
+        legend={"orientation": "h", "y": -0.15},
+        height=620,
+        dragmode="zoom",
+    )
+    return fig
+
+
+def view_3d_figure(
+    data: PathData,
+    end_effector: Mapping[str, F64],
+    max_points: int = MAX_POINTS,
+) -> Any:
+    """The camera path (ground truth and estimate by status) and the robot's end-effector paths
+    ``x(t)`` (one per controller run) in 3D, world frame [m], equal axis scales."""
+    import plotly.graph_objects as go
+
+    fig = _new_figure()
+    notes: list[str] = []
+    if data.reference_xyz is not None and len(data.reference_xyz):
+        ridx = path_indices(data.reference_xyz, None, max_points)
+        ref = data.reference_xyz[ridx]
+        fig.add_trace(
+            go.Scatter3d(
+                x=_f32(ref[:, 0]),
+                y=_f32(ref[:, 1]),
+                z=_f32(ref[:, 2]),
+                mode="lines",
+                name="camera: ground truth",
+                line={"color": REFERENCE_COLOUR, "width": 3},
+            )
+        )
+    traces, dec = _estimate_path_traces(data, (0, 1, 2), max_points, three_d=True)
+    for tr in traces:
+        tr.name = f"camera: {tr.name}"
+        fig.add_trace(tr)
+    notes.append(dec.note())
+    for label, xyz in end_effector.items():
+        eidx = path_indices(xyz, None, max_points)
+        e = xyz[eidx]
+        fig.add_trace(
+            go.Scatter3d(
+                x=_f32(e[:, 0]),
+                y=_f32(e[:, 1]),
+                z=_f32(e[:, 2]),
+                mode="lines",
+                name=f"end effector ({label}-driven)",
+                line={"color": EE_COLOURS.get(label, "#17becf"), "width": 4},
+            )
+        )
+        notes.append(Decimation(len(eidx), len(xyz), "stride").note())
+    fig.add_trace(
+        go.Scatter3d(
+            x=[0.0],
+            y=[0.0],
+            z=[0.0],
+            mode="markers",
+            name="robot base (world origin)",
+            marker={"color": "#555555", "size": 6},
+        )
+    )
+    fig.update_layout(
+        title=_title("Camera and end-effector paths (3D)", *dict.fromkeys(notes)),
+        scene={
+            "aspectmode": "data",
+            "xaxis": {"title": {"text": "x [m]"}},
+            "yaxis": {"title": {"text": "y [m]"}},
+            "zaxis": {"title": {"text": "z [m]"}},
+        },
+        legend={"orientation": "h", "y": -0.05},
+        height=650,
+    )
+    return fig
+
+
+# ----------------------------------------------------------------------------- errors and NEES
+
+
+def _shade(
+    fig: Any, intervals: Mapping[str, list[tuple[float, float]]], legend: bool = True
+) -> None:
+    """Shade status intervals across the whole plot height, one legend entry per status."""
+    for which, spans in intervals.items():
+        colour = STATUS_COLOURS[which]
+        r, g, b = (int(colour[i : i + 2], 16) for i in (1, 3, 5))
+        for k, (a, e) in enumerate(spans):
+            fig.add_shape(
+                type="rect",
+                xref="x",
+                yref="paper",
+                x0=a,
+                x1=e,
+                y0=0,
+                y1=1,
+                fillcolor=f"rgba({r},{g},{b},{_SHADE_ALPHA})",
+                line={"width": 0},
+                layer="below",
+                name=f"{which} stretches",
+                legendgroup=f"shade-{which}",
+                showlegend=legend and k == 0,
+            )
+
+
+def error_figure(
+    t: F64,
+    ape_m: F64,
+    ape_deg: F64 | None,
+    intervals: Mapping[str, list[tuple[float, float]]],
+    max_points: int = MAX_POINTS,
+) -> Any:
+    """APE position error [m] (and rotation angle [deg]) of each matched estimate over time [s],
+    with the ``PREDICTED``/``LOST`` stretches shaded."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    rows = 2 if ape_deg is not None else 1
+    fig = make_subplots(rows=rows, cols=1, shared_xaxes=True, vertical_spacing=0.08)
+    fig.update_layout(template="none")
+    n = len(t)
+    t, cols = break_gaps(t, np.column_stack([ape_m] if ape_deg is None else [ape_m, ape_deg]))
+    ape_m = cols[:, 0]
+    if ape_deg is not None:
+        ape_deg = cols[:, 1]
+    idx = minmax_indices(cols, max_points)
+    fig.add_trace(
+        go.Scatter(
+            x=_f32(t[idx]),
+            y=_f32(ape_m[idx]),
+            mode="lines",
+            name="APE translation [m]",
+            line={"color": "#1f77b4", "width": 1.5},
+        ),
+        row=1,
+        col=1,
+    )
+    fig.update_yaxes(title_text="APE translation [m]", rangemode="tozero", row=1, col=1)
+    if ape_deg is not None:
+        fig.add_trace(
+            go.Scatter(
+                x=_f32(t[idx]),
+                y=_f32(ape_deg[idx]),
+                mode="lines",
+                name="APE rotation [deg]",
+                line={"color": "#9467bd", "width": 1.5},
+            ),
+            row=2,
+            col=1,
+        )
+        fig.update_yaxes(title_text="APE rotation [deg]", rangemode="tozero", row=2, col=1)
+    fig.update_xaxes(title_text="time [s]", row=rows, col=1)
+    _shade(fig, intervals)
+    dec = Decimation(min(len(idx), n), n, "min/max per bucket")
+    fig.update_layout(
+        title=_title("Error over time (PREDICTED and LOST stretches shaded)", dec.note()),
+        height=300 + 220 * rows,
+        legend={"orientation": "h", "y": -0.12},
+    )
+    return fig
+
+
+def nees_figure(
+    t: F64,
+    blocks: Mapping[str, tuple[F64, int, float | None]],
+    confidence: float,
+    intervals: Mapping[str, list[tuple[float, float]]] | None = None,
+    max_points: int = MAX_POINTS,
+) -> Any:
+    """NEES per epoch of each block (``name -> (values, dof, anees)``) on a log scale, with the
+    per-epoch two-sided chi-square band ``[chi2(a/2, dof), chi2(1 - a/2, dof)]`` shaded."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+    from scipy.stats import chi2
+
+    names = list(blocks)
+    fig = make_subplots(rows=len(names), cols=1, shared_xaxes=True, vertical_spacing=0.06)
+    fig.update_layout(template="none")
+    alpha = 1.0 - confidence
+    n = len(t)
+    n_epochs = max(int(np.isfinite(blocks[name][0]).sum()) for name in names)
+    span = [float(np.nanmin(t)), float(np.nanmax(t))] if n else [0.0, 1.0]
+    t, cols = break_gaps(t, np.column_stack([blocks[name][0] for name in names]))
+    idx = minmax_indices(cols, max_points)
+    t_all = t[idx]
+    for row, name in enumerate(names, 1):
+        _, dof, anees = blocks[name]
+        values = cols[:, row - 1]
+        lo, hi = float(chi2.ppf(alpha / 2, dof)), float(chi2.ppf(1 - alpha / 2, dof))
+        first = row == 1
+        fig.add_trace(
+            go.Scatter(
+                x=span,
+                y=[lo, lo],
+                mode="lines",
+                line={"width": 0},
+                hoverinfo="skip",
+                showlegend=False,
+                legendgroup="band",
+            ),
+            row=row,
+            col=1,
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=span,
+                y=[hi, hi],
+                mode="lines",
+                line={"width": 0},
+                fill="tonexty",
+                fillcolor="rgba(44,160,44,0.18)",
+                name=f"chi-square {confidence:.0%} band per epoch",
+                legendgroup="band",
+                showlegend=first,
+            ),
+            row=row,
+            col=1,
+        )
+        v = values[idx]
+        fig.add_trace(
+            go.Scatter(
+                x=_f32(t_all),
+                y=_f32(v),
+                mode="markers+lines",
+                line={"color": "#1f77b4", "width": 1},
+                marker={"size": 3, "color": "#1f77b4"},
+                name=f"NEES {name} ({dof} dof)",
+                connectgaps=False,
+            ),
+            row=row,
+            col=1,
+        )
+        if anees is not None and math.isfinite(anees):
+            fig.add_trace(
+                go.Scatter(
+                    x=span,
+                    y=[anees, anees],
+                    mode="lines",
+                    line={"color": "#d62728", "dash": "dash", "width": 1.5},
+                    name="ANEES",
+                    legendgroup="anees",
+                    showlegend=first,
+                ),
+                row=row,
+                col=1,
+            )
+        fig.update_yaxes(type="log", title_text=f"NEES {name}", row=row, col=1)
+    if intervals:
+        _shade(fig, intervals)
+    fig.update_xaxes(title_text="time [s]", row=len(names), col=1)
+    dec = Decimation(min(len(idx), n), n, "min/max per bucket")
+    fig.update_layout(
+        title=_title(
+            f"NEES with its chi-square band ({n_epochs} epochs with a covariance)", dec.note()
+        ),
+        height=220 + 200 * len(names),
+        legend={"orientation": "h", "y": -0.1},
+    )
+    return fig
+
+
+# ----------------------------------------------------------------------------- controller
+
+
+@dataclass(frozen=True, slots=True)
+class _Series:
+    column: str
+    label: str
+    colour: str
+    dash: str = "solid"
+
+
+def _control_columns(table: pd.DataFrame, timeline: Timeline | None) -> pd.DataFrame:
+    """The controller table with ``time`` on the report's timeline and pan/tilt/state codes."""
+    out = table.copy()
+    if timeline is not None and "stamp_ns" in out.columns:
+        out["time"] = timeline.seconds(out["stamp_ns"].to_numpy(np.int64))
+    else:
+        out["time"] = out["t"].to_numpy(np.float64)
+    pan, tilt = pan_tilt_deg(out[["z_d_x", "z_d_y", "z_d_z"]].to_numpy(np.float64))
+    out["pan_deg"] = pan
+    out["tilt_deg"] = tilt
+    states = _state_names(table["state"])
+    codes = {s: i for i, s in enumerate(states)}
+    out["state_code"] = [codes[str(s)] for s in table["state"].astype(str)]
+    out["at_joint_limit_num"] = table["at_joint_limit"].to_numpy(bool).astype(np.float64)
+    return out
+
+
+def _state_names(column: pd.Series) -> list[str]:
+    """Task-limit state names in their code order (the categorical's categories when stored)."""
+    if isinstance(column.dtype, pd.CategoricalDtype):
+        return [str(c) for c in column.cat.categories]
+    seen = [str(s) for s in dict.fromkeys(column.astype(str))]
+    order = ["feasible", "projected", "holding"]
+    return [s for s in order if s in seen] + sorted(s for s in seen if s not in order)
+
+
+_XYZ = tuple(zip("xyz", AXIS_COLOURS, strict=True))
+_CONTROL_KINDS: dict[str, tuple[str, list[tuple[str, list[_Series]]]]] = {
+    "task": (
+        "Task position x_d and position error e_P (Fig. 9/10, top)",
+        [
+            ("x_d [m]", [_Series(f"x_d_{a}", f"x_d {a}", c) for a, c in _XYZ]),
+            (
+                "e_P [m]",
+                [_Series(f"e_P_{a}", f"e_P {a}", c) for a, c in _XYZ]
+                + [_Series("e_P_norm", "|e_P|", NORM_COLOUR, "dot")],
+            ),
+        ],
+    ),
+    "pointing": (
+        "Pointing direction z_d as pan/tilt and relaxed pointing error e_rp (Fig. 9/10, centre)",
+        [
+            (
+                "z_d [deg]",
+                [
+                    _Series("pan_deg", "pan", AXIS_COLOURS[2]),
+                    _Series("tilt_deg", "tilt", AXIS_COLOURS[0]),
+                ],
+            ),
+            ("e_rp", [_Series("e_rp", "e_rp", "#9467bd")]),
+        ],
+    ),
+    "joints": (
+        "Joint positions q and commanded velocities q_dot (Fig. 9/10, bottom; Fig. 12)",
+        [
+            ("q [rad]", [_Series(f"q{j}", f"q{j}", JOINT_COLOURS[j - 1]) for j in range(1, 8)]),
+            (
+                "q_dot [rad/s]",
+                [_Series(f"q_dot{j}", f"q_dot{j}", JOINT_COLOURS[j - 1]) for j in range(1, 8)],
+            ),
+        ],
+    ),
+    "limits": (
+        "Task-limit state (Fig. 7) and joint limits",
+        [
+            ("task-limit state", [_Series("state_code", "task-limit state", "#1f77b4")]),
+            (
+                "joints",
+                [
+                    _Series("speed_ratio", "speed ratio (max |q_dot| / limit)", "#ff7f0e"),
+                    _Series("at_joint_limit_num", "at a joint limit (1 = yes)", "#d62728"),
+                ],
+            ),
+        ],
+    ),
+}
+
+#: Controller figures: the key, and the figure's title.
+CONTROL_FIGURES: dict[str, str] = {k: v[0] for k, v in _CONTROL_KINDS.items()}
+
+
+def control_figures(
+    runs: Mapping[str, pd.DataFrame],
+    timeline: Timeline | None = None,
+    max_points: int = MAX_POINTS,
+) -> dict[str, Any]:
+    """The controller figures of :data:`CONTROL_FIGURES`, one column per run (``label -> table``
+    of ``control.parquet``), side by side with shared axes and one legend entry per series."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    labels = list(runs)
+    tables = {label: _control_columns(runs[label], timeline) for label in labels}
+    figures: dict[str, Any] = {}
+    for key, (title, rows) in _CONTROL_KINDS.items():
+        fig = make_subplots(
+            rows=len(rows),
+            cols=len(labels),
+            shared_xaxes="all",
+            shared_yaxes="rows",
+            horizontal_spacing=0.04,
+            vertical_spacing=0.09,
+            column_titles=[f"driven by the {label}" for label in labels],
+        )
+        fig.update_layout(template="none")
+        kept = total = 0
+        for c, label in enumerate(labels, 1):
+            table = tables[label]
+            x = table["time"].to_numpy(np.float64)
+            for r, (ytitle, series) in enumerate(rows, 1):
+                cols = np.column_stack([table[s.column].to_numpy(np.float64) for s in series])
+                idx = minmax_indices(cols, max_points)
+                kept, total = max(kept, len(idx)), max(total, len(x))
+                step = key == "limits"
+                for s, column in zip(series, cols.T, strict=True):
+                    fig.add_trace(
+                        go.Scatter(
+                            x=_f32(x[idx]),
+                            y=_f32(column[idx]),
+                            mode="lines",
+                            name=s.label,
+                            legendgroup=s.column,
+                            showlegend=c == 1,
+                            line={
+                                "color": s.colour,
+                                "dash": s.dash,
+                                "width": 1.5,
+                                "shape": "hv" if step else "linear",
+                            },
+                        ),
+                        row=r,
+                        col=c,
+                    )
+                if c == 1:
+                    fig.update_yaxes(title_text=ytitle, row=r, col=c)
+                if key == "limits" and r == 1:
+                    names = _state_names(runs[label]["state"])
+                    fig.update_yaxes(
+                        tickvals=list(range(len(names))),
+                        ticktext=names,
+                        row=r,
+                        col=c,
+                    )
+            fig.update_xaxes(title_text="time [s]", row=len(rows), col=c)
+        dec = Decimation(kept, total, "min/max per bucket")
+        fig.update_layout(
+            title=_title(title, dec.note()),
+            height=260 + 240 * len(rows),
+            legend={"orientation": "h", "y": -0.12},
+        )
+        figures[key] = fig
+    return figures
