@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vico.datasets.errors import EvaluationError
+from vico.datasets.geometry import pose_from_pq, quat_slerp
 from vico.datasets.logs import EventStats, Log
 from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame, Status, Trajectory
 from vico.localizers.base import Localizer, Need
@@ -54,8 +55,6 @@ def pose_at(trajectory: Trajectory, stamp_ns: int, max_gap_s: float = 0.1) -> Po
     Raises :class:`EvaluationError` when the stamp lies outside the trajectory or inside a gap
     longer than ``max_gap_s``.
     """
-    from scipy.spatial.transform import Rotation, Slerp
-
     stamps = trajectory.stamps_ns
     if len(trajectory) == 0 or stamp_ns < stamps[0] or stamp_ns > stamps[-1]:
         span = f"{stamps[0] * 1e-9:.3f}..{stamps[-1] * 1e-9:.3f} s" if len(trajectory) else "empty"
@@ -71,10 +70,8 @@ def pose_at(trajectory: Trajectory, stamp_ns: int, max_gap_s: float = 0.1) -> Po
             msg = f"ground truth has a {gap:.3f} s gap at {stamp_ns * 1e-9:.3f} s"
             raise EvaluationError(msg)
         w = (stamp_ns - stamps[a]) / (stamps[b] - stamps[a])
-        slerp = Slerp([0.0, 1.0], Rotation.from_quat(trajectory.quats_xyzw[[a, b]]))
-        T = np.eye(4)
-        T[:3, :3] = slerp([w]).as_matrix()[0]
-        T[:3, 3] = (1 - w) * trajectory.positions[a] + w * trajectory.positions[b]
+        q = quat_slerp(trajectory.quats_xyzw[a], trajectory.quats_xyzw[b], w)
+        T = pose_from_pq((1 - w) * trajectory.positions[a] + w * trajectory.positions[b], q)
     return PoseEstimate(stamp_ns, T, None, Status.TRACKING)
 
 

@@ -13,11 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vico.datasets.errors import EvaluationError
-from vico.datasets.geometry import quat_to_rotmat, rotmat_to_quat
+from vico.datasets.geometry import quat_multiply, quat_to_rotmat, rotmat_to_quat
 from vico.datasets.types import Trajectory
 
 from .choices import choice
-from .rotations import quat_multiply
 
 __all__ = ["AlignMethod", "Alignment", "align", "umeyama"]
 

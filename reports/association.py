@@ -14,10 +14,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vico.datasets.errors import EvaluationError
+from vico.datasets.geometry import quat_slerp
 from vico.datasets.types import Trajectory
 
 from .choices import choice
-from .rotations import quat_slerp
 
 __all__ = [
     "Association",

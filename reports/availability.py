@@ -13,10 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vico.datasets.errors import EvaluationError
+from vico.datasets.geometry import quat_angle, quat_conjugate, quat_multiply
 from vico.datasets.types import Status, Trajectory
 
 from .association import seconds_to_ns
-from .rotations import quat_angle, quat_conjugate, quat_multiply
 
 __all__ = ["Availability", "Jumps", "availability", "jumps", "outliers"]
 

@@ -15,9 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vico.datasets.errors import EvaluationError
+from vico.datasets.geometry import quat_conjugate, quat_multiply
 from vico.datasets.types import Trajectory
-
-from .rotations import quat_conjugate, quat_multiply
 
 __all__ = ["NeesBlock", "NeesResult", "NeesStats", "anees_bounds", "nees", "nees_errors"]
 

@@ -16,11 +16,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vico.datasets.errors import EvaluationError
+from vico.datasets.geometry import (
+    quat_angle,
+    quat_conjugate,
+    quat_multiply,
+    quat_rotate,
+    quat_vector_norm,
+)
 from vico.datasets.types import Trajectory
 
 from .association import seconds_to_ns
 from .choices import choice
-from .rotations import quat_angle, quat_conjugate, quat_multiply, quat_rotate, quat_vector_norm
 
 __all__ = [
     "APE_RELATIONS",
