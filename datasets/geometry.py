@@ -8,6 +8,7 @@ from scipy.spatial.transform import Rotation
 
 __all__ = [
     "invert_pose",
+    "pose_from_pq",
     "pose_to_pq",
     "poses_from_pq",
     "poses_to_pq",
@@ -18,7 +19,7 @@ __all__ = [
     "quat_slerp",
     "quat_to_rotmat",
     "quat_vector_norm",
-    "quat_yawpose_from_pq",
+    "quat_yaw",
     "rotmat_to_quat",
     "skew",
     "so3_exp",
