@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 
 from .errors import ScenarioError, VicoError
 from .imu import DEFAULT_T_CAM_IMU, ImuModel, synthesize_imu
-from .paths import CameraPath
 from .render import DEFAULT_INTRINSICS, RenderedFrame, Renderer, SensorModel
 from .scenarios import SCENARIOS, ScenarioPlan, get_scenario, plan_scenario
 from .scene import SceneSpec, build_scene, default_scene_spec
@@ -357,8 +356,3 @@ def _pose(sample: Any, k: int) -> NDArray[np.float64]:
     T[:3, :3] = sample.R_world_cam[k]
     T[:3, 3] = sample.position[k]
     return T
-
-
-def path_of(options: GenerateOptions) -> CameraPath:
-    """The camera path a generation with ``options`` renders (for checks and plots)."""
-    return plan_scenario(options.scenario, options.validate(), options.seed).path

@@ -266,7 +266,7 @@ class Renderer:
         n_tri = scene.atlas_uv.shape[0]
         self._uv_table = np.ascontiguousarray(scene.atlas_uv.reshape(n_tri, 6).T)  # (6, T)
         self._normal_table = np.ascontiguousarray(scene.normals.reshape(n_tri, 9).T)  # (9, T)
-        self._mip, self._mip_offset = _packed_mip(scene)
+        self._mip = _packed_mip(scene)
         self._light_table = np.ascontiguousarray(scene.light.reshape(-1))
         self.lod_bias = LOD_BIAS
         H, W = intrinsics.height, intrinsics.width
@@ -677,28 +677,27 @@ def _as_map(values: F32, like: NDArray[np.uint8]) -> F32:
     return out.reshape(rows, width)
 
 
-def _packed_mip(scene: Scene) -> tuple[NDArray[np.uint8], F32]:
-    """All mip levels of the atlas in one image (level 0 on top, the others side by side below).
+def _packed_mip(scene: Scene) -> NDArray[np.uint8]:
+    """All mip levels of the atlas in one image: level 0 on top, levels 1, 2, ... side by side below.
 
-    Returns the image and ``(3, L)`` per level: x offset, y offset [px] and scale ``2^-l``.
+    Each level halves the previous one, so level ``l >= 1`` starts at ``x = w0 (1 - 2^(1-l))``,
+    ``y = h0`` (the shading computes these offsets instead of looking them up).
     """
     if "packed_mip" not in scene._cache:
         levels = scene.atlas
         h0, w0 = levels[0].shape[:2]
         h1 = levels[1].shape[0] if len(levels) > 1 else 0
-        width = max(w0, sum(lv.shape[1] for lv in levels[1:]))
-        image = np.zeros((h0 + h1, width, 3), np.uint8)
+        image = np.zeros((h0 + h1, w0, 3), np.uint8)
         image[:h0, :w0] = levels[0]
-        offsets = np.zeros((3, len(levels)), np.float32)
-        offsets[2, 0] = 1.0
         x = 0
         for i, lv in enumerate(levels[1:], start=1):
             h, w = lv.shape[:2]
+            assert x == round(w0 * (1 - 2.0 ** (1 - i)))
+            assert 2 * w == levels[i - 1].shape[1]
             image[h0 : h0 + h, x : x + w] = lv
-            offsets[:, i] = (x, h0, 0.5**i)
             x += w
-        scene._cache["packed_mip"] = (image, offsets)
-    result: tuple[NDArray[np.uint8], F32] = scene._cache["packed_mip"]
+        scene._cache["packed_mip"] = image
+    result: NDArray[np.uint8] = scene._cache["packed_mip"]
     return result
 
 
