@@ -253,11 +253,16 @@ def _nees_confidence(config: Mapping[str, Any]) -> float:
     return float(EvalOptions().nees_confidence)
 
 
-def _no_ground_truth(run: _Run) -> str:
-    return (
-        f"no ground truth: this run has no {REFERENCE_TUM} and no {ERRORS} "
-        "(the log carries no ground-truth stream)"
-    )
+def _no_errors(run: _Run) -> str:
+    """Why a run has no per-estimate errors."""
+    if run.reference is None:
+        return (
+            f"no ground truth: this run has no {REFERENCE_TUM} and no {ERRORS} "
+            "(the log carries no ground-truth stream)"
+        )
+    failure = run.metrics.get("evaluation_error")
+    reason = f"the evaluation failed: {value_text(failure)}" if failure else "no evaluation ran"
+    return f"no {ERRORS}: {reason}"
 
 
 def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
@@ -294,7 +299,7 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
     )
     errors = run.errors
     if errors is None or len(errors) == 0:
-        reason = _no_ground_truth(run) if errors is None else f"{ERRORS} has no matched estimates"
+        reason = _no_errors(run) if errors is None else f"{ERRORS} has no matched estimates"
         sections.append(PlotSection("errors", "Error over time", "Errors", caption, missing=reason))
     else:
         t = timeline.seconds(errors["stamp_ns"].to_numpy(np.int64))
@@ -322,7 +327,7 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
                     anees = get_path(run.metrics, f"nees.{name}.anees")
                     blocks[name] = (values, dof, float(anees) if is_number(anees) else None)
     if errors is None:
-        sections.append(PlotSection("nees", "NEES", "NEES", caption, missing=_no_ground_truth(run)))
+        sections.append(PlotSection("nees", "NEES", "NEES", caption, missing=_no_errors(run)))
     elif not blocks:
         sections.append(
             PlotSection(
@@ -617,11 +622,15 @@ def _files(run: _Run) -> list[dict[str, Any]]:
 
 
 def _size(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024  # type: ignore[assignment]
-    return f"{n} B"
+    """A file size in B, KiB, MiB or GiB."""
+    if n < 1024:
+        return f"{n} B"
+    value = float(n)
+    for unit in ("KiB", "MiB", "GiB"):
+        value /= 1024.0
+        if value < 1024.0 or unit == "GiB":
+            break
+    return f"{value:.1f} {unit}"
 
 
 def report_html(results_dir: str | Path, *, max_points: int = MAX_POINTS) -> str:
@@ -631,7 +640,7 @@ def report_html(results_dir: str | Path, *, max_points: int = MAX_POINTS) -> str
     sections = _plot_sections(run, max_points)
     missing = []
     if run.reference is None:
-        missing.append(_no_ground_truth(run))
+        missing.append(_no_errors(run))
     if run.control is None:
         missing.append(f"no controller ran: no {CONTROL}")
     if run.control is not None and run.control_gt is None:

@@ -371,6 +371,24 @@ def test_report_without_ground_truth_says_so(tmp_path_factory: pytest.TempPathFa
         assert titles == ["driven by the estimate"]
 
 
+def test_a_failed_evaluation_is_named(tmp_path: Path, full: tuple[Path, str]) -> None:
+    folder, _ = full
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    (copy / "errors.parquet").unlink()
+    write_metrics_json(
+        copy / "metrics.json",
+        {"log": "x", "localizer": "y", "evaluation_error": "found no matching stamps <b>"},
+    )
+    text = report_html(copy)
+    assert (
+        "Not available: no errors.parquet: the evaluation failed: found no matching stamps &lt;b&gt;"
+        in text
+    )
+    assert "the evaluation failed: found no matching stamps &lt;b&gt;</li>" in text
+    assert "error-stats" not in text
+
+
 def test_report_of_a_metrics_only_folder(tmp_path: Path) -> None:
     write_metrics_json(tmp_path / "metrics.json", {"log": "x", "localizer": "y", "outliers": 0})
     text = report_html(tmp_path)
