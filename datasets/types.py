@@ -363,13 +363,13 @@ class Trajectory:
             raise LogError(msg) from None
 
     def write_tum(self, path: str | Path) -> None:
-        """Write a TUM trajectory file atomically (seconds with nine decimals)."""
+        """Write a TUM trajectory file atomically (stamps exact, 12 decimals for the pose)."""
         with atomic_open(path, "w") as handle:
             handle.write("# timestamp tx ty tz qx qy qz qw\n")
             for stamp, p, q in zip(self.stamps_ns, self.positions, self.quats_xyzw, strict=True):
                 handle.write(
-                    f"{ns_to_seconds_text(int(stamp))} {p[0]:.9f} {p[1]:.9f} {p[2]:.9f} "
-                    f"{q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
+                    f"{ns_to_seconds_text(int(stamp))} {p[0]:.12f} {p[1]:.12f} {p[2]:.12f} "
+                    f"{q[0]:.12f} {q[1]:.12f} {q[2]:.12f} {q[3]:.12f}\n"
                 )
 
     # -- KITTI text: 12 values of the 3x4 matrix per line, no stamps

@@ -19,6 +19,7 @@ from urllib.parse import quote
 import pandas as pd
 
 from vico.datasets.errors import ReportError
+from vico.reports.resultsdir import BENCHMARK_CSV, BENCHMARK_JSON
 
 from .html_page import fmt, render_template, write_page
 from .resultsdir import ESTIMATES, METRICS, REPORT
@@ -38,8 +39,6 @@ __all__ = [
     "render_index",
 ]
 
-BENCHMARK_CSV = "benchmark.csv"
-BENCHMARK_JSON = "benchmark.json"
 INDEX = "index.html"
 
 #: Metric columns of the comparison table: column, header, unit ("%" for fractions).

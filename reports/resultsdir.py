@@ -35,12 +35,16 @@ from vico.datasets.fileio import atomic_write_text, read_text
 from vico.datasets.types import PoseEstimate, Trajectory
 
 __all__ = [
+    "BENCHMARK_CSV",
+    "BENCHMARK_JSON",
+    "CELL_FILE",
     "CONFIG",
     "CONTROL",
     "CONTROL_GT",
     "ERRORS",
     "ESTIMATES",
     "ESTIMATE_TUM",
+    "INDEX_HTML",
     "LOG_SUMMARY",
     "METRICS",
     "POSES_MCAP",
@@ -61,6 +65,12 @@ CONFIG = "config.json"
 LOG_SUMMARY = "log.json"
 POSES_MCAP = "poses.mcap"
 REPORT = "report.html"
+
+# a benchmark folder OUT/
+BENCHMARK_CSV = "benchmark.csv"
+BENCHMARK_JSON = "benchmark.json"
+INDEX_HTML = "index.html"
+CELL_FILE = "cell.json"  # in each cell's results folder: its cache key and table row
 
 
 def _finite(value: Any) -> Any:
