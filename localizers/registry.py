@@ -31,7 +31,11 @@ __all__ = [
 ENTRY_POINT_GROUP = "vico.localizers"
 
 #: name -> "module:Class" of every localizer shipped with vico.
-BUILTIN: dict[str, str] = {}
+BUILTIN: dict[str, str] = {
+    "marker": "vico.localizers.marker:MarkerLocalizer",
+    "marker-ekf": "vico.localizers.marker_ekf:MarkerEkfLocalizer",
+    "marker-ekf-imu": "vico.localizers.marker_ekf_imu:MarkerEkfImuLocalizer",
+}
 
 
 @dataclass(frozen=True, slots=True)

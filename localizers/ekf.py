@@ -1,0 +1,324 @@
+"""Error-state EKF core on SE(3): filterpy's Kalman filter for the error covariance, the nominal state on the manifold.
+
+Two motion models share it: a constant-velocity model of the camera (``marker-ekf``) and IMU
+propagation with gyro and accelerometer biases and gravity (``marker-ekf-imu``). The error
+state is ``[dp (world) [m], dtheta (body, right: R = R_hat exp(dtheta)) [rad], ...]``; after
+each update the error is injected into the nominal state and reset to zero, its covariance
+moved by the reset Jacobian.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vico.datasets.geometry import skew, so3_exp, so3_log, so3_right_jacobian
+
+__all__ = [
+    "CvState",
+    "ErrorStateFilter",
+    "GatedUpdate",
+    "ImuNoise",
+    "InertialState",
+    "camera_pose_jacobian",
+    "cv_process_noise",
+    "cv_propagate",
+    "cv_transition",
+    "imu_camera_pose",
+    "imu_process_noise",
+    "imu_propagate",
+    "imu_transition",
+    "pose_residual",
+    "reset_jacobian",
+    "rotation_log",
+]
+
+F64 = NDArray[np.float64]
+
+P_, TH, V_, W_, BG, BA = (
+    slice(0, 3),
+    slice(3, 6),
+    slice(6, 9),
+    slice(9, 12),
+    slice(9, 12),
+    slice(12, 15),
+)
+
+
+# ----------------------------------------------------------------------------- residuals
+
+
+def rotation_log(R: F64) -> F64:
+    """Rotation vector [rad] of a rotation matrix, closed form (a fast :func:`so3_log` for one matrix)."""
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if c > 0.999999:  # small angle: sin(theta) ~ theta
+        return 0.5 * w
+    if c < -0.99:  # near pi: the antisymmetric part vanishes, use the general routine
+        return np.asarray(so3_log(R), dtype=float)
+    theta = np.arccos(c)
+    return float(theta / (2.0 * np.sin(theta))) * w
+
+
+def pose_residual(T_pred: F64, T_meas: F64) -> F64:
+    """``[p_meas - p_pred, log(R_pred^T R_meas)]`` (6,): a measured pose minus a predicted one.
+
+    Positions in the world frame [m], the rotation as a right (body) perturbation [rad], as in
+    vico's covariance convention.
+    """
+    r = np.empty(6)
+    r[:3] = T_meas[:3, 3] - T_pred[:3, 3]
+    r[3:] = rotation_log(T_pred[:3, :3].T @ T_meas[:3, :3])
+    return r
+
+
+def reset_jacobian(dx: F64) -> F64:
+    """Jacobian of the error reset after injecting ``dx``: identity but ``I - [dtheta/2]_x`` on the rotation."""
+    G = np.eye(dx.shape[0])
+    G[TH, TH] -= 0.5 * skew(dx[TH])
+    return G
+
+
+# ----------------------------------------------------------------------------- filter
+
+
+@dataclass(frozen=True, slots=True)
+class GatedUpdate:
+    """What a gated update did: ``accepted``, the squared Mahalanobis distance ``d2`` of the residual."""
+
+    accepted: bool
+    d2: float
+    dx: F64
+
+
+class ErrorStateFilter:
+    """The error-state covariance algebra on filterpy's ``KalmanFilter``.
+
+    The filter's ``x`` is the error state, zero between updates; ``predict(F, Q)`` moves the
+    covariance, ``update(r, H, R, gate_d2)`` applies a residual ``r`` unless its squared
+    Mahalanobis distance (filterpy's) exceeds ``gate_d2``, and returns the error to inject.
+    """
+
+    def __init__(self, dim: int, P0: F64) -> None:
+        from filterpy.kalman import KalmanFilter
+
+        self.dim = dim
+        self.kf = KalmanFilter(dim_x=dim, dim_z=6)
+        self.kf.x = np.zeros((dim, 1))
+        self.kf.P = np.array(P0, dtype=float)
+
+    @property
+    def P(self) -> F64:
+        return np.asarray(self.kf.P)
+
+    @P.setter
+    def P(self, value: F64) -> None:
+        self.kf.P = value
+
+    def predict(self, F: F64, Q: F64) -> None:
+        """``P <- F P F^T + Q`` (the error state stays zero)."""
+        self.kf.predict(F=F, Q=Q)
+
+    def update(self, residual: F64, H: F64, R: F64, gate_d2: float = np.inf) -> GatedUpdate:
+        """Kalman update with the residual ``z - h(x_hat)``; rejected (state unchanged) beyond the gate."""
+        kf = self.kf
+        m = residual.shape[0]
+        if kf.dim_z != m:
+            kf.dim_z = m
+        x0, P0 = kf.x, kf.P
+        kf.update(residual.reshape(m, 1), R=R, H=H)
+        d2 = float(kf.mahalanobis) ** 2
+        if not np.isfinite(d2) or d2 > gate_d2:
+            kf.x, kf.P = x0, P0
+            return GatedUpdate(False, d2, np.zeros(self.dim))
+        dx = np.asarray(kf.x).reshape(-1).copy()
+        kf.x = np.zeros((self.dim, 1))
+        G = reset_jacobian(dx)
+        kf.P = G @ kf.P @ G.T
+        return GatedUpdate(True, d2, dx)
+
+
+# ----------------------------------------------------------------------------- constant velocity
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class CvState:
+    """Constant-velocity camera state: position [m] and velocity [m/s] in the world, ``R_world_cam``, body rate [rad/s].
+
+    Error state (12): ``[dp, dtheta, dv, domega]``.
+    """
+
+    p: F64
+    R: F64
+    v: F64
+    omega: F64  # body frame: dR/dt = R [omega]_x
+
+    def pose(self) -> F64:
+        T = np.eye(4)
+        T[:3, :3] = self.R
+        T[:3, 3] = self.p
+        return T
+
+    def inject(self, dx: F64) -> CvState:
+        return CvState(
+            self.p + dx[P_], self.R @ so3_exp(dx[TH]), self.v + dx[V_], self.omega + dx[W_]
+        )
+
+
+def cv_propagate(state: CvState, dt: float) -> CvState:
+    """``p + v dt``, ``R exp(omega dt)``, constant ``v`` and ``omega``."""
+    return CvState(
+        state.p + state.v * dt, state.R @ so3_exp(state.omega * dt), state.v, state.omega
+    )
+
+
+def cv_transition(state: CvState, dt: float) -> F64:
+    """Error-state transition (12x12) of :func:`cv_propagate` over ``dt`` [s].
+
+    ``dp' = dp + dv dt``, ``dtheta' = exp(omega dt)^T dtheta + J_r(omega dt) dt domega``.
+    """
+    F = np.eye(12)
+    F[P_, V_] = np.eye(3) * dt
+    phi = state.omega * dt
+    F[TH, TH] = so3_exp(phi).T
+    F[TH, W_] = so3_right_jacobian(phi) * dt
+    return F
+
+
+def cv_process_noise(dt: float, accel_psd: float, angular_accel_psd: float) -> F64:
+    """Process noise (12x12) of white linear [m^2/s^3] and angular [rad^2/s^3] acceleration over ``dt``.
+
+    Each pair (position, velocity) and (rotation, body rate) gets filterpy's continuous
+    white-noise block ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis.
+    """
+    from filterpy.common import Q_continuous_white_noise
+
+    Q = np.zeros((12, 12))
+    for (a, b), q in (((P_, V_), accel_psd), ((TH, W_), angular_accel_psd)):
+        block = Q_continuous_white_noise(
+            dim=2, dt=dt, spectral_density=q, block_size=3, order_by_dim=False
+        )
+        Q[a, a] = block[:3, :3]
+        Q[a, b] = block[:3, 3:]
+        Q[b, a] = block[3:, :3]
+        Q[b, b] = block[3:, 3:]
+    return Q
+
+
+# ----------------------------------------------------------------------------- IMU
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class InertialState:
+    """IMU state: position [m] and velocity [m/s] of the IMU in the world, ``R_world_imu``, gyro [rad/s] and accel [m/s^2] biases.
+
+    Error state (15): ``[dp, dtheta, dv, db_g, db_a]``.
+    """
+
+    p: F64
+    R: F64
+    v: F64
+    b_g: F64
+    b_a: F64
+
+    def pose(self) -> F64:
+        T = np.eye(4)
+        T[:3, :3] = self.R
+        T[:3, 3] = self.p
+        return T
+
+    def inject(self, dx: F64) -> InertialState:
+        return InertialState(
+            self.p + dx[P_],
+            self.R @ so3_exp(dx[TH]),
+            self.v + dx[V_],
+            self.b_g + dx[BG],
+            self.b_a + dx[BA],
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ImuNoise:
+    """Continuous-time IMU noise: white-noise densities and bias random walks (Kalibr's names and units)."""
+
+    gyro_noise_density: float  # [rad/s/sqrt(Hz)]
+    gyro_random_walk: float  # [rad/s^2/sqrt(Hz)]
+    accel_noise_density: float  # [m/s^2/sqrt(Hz)]
+    accel_random_walk: float  # [m/s^3/sqrt(Hz)]
+
+
+def imu_propagate(
+    state: InertialState,
+    gyro: F64,
+    accel: F64,
+    dt: float,
+    gravity: F64,
+    exp_phi: F64 | None = None,
+) -> InertialState:
+    """One IMU step of ``dt`` [s] with the rate ``gyro`` [rad/s] and specific force ``accel`` [m/s^2] held over it.
+
+    ``a_w = R (accel - b_a) + g``; ``p + v dt + a_w dt^2 / 2``, ``v + a_w dt``,
+    ``R exp((gyro - b_g) dt)``; the biases are constant. ``exp_phi`` is that ``exp`` when the
+    caller has it already.
+    """
+    a_w = state.R @ (accel - state.b_a) + gravity
+    E = so3_exp((gyro - state.b_g) * dt) if exp_phi is None else exp_phi
+    return InertialState(
+        state.p + state.v * dt + 0.5 * dt * dt * a_w,
+        state.R @ E,
+        state.v + a_w * dt,
+        state.b_g,
+        state.b_a,
+    )
+
+
+def imu_transition(
+    state: InertialState, gyro: F64, accel: F64, dt: float, exp_phi: F64 | None = None
+) -> F64:
+    """Error-state transition (15x15) of :func:`imu_propagate`, its exact Jacobian at the nominal state."""
+    F = np.eye(15)
+    R = state.R
+    RA = R @ skew(accel - state.b_a)
+    phi = (gyro - state.b_g) * dt
+    F[P_, TH] = -0.5 * dt * dt * RA
+    F[P_, V_] = np.eye(3) * dt
+    F[P_, BA] = -0.5 * dt * dt * R
+    F[TH, TH] = (so3_exp(phi) if exp_phi is None else exp_phi).T
+    F[TH, BG] = -so3_right_jacobian(phi) * dt
+    F[V_, TH] = -dt * RA
+    F[V_, BA] = -dt * R
+    return F
+
+
+def imu_process_noise(dt: float, noise: ImuNoise) -> F64:
+    """Process noise (15x15) of one IMU step: sensor white noise held over ``dt`` and the bias random walks."""
+    Q = np.zeros((15, 15))
+    qa = noise.accel_noise_density**2
+    eye = np.eye(3)
+    Q[P_, P_] = 0.25 * qa * dt**3 * eye
+    Q[P_, V_] = Q[V_, P_] = 0.5 * qa * dt**2 * eye
+    Q[V_, V_] = qa * dt * eye
+    Q[TH, TH] = noise.gyro_noise_density**2 * dt * eye
+    Q[BG, BG] = noise.gyro_random_walk**2 * dt * eye
+    Q[BA, BA] = noise.accel_random_walk**2 * dt * eye
+    return Q
+
+
+def imu_camera_pose(state: InertialState, T_imu_cam: F64) -> F64:
+    """``T_world_cam = T_world_imu T_imu_cam``."""
+    return state.pose() @ T_imu_cam
+
+
+def camera_pose_jacobian(R_world_imu: F64, T_imu_cam: F64) -> F64:
+    """Jacobian (6x15) of the camera pose error ``[dp_cam, dtheta_cam]`` with respect to the IMU error state.
+
+    With ``p_cam = p + R t`` and ``R_cam = R R_ic`` (``t``, ``R_ic`` from ``T_imu_cam``):
+    ``dp_cam = dp - R [t]_x dtheta`` and ``dtheta_cam = R_ic^T dtheta``.
+    """
+    H = np.zeros((6, 15))
+    H[:3, P_] = np.eye(3)
+    H[:3, TH] = -R_world_imu @ skew(T_imu_cam[:3, 3])
+    H[3:, TH] = T_imu_cam[:3, :3].T
+    return H

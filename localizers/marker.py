@@ -1,0 +1,405 @@
+"""The ``marker`` localizer (the paper's ARToolKit role): ArUco markers, IPPE per marker or a joint PnP, no filtering.
+
+Each frame stands alone: the camera pose ``T_world_cam`` comes from the detected map markers
+(:class:`MarkerPoseSolver`), with a covariance from the PnP Jacobian and the corner noise, or
+the frame is ``LOST`` when no usable marker is in view.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vico.datasets.config import doc
+from vico.datasets.errors import LocalizerError
+from vico.datasets.geometry import invert_pose
+from vico.datasets.types import (
+    CameraIntrinsics,
+    ImuSample,
+    Marker,
+    MarkerMap,
+    PoseEstimate,
+    RGBDFrame,
+    Status,
+)
+
+from .aruco import CornerRefinement, Detection, MarkerDetector, Region
+from .base import LocalizerContext, Need, ReportFrame
+
+__all__ = [
+    "MarkerConfig",
+    "MarkerFix",
+    "MarkerLocalizer",
+    "MarkerPoseSolver",
+    "corner_covariance",
+    "pose_covariance",
+    "projection_jacobian",
+    "reprojection_residuals",
+]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MarkerConfig:
+    """Detection and pose settings shared by the three marker localizers."""
+
+    select: Literal["best", "all"] = doc(
+        "best: the single most confident marker (the paper); all: joint PnP over every visible map marker",
+        default="all",
+    )
+    corner_refinement: CornerRefinement = field(
+        default=CornerRefinement.SUBPIX,
+        metadata={"doc": "ArUco corner refinement: subpix, contour, apriltag, none"},
+    )
+    aruco3: bool = doc("use OpenCV's ArUco3 detection mode (useAruco3Detection)", default=False)
+    corner_sigma_px: float = doc(
+        "standard deviation of a detected corner, per image axis [px]", default=0.5
+    )
+    corner_shift_sigma_px: float = doc(
+        "standard deviation of a common shift of a marker's corners towards or away from its centre [px]",
+        default=0.3,
+    )
+    ambiguity_ratio: float = doc(
+        "a marker's IPPE pose is ambiguous when its reprojection error is above this fraction of the flipped solution's",
+        default=0.6,
+    )
+    max_reprojection_px: float = doc(
+        "markers whose RMS reprojection error exceeds this are not used [px]", default=2.5
+    )
+
+    def __post_init__(self) -> None:
+        if self.select not in ("best", "all"):
+            msg = f"select must be 'best' or 'all', got {self.select!r}"
+            raise LocalizerError(msg)
+        object.__setattr__(self, "corner_refinement", CornerRefinement(self.corner_refinement))
+        if not (math.isfinite(self.corner_sigma_px) and self.corner_sigma_px > 0):
+            msg = f"corner_sigma_px must be positive, got {self.corner_sigma_px}"
+            raise LocalizerError(msg)
+        if not (math.isfinite(self.corner_shift_sigma_px) and self.corner_shift_sigma_px >= 0):
+            msg = f"corner_shift_sigma_px must be non-negative, got {self.corner_shift_sigma_px}"
+            raise LocalizerError(msg)
+        if not (0 < self.ambiguity_ratio <= 1):
+            msg = f"ambiguity_ratio must be in (0, 1], got {self.ambiguity_ratio}"
+            raise LocalizerError(msg)
+        if not (math.isfinite(self.max_reprojection_px) and self.max_reprojection_px > 0):
+            msg = f"max_reprojection_px must be positive, got {self.max_reprojection_px}"
+            raise LocalizerError(msg)
+
+
+# ----------------------------------------------------------------------------- PnP math
+
+
+def reprojection_residuals(
+    T_world_cam: F64, points_world: F64, pixels: F64, intrinsics: CameraIntrinsics
+) -> F64:
+    """Pinhole projections of world points ``(N, 3)`` minus the observed ``pixels`` ``(N, 2)`` [px], as ``(2N,)``."""
+    R, p = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    X = (points_world - p) @ R  # rows: R^T (X - p)
+    u = intrinsics.fx * X[:, 0] / X[:, 2] + intrinsics.cx
+    v = intrinsics.fy * X[:, 1] / X[:, 2] + intrinsics.cy
+    return (np.stack([u, v], axis=1) - pixels).reshape(-1)
+
+
+def projection_jacobian(T_world_cam: F64, points_world: F64, intrinsics: CameraIntrinsics) -> F64:
+    """Jacobian ``(2N, 6)`` of the projections of world points with respect to the camera pose.
+
+    The pose perturbation is ``[dp, dtheta]``: ``p = p_hat + dp`` (world frame [m]) and
+    ``R = R_hat exp(dtheta)`` (right, body [rad]), the covariance convention of vico. With
+    ``X_c = R^T (X - p)``: ``dX_c/ddp = -R^T`` and ``dX_c/ddtheta = [X_c]_x``.
+    """
+    R, p = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    Xc = (points_world - p) @ R
+    x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
+    n = Xc.shape[0]
+    J_pi = np.zeros((n, 2, 3))
+    J_pi[:, 0, 0] = intrinsics.fx / z
+    J_pi[:, 0, 2] = -intrinsics.fx * x / z**2
+    J_pi[:, 1, 1] = intrinsics.fy / z
+    J_pi[:, 1, 2] = -intrinsics.fy * y / z**2
+    A = np.zeros((n, 3, 6))
+    A[:, :, :3] = -R.T
+    A[:, 0, 4], A[:, 0, 5] = -z, y  # [X_c]_x rows
+    A[:, 1, 3], A[:, 1, 5] = z, -x
+    A[:, 2, 3], A[:, 2, 4] = -y, x
+    return np.einsum("nij,njk->nik", J_pi, A).reshape(2 * n, 6)
+
+
+def corner_covariance(corners_px: list[F64], sigma_px: float, shift_sigma_px: float) -> F64:
+    """Covariance ``(8M, 8M)`` of the corners of ``M`` markers ``(4, 2)`` each [px^2].
+
+    Each coordinate has independent noise ``sigma_px``; in addition the four corners of a
+    marker move together towards or away from its centre by a shift of standard deviation
+    ``shift_sigma_px`` (what blur and corner refinement do to a marker's apparent size).
+    """
+    n = len(corners_px)
+    S = np.eye(8 * n) * sigma_px**2
+    for k, c in enumerate(corners_px):
+        d = c - c.mean(axis=0)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        u = d.reshape(8)
+        S[8 * k : 8 * k + 8, 8 * k : 8 * k + 8] += shift_sigma_px**2 * np.outer(u, u)
+    return S
+
+
+def pose_covariance(J: F64, corner_cov: F64) -> F64:
+    """Covariance (6x6) of a least-squares pose fitted to pixels with covariance ``corner_cov``.
+
+    ``A Sigma A^T`` with ``A = (J^T J)^-1 J^T`` (the unweighted fit's sensitivity); for
+    ``Sigma = sigma^2 I`` this is the Gauss-Newton ``sigma^2 (J^T J)^-1``.
+    """
+    A = np.linalg.solve(J.T @ J, J.T)
+    cov = A @ corner_cov @ A.T
+    return 0.5 * (cov + cov.T)
+
+
+def _rt_to_T(rvec: F64, tvec: F64) -> F64:
+    """``T_cam_x`` of OpenCV's rotation vector and translation."""
+    import cv2
+
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0]
+    T[:3, 3] = np.asarray(tvec, dtype=float).reshape(3)
+    return T
+
+
+def _projections(T_world_cam: F64, points_world: F64, intrinsics: CameraIntrinsics) -> F64:
+    """Pinhole projections ``(S, N, 2)`` of world points under ``S`` camera poses ``(S, 4, 4)``."""
+    R = T_world_cam[:, :3, :3]
+    X = np.einsum("snk,ski->sni", points_world[None] - T_world_cam[:, None, :3, 3], R)
+    u = intrinsics.fx * X[..., 0] / X[..., 2] + intrinsics.cx
+    v = intrinsics.fy * X[..., 1] / X[..., 2] + intrinsics.cy
+    return np.stack([u, v], axis=-1)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class MarkerFix:
+    """A camera pose from markers: ``T_world_cam``, its 6x6 covariance, the markers used, their RMS reprojection [px]."""
+
+    T_world_cam: F64
+    covariance: F64
+    marker_ids: tuple[int, ...]
+    rms_px: float
+    ambiguous: bool  # a single marker whose two IPPE solutions fit about equally well
+
+
+@dataclass(slots=True, eq=False)
+class _Candidate:
+    marker: Marker
+    detection: Detection
+    poses: tuple[F64, ...]  # T_world_cam of the IPPE solutions, best first
+    errors: tuple[float, ...]  # their RMS reprojection errors [px]
+    ratio: float  # errors[0] / errors[1]: near 1 is ambiguous
+    corners_world: F64
+    covariance: F64 | None = None  # of poses[0], computed when needed
+
+
+class MarkerPoseSolver:
+    """Detected markers -> camera pose in the world, as :class:`MarkerConfig` says."""
+
+    def __init__(
+        self, config: MarkerConfig, marker_map: MarkerMap, intrinsics: CameraIntrinsics
+    ) -> None:
+        self.config = config
+        self.marker_map = marker_map
+        self.intrinsics = intrinsics
+        self.detector = MarkerDetector(
+            marker_map.dictionaries or (marker_map.dictionary,),
+            config.corner_refinement,
+            aruco3=config.aruco3,
+            min_marker_length_ratio=0.02,
+        )
+        self._K = intrinsics.K
+        self._dist = intrinsics.distortion_coefficients
+        self._distorted = bool(np.any(self._dist))
+        self._zero = np.zeros(5)
+        #: added (in quadrature) to the corner noise of the next solve, e.g. for motion blur [px]
+        self.extra_sigma_px = 0.0
+
+    # -- detection
+    def detect(
+        self, rgb: NDArray[np.uint8], regions: list[Region] | None = None
+    ) -> list[Detection]:
+        """Map markers in the image (undistorted corners when the camera has distortion)."""
+        import cv2
+
+        found = []
+        for d in self.detector.detect(rgb, regions):
+            if self.marker_map.get(d.marker_id, d.dictionary) is None:
+                continue
+            if self._distorted:
+                pts = cv2.undistortPoints(
+                    d.corners_px.reshape(-1, 1, 2), self._K, self._dist, P=self._K
+                ).reshape(4, 2)
+                d = Detection(d.dictionary, d.marker_id, pts.astype(np.float64))
+            found.append(d)
+        return found
+
+    # -- pose
+    def _corner_cov(self, detections: list[Detection]) -> F64:
+        sigma = math.hypot(self.config.corner_sigma_px, self.extra_sigma_px)
+        return corner_covariance(
+            [d.corners_px for d in detections], sigma, self.config.corner_shift_sigma_px
+        )
+
+    def _candidate(self, marker: Marker, detection: Detection) -> _Candidate | None:
+        import cv2
+
+        n, rvecs, tvecs, errors = cv2.solvePnPGeneric(
+            marker.corners_marker(),
+            detection.corners_px,
+            self._K,
+            self._zero,
+            flags=cv2.SOLVEPNP_IPPE_SQUARE,
+        )
+        if n < 1:
+            return None
+        errs = [float(e) for e in np.asarray(errors).reshape(-1)]
+        poses = tuple(
+            marker.T_world_marker
+            @ invert_pose(_rt_to_T(np.asarray(r, float), np.asarray(t, float)))
+            for r, t in zip(rvecs, tvecs, strict=True)
+        )
+        if not math.isfinite(errs[0]) or errs[0] > self.config.max_reprojection_px:
+            return None
+        ratio = errs[0] / errs[1] if len(errs) > 1 and errs[1] > 0 else 1.0
+        return _Candidate(
+            marker, detection, poses, tuple(errs), float(ratio), marker.corners_world()
+        )
+
+    def _covariance(self, c: _Candidate) -> F64:
+        if c.covariance is None:
+            J = projection_jacobian(c.poses[0], c.corners_world, self.intrinsics)
+            c.covariance = pose_covariance(J, self._corner_cov([c.detection]))
+        return c.covariance
+
+    def _rms(self, T: F64, cands: list[_Candidate]) -> F64:
+        """RMS reprojection errors [px] ``(S, M)`` of each candidate's corners under poses ``T`` ``(S, 4, 4)``."""
+        pts = np.concatenate([c.corners_world for c in cands])
+        pix = np.concatenate([c.detection.corners_px for c in cands])
+        r = (_projections(T, pts, self.intrinsics) - pix).reshape(T.shape[0], len(cands), 8)
+        with np.errstate(invalid="ignore"):
+            out = np.sqrt((r**2).mean(axis=2) * 2.0)
+        return np.where(np.isfinite(out), out, np.inf)
+
+    def _joint(self, cands: list[_Candidate]) -> tuple[F64, list[_Candidate]] | None:
+        import cv2
+
+        starts = np.stack([T for c in cands for T in c.poses])
+        scores = (self._rms(starts, cands) ** 2).mean(axis=1)
+        T0 = starts[int(np.argmin(scores))]
+        used = list(cands)
+        for _ in range(2):
+            pts = np.concatenate([c.corners_world for c in used])
+            pix = np.concatenate([c.detection.corners_px for c in used])
+            T_cw = invert_pose(T0)
+            rvec0 = cv2.Rodrigues(np.ascontiguousarray(T_cw[:3, :3]))[0]
+            tvec0 = T_cw[:3, 3].reshape(3, 1).copy()
+            rvec, tvec = cv2.solvePnPRefineLM(pts, pix, self._K, self._zero, rvec0, tvec0)
+            T0 = invert_pose(_rt_to_T(np.asarray(rvec, float), np.asarray(tvec, float)))
+            rms = self._rms(T0[None], used)[0]
+            keep = [
+                c for c, e in zip(used, rms, strict=True) if e <= self.config.max_reprojection_px
+            ]
+            if len(keep) == len(used):
+                return T0, used
+            if not keep:
+                return None
+            used = keep
+        return T0, used
+
+    def solve(self, detections: list[Detection]) -> MarkerFix | None:
+        """The camera pose from the detected map markers, or ``None`` when none is usable."""
+        cands = []
+        for d in detections:
+            marker = self.marker_map.get(d.marker_id, d.dictionary)
+            if marker is None:
+                continue
+            c = self._candidate(marker, d)
+            if c is not None:
+                cands.append(c)
+        if not cands:
+            return None
+        if self.config.select == "best" or len(cands) == 1:
+            # confidence: unambiguous before ambiguous, then the most precise position
+            best = min(
+                cands,
+                key=lambda c: (
+                    c.ratio > self.config.ambiguity_ratio,
+                    float(np.trace(self._covariance(c)[:3, :3])),
+                ),
+            )
+            return MarkerFix(
+                best.poses[0],
+                self._covariance(best),
+                (best.marker.id,),
+                best.errors[0],
+                best.ratio > self.config.ambiguity_ratio,
+            )
+        joint = self._joint(cands)
+        if joint is None:
+            return None
+        T, used = joint
+        pts = np.concatenate([c.corners_world for c in used])
+        J = projection_jacobian(T, pts, self.intrinsics)
+        rms = float(np.sqrt(np.mean(self._rms(T[None], used) ** 2)))
+        ambiguous = len(used) == 1 and used[0].ratio > self.config.ambiguity_ratio
+        return MarkerFix(
+            T,
+            pose_covariance(J, self._corner_cov([c.detection for c in used])),
+            tuple(c.marker.id for c in used),
+            rms,
+            ambiguous,
+        )
+
+    def measure(
+        self, rgb: NDArray[np.uint8], regions: list[Region] | None = None
+    ) -> MarkerFix | None:
+        """Detect and solve in one call."""
+        return self.solve(self.detect(rgb, regions))
+
+
+def frame_rgb(frame: RGBDFrame, source: str) -> NDArray[np.uint8]:
+    """The frame's colour image, or a :class:`LocalizerError` naming the log."""
+    if frame.rgb is None:
+        msg = f"{source}: frame at {frame.stamp_ns} ns has no colour image"
+        raise LocalizerError(msg)
+    return frame.rgb
+
+
+class MarkerLocalizer:
+    """ArUco + IPPE / joint PnP per frame, no filtering: ``TRACKING`` with a covariance, or ``LOST``."""
+
+    name: ClassVar[str] = "marker"
+    description: ClassVar[str] = (
+        "fiducial markers per frame (ArUco, IPPE or joint PnP), no filter: the paper's ARToolKit"
+    )
+    Config: ClassVar[type[MarkerConfig]] = MarkerConfig
+    needs: ClassVar[frozenset[Need]] = frozenset({Need.RGB, Need.MARKER_MAP})
+    reports_in: ClassVar[ReportFrame] = ReportFrame.WORLD
+
+    def __init__(self, config: MarkerConfig, context: LocalizerContext) -> None:
+        if context.marker_map is None or context.intrinsics is None:
+            msg = f"{context.source}: marker needs a marker map and camera intrinsics"
+            raise LocalizerError(msg)
+        self.config = config
+        self.context = context
+        self.solver = MarkerPoseSolver(config, context.marker_map, context.intrinsics)
+        self.last_detections: list[Detection] = []
+
+    def reset(self, initial: PoseEstimate | None = None) -> None:
+        """Nothing to forget: every frame stands alone."""
+
+    def update_imu(self, sample: ImuSample) -> None:
+        """Not used."""
+
+    def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
+        self.last_detections = self.solver.detect(frame_rgb(frame, self.context.source))
+        fix = self.solver.solve(self.last_detections) if self.last_detections else None
+        if fix is None:
+            return PoseEstimate.lost(frame.stamp_ns)
+        return PoseEstimate(frame.stamp_ns, fix.T_world_cam, fix.covariance, Status.TRACKING)

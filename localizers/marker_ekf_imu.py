@@ -1,0 +1,303 @@
+"""The ``marker-ekf-imu`` localizer: the error-state EKF driven by the IMU, marker updates and zero-velocity updates.
+
+Gyro and accelerometer samples propagate the IMU state (with biases and gravity); marker poses
+of the camera, moved through ``T_cam_imu``, correct it; while a detector on the IMU says the
+camera is at rest, zero-velocity and zero-rate updates hold the estimate still, so that it
+stays put when the camera stops with no marker in view (the paper's Fig. 5, red line).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vico.datasets.config import doc
+from vico.datasets.errors import LocalizerError
+from vico.datasets.geometry import invert_pose, so3_exp
+from vico.datasets.types import ImuSample
+
+from .base import LocalizerContext, Need
+from .ekf import (
+    ErrorStateFilter,
+    ImuNoise,
+    InertialState,
+    camera_pose_jacobian,
+    imu_process_noise,
+    imu_propagate,
+    imu_transition,
+    pose_residual,
+)
+from .marker import MarkerFix
+from .marker_ekf import FilterConfig, MarkerFilterLocalizer
+
+__all__ = ["MarkerEkfImuConfig", "MarkerEkfImuLocalizer", "RestDetector"]
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MarkerEkfImuConfig(FilterConfig):
+    """``marker-ekf-imu``: IMU noise (defaults: a cheap BMI055-class MEMS part) and the zero-velocity detector."""
+
+    lost_after_s: float = doc(
+        "report LOST after this long without a marker update [s]", default=10.0
+    )
+    gyro_noise_density: float = doc("gyroscope white noise [rad/s/sqrt(Hz)]", default=2.4e-4)
+    gyro_random_walk: float = doc("gyroscope bias random walk [rad/s^2/sqrt(Hz)]", default=2.0e-5)
+    gyro_bias_sigma_rad_s: float = doc(
+        "gyroscope bias uncertainty at start, per axis [rad/s]", default=5.0e-3
+    )
+    accel_noise_density: float = doc("accelerometer white noise [m/s^2/sqrt(Hz)]", default=1.5e-3)
+    accel_random_walk: float = doc(
+        "accelerometer bias random walk [m/s^3/sqrt(Hz)]", default=3.0e-4
+    )
+    accel_bias_sigma_m_s2: float = doc(
+        "accelerometer bias uncertainty at start, per axis [m/s^2]", default=0.05
+    )
+    gravity_m_s2: float = doc("gravity, along world -z [m/s^2]", default=9.81)
+    zupt: bool = doc(
+        "apply zero-velocity updates while the IMU says the camera is at rest", default=True
+    )
+    zupt_window_s: float = doc(
+        "length of the IMU window the rest detector looks at [s]", default=0.25
+    )
+    zupt_gyro_std_rad_s: float = doc(
+        "at rest: standard deviation of each gyroscope axis over the window below this [rad/s]",
+        default=0.008,
+    )
+    zupt_accel_std_m_s2: float = doc(
+        "at rest: standard deviation of each accelerometer axis over the window below this [m/s^2]",
+        default=0.04,
+    )
+    zupt_max_rate_rad_s: float = doc(
+        "at rest: mean bias-corrected angular rate of each axis over the window below this [rad/s]",
+        default=0.03,
+    )
+    zupt_velocity_sigma_m_s: float = doc(
+        "standard deviation of the zero-velocity pseudo-measurement, per axis [m/s]", default=0.005
+    )
+    max_imu_gap_s: float = doc(
+        "an IMU gap longer than this is not integrated across (the filter waits for markers) [s]",
+        default=0.1,
+    )
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in (
+            "gyro_noise_density",
+            "gyro_random_walk",
+            "gyro_bias_sigma_rad_s",
+            "accel_noise_density",
+            "accel_random_walk",
+            "accel_bias_sigma_m_s2",
+            "gravity_m_s2",
+            "zupt_window_s",
+            "zupt_gyro_std_rad_s",
+            "zupt_accel_std_m_s2",
+            "zupt_max_rate_rad_s",
+            "zupt_velocity_sigma_m_s",
+            "max_imu_gap_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                msg = f"{name} must be a positive number, got {value}"
+                raise LocalizerError(msg)
+
+    @property
+    def noise(self) -> ImuNoise:
+        return ImuNoise(
+            self.gyro_noise_density,
+            self.gyro_random_walk,
+            self.accel_noise_density,
+            self.accel_random_walk,
+        )
+
+
+class RestDetector:
+    """Says the IMU is at rest when, over the last ``window_s`` [s], the spread of each gyroscope
+    and accelerometer axis and the mean bias-corrected rate are all below their thresholds."""
+
+    def __init__(
+        self,
+        window_s: float,
+        gyro_std_rad_s: float,
+        accel_std_m_s2: float,
+        max_rate_rad_s: float,
+    ) -> None:
+        self.window_ns = int(window_s * 1e9)
+        self.gyro_std = gyro_std_rad_s
+        self.accel_std = accel_std_m_s2
+        self.max_rate = max_rate_rad_s
+        self.samples: deque[tuple[int, F64, F64]] = deque()
+
+    def clear(self) -> None:
+        self.samples.clear()
+
+    def add(self, sample: ImuSample) -> None:
+        self.samples.append((sample.stamp_ns, sample.gyro_rad_s, sample.accel_m_s2))
+        while self.samples and self.samples[0][0] < sample.stamp_ns - self.window_ns:
+            self.samples.popleft()
+
+    def mean_gyro(self) -> F64:
+        return np.mean([g for _, g, _ in self.samples], axis=0)
+
+    def at_rest(self, gyro_bias: F64) -> bool:
+        if len(self.samples) < 4:
+            return False
+        span = self.samples[-1][0] - self.samples[0][0]
+        if span < 0.8 * self.window_ns:
+            return False
+        gyro = np.array([g for _, g, _ in self.samples])
+        accel = np.array([a for _, _, a in self.samples])
+        if float(gyro.std(axis=0).max()) >= self.gyro_std:
+            return False
+        if float(accel.std(axis=0).max()) >= self.accel_std:
+            return False
+        return float(np.abs(gyro.mean(axis=0) - gyro_bias).max()) < self.max_rate
+
+
+class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
+    """Error-state EKF with IMU propagation, marker-pose updates and zero-velocity updates."""
+
+    name: ClassVar[str] = "marker-ekf-imu"
+    description: ClassVar[str] = (
+        "fiducial markers + error-state EKF with IMU propagation and zero-velocity updates: the paper's ARToolKit + EKF + IMU"
+    )
+    Config: ClassVar[type[MarkerEkfImuConfig]] = MarkerEkfImuConfig
+    needs: ClassVar[frozenset[Need]] = frozenset(
+        {Need.RGB, Need.MARKER_MAP, Need.IMU, Need.T_CAM_IMU}
+    )
+    config: MarkerEkfImuConfig
+
+    def __init__(self, config: MarkerEkfImuConfig, context: LocalizerContext) -> None:
+        if context.T_cam_imu is None:
+            msg = f"{context.source}: marker-ekf-imu needs the camera-IMU extrinsics T_cam_imu"
+            raise LocalizerError(msg)
+        self.T_cam_imu = np.asarray(context.T_cam_imu, dtype=float)
+        self.T_imu_cam = invert_pose(self.T_cam_imu)
+        self.gravity = np.array([0.0, 0.0, -config.gravity_m_s2])
+        self.noise = config.noise
+        self.rest = RestDetector(
+            config.zupt_window_s,
+            config.zupt_gyro_std_rad_s,
+            config.zupt_accel_std_m_s2,
+            config.zupt_max_rate_rad_s,
+        )
+        self._Q_cache: dict[int, F64] = {}
+        super().__init__(config, context)
+
+    # -- model hooks
+    def _reset_model(self) -> None:
+        self.state: InertialState | None = None
+        self.filter: ErrorStateFilter | None = None
+        self.at_rest = False
+
+    def _forget_inputs(self) -> None:
+        self._last_imu: ImuSample | None = None
+        self.rest.clear()
+
+    def _initialize(
+        self, T_world_cam: F64, covariance: F64, stamp_ns: int, velocity: F64 | None
+    ) -> None:
+        c = self.config
+        T_world_imu = T_world_cam @ self.T_cam_imu
+        R = T_world_imu[:3, :3]
+        # the IMU pose error that maps onto the camera pose covariance
+        H = camera_pose_jacobian(R, self.T_imu_cam)[:, :6]
+        Hinv = np.linalg.inv(H)
+        P0 = np.zeros((15, 15))
+        P0[:6, :6] = Hinv @ covariance @ Hinv.T
+        P0[6:9, 6:9] = np.eye(3) * c.initial_velocity_sigma_m_s**2
+        P0[9:12, 9:12] = np.eye(3) * c.gyro_bias_sigma_rad_s**2
+        P0[12:, 12:] = np.eye(3) * c.accel_bias_sigma_m_s2**2
+        v = np.zeros(3) if velocity is None else np.asarray(velocity, dtype=float)
+        self.state = InertialState(T_world_imu[:3, 3].copy(), R.copy(), v, np.zeros(3), np.zeros(3))
+        self.filter = ErrorStateFilter(15, P0)
+
+    def _process_noise(self, dt: float) -> F64:
+        key = round(dt * 1e7)
+        Q = self._Q_cache.get(key)
+        if Q is None:
+            Q = imu_process_noise(dt, self.noise)
+            if len(self._Q_cache) < 64:
+                self._Q_cache[key] = Q
+        return Q
+
+    def _propagate(self, stamp_ns: int) -> None:
+        """Integrate the latest IMU sample (held) from the state time to ``stamp_ns``."""
+        if self.state is None or self.filter is None or self.state_ns is None:
+            return
+        dt = (stamp_ns - self.state_ns) * 1e-9
+        imu = self._last_imu
+        if dt <= 0 or imu is None:
+            return
+        if dt > self.config.max_imu_gap_s or imu.stamp_ns < self.state_ns - int(
+            self.config.max_imu_gap_s * 1e9
+        ):
+            self.state_ns = stamp_ns  # no IMU to integrate across: keep the state, grow nothing
+            return
+        E = so3_exp((imu.gyro_rad_s - self.state.b_g) * dt)
+        F = imu_transition(self.state, imu.gyro_rad_s, imu.accel_m_s2, dt, E)
+        self.filter.predict(F, self._process_noise(dt))
+        self.state = imu_propagate(self.state, imu.gyro_rad_s, imu.accel_m_s2, dt, self.gravity, E)
+        self.state_ns = stamp_ns
+
+    def update_imu(self, sample: ImuSample) -> None:
+        """Integrate up to this sample with the previous one, then hold this one."""
+        if self.initialized:
+            self._propagate(sample.stamp_ns)
+        self._last_imu = sample
+        self.rest.add(sample)
+
+    def _predict(self, stamp_ns: int) -> None:
+        self._propagate(stamp_ns)
+
+    def _camera(self) -> tuple[F64, F64]:
+        assert self.state is not None
+        assert self.filter is not None
+        H = camera_pose_jacobian(self.state.R, self.T_imu_cam)
+        cov = H @ self.filter.P @ H.T
+        return self.state.pose() @ self.T_imu_cam, 0.5 * (cov + cov.T)
+
+    def _update(self, fix: MarkerFix) -> bool:
+        assert self.state is not None
+        assert self.filter is not None
+        H = camera_pose_jacobian(self.state.R, self.T_imu_cam)
+        r = pose_residual(self.state.pose() @ self.T_imu_cam, fix.T_world_cam)
+        result = self.filter.update(r, H, fix.covariance, self.gate_d2)
+        if result.accepted:
+            self.state = self.state.inject(result.dx)
+        return result.accepted
+
+    def _after_update(self, stamp_ns: int) -> None:
+        """Zero-velocity and zero-rate updates while the IMU is at rest."""
+        assert self.state is not None
+        assert self.filter is not None
+        self.at_rest = self.config.zupt and self.rest.at_rest(self.state.b_g)
+        if not self.at_rest:
+            return
+        n = len(self.rest.samples)
+        H = np.zeros((6, 15))
+        H[:3, 6:9] = np.eye(3)
+        H[3:, 9:12] = np.eye(3)
+        r = np.empty(6)
+        r[:3] = -self.state.v
+        r[3:] = self.rest.mean_gyro() - self.state.b_g
+        rate = n / max(self.config.zupt_window_s, 1e-9)
+        sigma_rate = self.config.gyro_noise_density * math.sqrt(rate / n)
+        R = np.diag([self.config.zupt_velocity_sigma_m_s**2] * 3 + [sigma_rate**2 + 1e-8] * 3)
+        result = self.filter.update(r, H, R)
+        if result.accepted:
+            self.state = self.state.inject(result.dx)
+
+    def _velocity(self) -> tuple[F64, F64]:
+        assert self.state is not None
+        gyro = self._last_imu.gyro_rad_s if self._last_imu is not None else self.state.b_g
+        omega_world = self.state.R @ (gyro - self.state.b_g)
+        lever = self.state.R @ self.T_imu_cam[:3, 3]
+        return self.state.v + np.cross(omega_world, lever), omega_world
