@@ -196,13 +196,7 @@ class MarkerFilterLocalizer:
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         stamp = frame.stamp_ns
         rgb = frame_rgb(frame, self.context.source)
-        if (
-            self.initialized
-            and self.last_fix_ns is not None
-            and (stamp - self.last_fix_ns) * 1e-9 > self.config.lost_after_s
-        ):
-            self.initialized = False
-            self._reset_model()
+        self._check_timeout(stamp)
         regions = None
         if self.initialized:
             self._predict(stamp)
@@ -222,29 +216,50 @@ class MarkerFilterLocalizer:
         self.last_detections = detections
         self.solver.extra_sigma_px = self._blur_sigma_px(detections, stamp)
         fix = self.solver.solve(detections) if detections else None
+        return self.update_fix(stamp, fix)
+
+    def update_fix(self, stamp_ns: int, fix: MarkerFix | None) -> PoseEstimate:
+        """The filter step of a frame at ``stamp_ns`` whose markers gave ``fix`` (or none).
+
+        :meth:`update_frame` detects and solves, then calls this; simulations call it directly
+        with marker fixes of known noise.
+        """
+        self._check_timeout(stamp_ns)
+        if self.initialized:
+            self._predict(stamp_ns)
         tracked = False
         if fix is not None:
             if not self.initialized:
-                tracked = self._try_initialize(fix, stamp, self._pending)
+                tracked = self._try_initialize(fix, stamp_ns, self._pending)
             elif self._update(fix):
                 tracked = True
                 self._rejected.clear()
             else:
                 # consistent fixes the gate keeps rejecting: the filter has gone astray
                 tracked = self._try_initialize(
-                    fix, stamp, self._rejected, self.config.reinit_after_rejections
+                    fix, stamp_ns, self._rejected, self.config.reinit_after_rejections
                 )
             if tracked:
-                self.last_fix_ns = stamp
+                self.last_fix_ns = stamp_ns
         elif not self.initialized:
             self._pending.clear()
         if self.initialized:
-            self._after_update(stamp)
+            self._after_update(stamp_ns)
         if not self.initialized:
-            return PoseEstimate.lost(stamp)
+            return PoseEstimate.lost(stamp_ns)
         T, cov = self._camera()
         status = Status.TRACKING if tracked else Status.PREDICTED
-        return PoseEstimate(stamp, T, cov, status, self._velocity())
+        return PoseEstimate(stamp_ns, T, cov, status, self._velocity())
+
+    def _check_timeout(self, stamp_ns: int) -> None:
+        """Drop the state after ``lost_after_s`` without a marker update."""
+        if (
+            self.initialized
+            and self.last_fix_ns is not None
+            and (stamp_ns - self.last_fix_ns) * 1e-9 > self.config.lost_after_s
+        ):
+            self.initialized = False
+            self._reset_model()
 
     def _blur_sigma_px(self, detections: list[Detection], stamp_ns: int) -> float:
         """Corner noise [px] from motion blur: the image speed over the exposure.

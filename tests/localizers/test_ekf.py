@@ -1,0 +1,292 @@
+"""The error-state EKF core: finite-difference Jacobians, gating, the reset, and consistency on simulated measurements."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from vico.datasets.geometry import so3_exp, so3_log
+from vico.datasets.imu import DEFAULT_T_CAM_IMU, ImuModel, synthesize_imu
+from vico.datasets.scenarios import plan_scenario
+from vico.datasets.types import CameraIntrinsics, ImuSample, Marker, MarkerMap, Status, Trajectory
+from vico.localizers.base import LocalizerContext
+from vico.localizers.ekf import (
+    CvState,
+    ErrorStateFilter,
+    ImuNoise,
+    InertialState,
+    camera_pose_jacobian,
+    cv_process_noise,
+    cv_propagate,
+    cv_transition,
+    imu_process_noise,
+    imu_propagate,
+    imu_transition,
+    pose_residual,
+    reset_jacobian,
+    rotation_log,
+)
+from vico.localizers.marker import MarkerFix
+from vico.localizers.marker_ekf import MarkerEkfConfig, MarkerEkfLocalizer
+from vico.localizers.marker_ekf_imu import MarkerEkfImuConfig, MarkerEkfImuLocalizer
+from vico.reports import nees
+
+EPS = 1e-6
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    return Rotation.random(random_state=int(rng.integers(1 << 31))).as_matrix()
+
+
+def _cv_minus(a: CvState, b: CvState) -> np.ndarray:
+    return np.concatenate([a.p - b.p, so3_log(b.R.T @ a.R), a.v - b.v, a.omega - b.omega])
+
+
+def _imu_minus(a: InertialState, b: InertialState) -> np.ndarray:
+    return np.concatenate(
+        [a.p - b.p, so3_log(b.R.T @ a.R), a.v - b.v, a.b_g - b.b_g, a.b_a - b.b_a]
+    )
+
+
+def _numeric_jacobian(f, n: int) -> np.ndarray:  # type: ignore[no-untyped-def]
+    cols = []
+    for i in range(n):
+        d = np.zeros(n)
+        d[i] = EPS
+        cols.append((f(d) - f(-d)) / (2 * EPS))
+    return np.stack(cols, axis=1)
+
+
+def test_rotation_log_matches_scipy_everywhere() -> None:
+    rng = np.random.default_rng(1)
+    for angle in (0.0, 1e-9, 1e-4, 0.3, 2.0, 3.0, math.pi - 1e-3):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        R = so3_exp(angle * axis)
+        np.testing.assert_allclose(rotation_log(R), so3_log(R), atol=1e-9)
+    for _ in range(20):
+        R = _random_rotation(rng)
+        np.testing.assert_allclose(rotation_log(R), so3_log(R), atol=1e-9)
+
+
+def test_pose_residual_is_the_right_perturbation() -> None:
+    rng = np.random.default_rng(2)
+    T = np.eye(4)
+    T[:3, :3] = _random_rotation(rng)
+    T[:3, 3] = rng.normal(size=3)
+    d = np.array([0.01, -0.02, 0.03, 0.02, -0.01, 0.015])
+    T2 = T.copy()
+    T2[:3, 3] += d[:3]
+    T2[:3, :3] = T[:3, :3] @ so3_exp(d[3:])
+    np.testing.assert_allclose(pose_residual(T, T2), d, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cv_transition_is_the_jacobian_of_the_propagation(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x = CvState(rng.normal(size=3), _random_rotation(rng), rng.normal(size=3), rng.normal(size=3))
+    dt = 0.05
+    nominal = cv_propagate(x, dt)
+    J = _numeric_jacobian(lambda d: _cv_minus(cv_propagate(x.inject(d), dt), nominal), 12)
+    np.testing.assert_allclose(cv_transition(x, dt), J, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_imu_transition_is_the_jacobian_of_the_propagation(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x = InertialState(
+        rng.normal(size=3),
+        _random_rotation(rng),
+        rng.normal(size=3),
+        0.01 * rng.normal(size=3),
+        0.1 * rng.normal(size=3),
+    )
+    gyro, accel = rng.normal(size=3), np.array([0.0, 0.0, 9.81]) + rng.normal(size=3)
+    g = np.array([0.0, 0.0, -9.81])
+    dt = 0.005
+    nominal = imu_propagate(x, gyro, accel, dt, g)
+    J = _numeric_jacobian(
+        lambda d: _imu_minus(imu_propagate(x.inject(d), gyro, accel, dt, g), nominal), 15
+    )
+    F = imu_transition(x, gyro, accel, dt)
+    np.testing.assert_allclose(F, J, atol=1e-6)
+    # the shared exp(phi) gives the same answers
+    E = so3_exp((gyro - x.b_g) * dt)
+    np.testing.assert_allclose(imu_transition(x, gyro, accel, dt, E), F, atol=1e-15)
+    np.testing.assert_allclose(imu_propagate(x, gyro, accel, dt, g, E).R, nominal.R, atol=1e-15)
+
+
+def test_imu_propagation_follows_a_known_motion() -> None:
+    """At rest the accelerometer reads -g; a constant body rate turns R at that rate."""
+    x = InertialState(np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    g = np.array([0.0, 0.0, -9.81])
+    y = x
+    for _ in range(200):
+        y = imu_propagate(y, np.array([0.0, 0.0, 0.5]), np.array([0.0, 0.0, 9.81]), 0.005, g)
+    np.testing.assert_allclose(y.p, 0.0, atol=1e-12)
+    np.testing.assert_allclose(y.v, 0.0, atol=1e-12)
+    np.testing.assert_allclose(so3_log(y.R), [0.0, 0.0, 0.5], atol=1e-12)  # 1 s at 0.5 rad/s
+    # constant world acceleration 1 m/s^2 along x for 1 s: v = 1, p = 0.5
+    y = x
+    for _ in range(200):
+        y = imu_propagate(y, np.zeros(3), np.array([1.0, 0.0, 9.81]), 0.005, g)
+    np.testing.assert_allclose(y.v, [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(y.p, [0.5, 0.0, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_camera_pose_jacobian_by_finite_differences(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    x = InertialState(rng.normal(size=3), _random_rotation(rng), *(np.zeros(3) for _ in range(3)))
+    T_imu_cam = np.linalg.inv(DEFAULT_T_CAM_IMU)
+    cam = x.pose() @ T_imu_cam
+    J = _numeric_jacobian(lambda d: pose_residual(cam, x.inject(d).pose() @ T_imu_cam), 15)
+    np.testing.assert_allclose(camera_pose_jacobian(x.R, T_imu_cam), J, atol=1e-6)
+
+
+def test_reset_jacobian_by_finite_differences() -> None:
+    """After injecting dx, a true error e (relative to the old nominal) becomes G (e - dx)."""
+    rng = np.random.default_rng(3)
+    x = CvState(rng.normal(size=3), _random_rotation(rng), rng.normal(size=3), rng.normal(size=3))
+    dx = 0.05 * rng.normal(size=12)
+    x_new = x.inject(dx)
+    J = _numeric_jacobian(lambda e: _cv_minus(x.inject(dx + e), x_new), 12)
+    np.testing.assert_allclose(reset_jacobian(dx), J, atol=2e-3)  # first order in dtheta
+    np.testing.assert_allclose(reset_jacobian(np.zeros(12)), np.eye(12))
+
+
+def test_process_noise_blocks() -> None:
+    q, qa, dt = 0.4, 2.0, 0.03
+    Q = cv_process_noise(dt, q, qa)
+    np.testing.assert_allclose(np.diag(Q)[:3], q * dt**3 / 3)
+    np.testing.assert_allclose(Q[0, 6], q * dt**2 / 2)
+    np.testing.assert_allclose(np.diag(Q)[6:9], q * dt)
+    np.testing.assert_allclose(np.diag(Q)[3:6], qa * dt**3 / 3)
+    np.testing.assert_allclose(np.diag(Q)[9:], qa * dt)
+    assert np.count_nonzero(Q[:3, 3:6]) == 0
+    noise = ImuNoise(2e-4, 2e-5, 1.5e-3, 3e-4)
+    Qi = imu_process_noise(0.005, noise)
+    np.testing.assert_allclose(Qi[6, 6], 1.5e-3**2 * 0.005)
+    np.testing.assert_allclose(Qi[3, 3], 2e-4**2 * 0.005)
+    np.testing.assert_allclose(Qi[12, 12], 3e-4**2 * 0.005)
+    assert np.all(np.linalg.eigvalsh(Qi) >= -1e-20)
+
+
+def test_gated_update_rejects_and_restores() -> None:
+    P0 = np.eye(12) * 0.01
+    f = ErrorStateFilter(12, P0)
+    H = np.zeros((6, 12))
+    H[:, :6] = np.eye(6)
+    R = np.eye(6) * 0.01
+    r = np.full(6, 0.05)
+    d2 = float(r @ np.linalg.solve(H @ P0 @ H.T + R, r))
+    bad = f.update(10 * r, H, R, gate_d2=d2 * 10)
+    assert not bad.accepted
+    assert bad.d2 == pytest.approx(100 * d2)
+    np.testing.assert_array_equal(f.P, P0)
+    ok = f.update(r, H, R, gate_d2=d2 * 10)
+    assert ok.accepted
+    assert ok.d2 == pytest.approx(d2)
+    np.testing.assert_allclose(ok.dx[:6], 0.5 * r)  # equal prior and measurement variances
+    assert np.all(np.diag(f.P)[:6] < 0.01)
+    np.testing.assert_array_equal(f.kf.x, 0.0)  # the error state is reset
+
+
+# ----------------------------------------------------------------------------- consistency
+
+
+def _context() -> LocalizerContext:
+    marker = Marker(0, 0.1, np.eye(4))
+    return LocalizerContext(
+        intrinsics=CameraIntrinsics(320, 240, 262.5, 262.5, 159.5, 119.5),
+        marker_map=MarkerMap((marker,)),
+        T_cam_imu=np.asarray(DEFAULT_T_CAM_IMU),
+    )
+
+
+def _noisy(T: np.ndarray, R: np.ndarray, rng: np.random.Generator) -> MarkerFix:
+    n = rng.multivariate_normal(np.zeros(6), R)
+    out = T.copy()
+    out[:3, 3] += n[:3]
+    out[:3, :3] = T[:3, :3] @ so3_exp(n[3:])
+    return MarkerFix(out, R, (0,), 0.0, False)
+
+
+def _measurement_covariance() -> np.ndarray:
+    A = np.diag([0.003, 0.003, 0.006, 0.004, 0.004, 0.002])
+    C = np.eye(6)
+    C[0, 4] = C[4, 0] = 0.6  # the translation-rotation coupling of a PnP pose
+    C[1, 3] = C[3, 1] = -0.6
+    return A @ C @ A
+
+
+def _anees_inside(truth: list[np.ndarray], estimates: list) -> tuple[float, float, float]:  # type: ignore[type-arg]
+    stamps = np.arange(len(truth), dtype=np.int64)
+    ref = Trajectory.from_poses(stamps, np.stack(truth))
+    est = Trajectory.from_poses(stamps, np.stack([e.T_world_cam for e in estimates]))
+    result = nees(ref, est, np.stack([e.covariance for e in estimates]), 0.95)
+    assert result is not None
+    return result.pose.anees, result.pose.lower, result.pose.upper
+
+
+def test_marker_ekf_is_consistent_on_its_own_model() -> None:
+    """Monte Carlo NEES (one epoch per independent run): the truth follows the filter's
+    constant-velocity model with its process noise, fixes carry their stated covariance."""
+    cfg = MarkerEkfConfig(accel_psd=0.3, angular_accel_psd=1.0, gate_probability=0.999999)
+    dt, steps, runs = 1 / 30, 40, 200
+    R = _measurement_covariance()
+    Q = cv_process_noise(dt, cfg.accel_psd, cfg.angular_accel_psd)
+    truth, final = [], []
+    for run in range(runs):
+        rng = np.random.default_rng(1000 + run)
+        loc = MarkerEkfLocalizer(cfg, _context())
+        x = CvState(
+            rng.normal(size=3),
+            _random_rotation(rng),
+            0.1 * rng.normal(size=3),
+            0.3 * rng.normal(size=3),
+        )
+        est = None
+        for k in range(steps):
+            if k:
+                x = cv_propagate(x, dt).inject(rng.multivariate_normal(np.zeros(12), Q))
+            est = loc.update_fix(round(k * dt * 1e9), _noisy(x.pose(), R, rng))
+        assert est is not None and est.status is Status.TRACKING
+        truth.append(x.pose())
+        final.append(est)
+    anees, lower, upper = _anees_inside(truth, final)
+    assert lower <= anees <= upper, (anees, lower, upper)
+
+
+def test_marker_ekf_imu_is_consistent_on_a_synthetic_imu() -> None:
+    """The same with the IMU filter: a hand-held path, its IMU synthesized with the filter's
+    noise model (white noise, turn-on bias and bias random walk), fixes at 30 Hz."""
+    cfg = MarkerEkfImuConfig(zupt=False, gate_probability=0.999999)
+    model = ImuModel()
+    R = _measurement_covariance()
+    path = plan_scenario("handheld", 3.0, 5).path
+    frame_t = np.arange(0.0, 3.0, 1 / 30)
+    cam = path.sample(frame_t).poses()
+    truth, final = [], []
+    for run in range(60):
+        rng = np.random.default_rng(2000 + run)
+        imu = synthesize_imu(path, model, rng, DEFAULT_T_CAM_IMU)
+        loc = MarkerEkfImuLocalizer(cfg, _context())
+        j = 0
+        est = None
+        for k, t in enumerate(frame_t):
+            stamp = round(t * 1e9)
+            while j < len(imu) and imu.stamps_ns[j] <= stamp:
+                loc.update_imu(
+                    ImuSample(int(imu.stamps_ns[j]), imu.gyro_rad_s[j], imu.accel_m_s2[j])
+                )
+                j += 1
+            est = loc.update_fix(stamp, _noisy(cam[k], R, rng))
+        assert est is not None and est.status is Status.TRACKING
+        truth.append(cam[-1])
+        final.append(est)
+    anees, lower, upper = _anees_inside(truth, final)
+    assert lower <= anees <= upper, (anees, lower, upper)
