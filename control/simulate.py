@@ -335,8 +335,9 @@ def initial_configuration(
     a seed from :func:`seed_configuration` and, should that not converge, from variants of it
     (joints 3 and 5 turned, the other lean) and a few seeded random configurations. Raises
     :class:`ControlError` when none converges to ``|e_P|, |e_rp| <= tolerance``, or with
-    ``strict=False`` returns the configuration of smallest residual (the closed loop then starts
-    with an error, as a real robot facing an unreachable first pose would).
+    ``strict=False`` tries only the first three seeds and returns the configuration of smallest
+    residual (the closed loop then starts with an error, as a real robot facing an unreachable
+    first pose would).
     """
     x_d = np.asarray(x_d, dtype=np.float64).reshape(3)
     z_d = np.asarray(z_d, dtype=np.float64).reshape(3)
@@ -359,6 +360,9 @@ def initial_configuration(
             rng.uniform(robot.limits.lower + margin, robot.limits.upper - margin, (6, robot.n))
         )
     best_q, best_residual = seeds[0], math.inf
+    if not strict:
+        # a replayed first pose may be unreachable: no exhaustive search, the loop converges anyway
+        seeds = seeds[:3]
     for seed in seeds:
         q0 = np.clip(seed, robot.limits.lower, robot.limits.upper)
         q, residual = _solve_task(

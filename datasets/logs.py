@@ -143,6 +143,7 @@ class Log(abc.ABC):
         self.stats = EventStats()
         self.kind: str = type(self).format
         self._closed = False
+        self._pass_gt: list[Any] | None = None
 
     # -- life cycle
     def __enter__(self) -> Log:
@@ -247,6 +248,7 @@ class Log(abc.ABC):
         rgb: bool = True,
         depth: bool = True,
         imu: bool = True,
+        ground_truth: bool = False,
     ) -> Iterator[RGBDFrame | ImuSample]:
         """Frames and IMU samples with ``start_ns <= stamp <= end_ns``, in stamp order.
 
@@ -254,6 +256,8 @@ class Log(abc.ABC):
         one); images left without a partner are counted in :attr:`stats`, not yielded. A log
         with only colour or only depth yields frames of that alone. At equal stamps IMU
         samples come first. ``rgb``/``depth``/``imu`` switch streams off (not decoded).
+        With ``ground_truth`` the same pass gathers the ground-truth poses it reads, which
+        :meth:`pass_ground_truth` returns afterwards (one read of the file instead of two).
         """
         self._check_open()
         streams = self.sensor_streams()
@@ -279,7 +283,13 @@ class Log(abc.ABC):
             if on
         )
         self.stats = EventStats()
+        self._pass_gt = [] if ground_truth else None
         return self._merge(self._items(start_ns, end_ns, kinds), kinds, intr, start_ns, end_ns)
+
+    def pass_ground_truth(self) -> Trajectory | None:
+        """The ground truth after an ``events(..., ground_truth=True)`` pass (readers whose ground
+        truth is not in the message stream return the whole of it)."""
+        return self.ground_truth()
 
     def _merge(
         self,

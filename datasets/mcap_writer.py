@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from .codecs import encode_depth_16uc1
 from .errors import LogError
 from .geometry import pose_to_pq
+from .rosmsg import encode_pose_stamped, encode_tf_message
 from .types import CameraIntrinsics, MarkerMap
 
 __all__ = [
@@ -86,14 +87,6 @@ def _pose(T: ArrayLike) -> dict[str, Any]:
     return {
         "position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
         "orientation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
-    }
-
-
-def _transform(T: ArrayLike) -> dict[str, Any]:
-    p, q = pose_to_pq(np.asarray(T, dtype=float))
-    return {
-        "translation": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
-        "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
     }
 
 
@@ -199,6 +192,26 @@ class McapLogWriter:
             self._schemas[msgtype] = schema
         t = int(log_time_ns)
         self._writer.write_message(topic, schema, message, log_time=t, publish_time=t)
+        self.message_count += 1
+
+    def write_cdr(self, topic: str, msgtype: str, data: bytes, log_time_ns: int) -> None:
+        """Write one message already serialized as ROS 2 CDR (see the encoders of ``rosmsg``)."""
+        if self._closed:
+            msg = f"{self.path}: writer is closed"
+            raise LogError(msg)
+        schema = self._schemas.get(msgtype)
+        if schema is None:
+            schema = self._writer.register_msgdef(msgtype, ros2_msgdef(msgtype))
+            self._schemas[msgtype] = schema
+        channels = self._writer._channel_ids  # shared with the generic path: one channel per topic
+        if topic not in channels:
+            channels[topic] = self._writer._writer.register_channel(
+                topic=topic, message_encoding="cdr", schema_id=schema.id
+            )
+        t = int(log_time_ns)
+        self._writer._writer.add_message(
+            channel_id=channels[topic], log_time=t, data=data, publish_time=t, sequence=0
+        )
         self.message_count += 1
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -360,10 +373,11 @@ class McapLogWriter:
         log_time_ns: int | None = None,
     ) -> None:
         """A ``geometry_msgs/msg/PoseStamped``."""
-        self.write(
+        p, q = pose_to_pq(np.asarray(T_world_body, dtype=float))
+        self.write_cdr(
             topic,
             "geometry_msgs/msg/PoseStamped",
-            {"header": _header(stamp_ns, frame_id), "pose": _pose(T_world_body)},
+            encode_pose_stamped(stamp_ns, frame_id, p, q),
             stamp_ns if log_time_ns is None else log_time_ns,
         )
 
@@ -398,18 +412,13 @@ class McapLogWriter:
         log_time_ns: int | None = None,
     ) -> None:
         """A ``tf2_msgs/msg/TFMessage`` on ``/tf`` (or ``/tf_static``): ``(parent, child, T_parent_child)``."""
-        self.write(
+        entries = []
+        for parent, child, T in transforms:
+            p, q = pose_to_pq(np.asarray(T, dtype=float))
+            entries.append((stamp_ns, parent, child, p, q))
+        self.write_cdr(
             "/tf_static" if static else "/tf",
             "tf2_msgs/msg/TFMessage",
-            {
-                "transforms": [
-                    {
-                        "header": _header(stamp_ns, parent),
-                        "child_frame_id": child,
-                        "transform": _transform(T),
-                    }
-                    for parent, child, T in transforms
-                ]
-            },
+            encode_tf_message(entries),
             stamp_ns if log_time_ns is None else log_time_ns,
         )

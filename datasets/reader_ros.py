@@ -219,6 +219,14 @@ class RosLog(Log):
             return f"tf {frames[0]} -> {frames[1]}"
         return where
 
+    def pass_ground_truth(self) -> Trajectory | None:
+        """The ground truth gathered during the last ``events(..., ground_truth=True)`` pass
+        (its time range), or the whole ground truth when it lives outside the message stream."""
+        if self._pass_gt:
+            collector = self._pass_gt[-1]
+            return collector.trajectory() if collector.stamps else None
+        return self.ground_truth()
+
     def ground_truth(self) -> Trajectory | None:
         self._check_open()
         kind, where, frames = self._gt_plan()
@@ -247,35 +255,10 @@ class RosLog(Log):
             raise self._error(
                 f"topic {topic!r} is tf: say which transform (parent, child) is the trajectory"
             )
-        topics = [topic]
-        if is_tf:
-            topics = [n for n, t in self._types.items() if t in TF_TYPES]
-        stamps: list[int] = []
-        poses_T: list[NDArray[np.float64]] = []
-        for _, mtype, log_time, msg in self._iter_decoded(topics):
-            try:
-                records = pose_records(mtype, msg)
-            except LogError as exc:
-                raise self._error(f"{topic}: {exc}") from None
-            for rec in records:
-                if is_tf and (rec.parent, rec.child) != frames:
-                    continue
-                stamp = rec.stamp_ns if rec.stamp_ns != 0 else log_time
-                if stamps and stamp == stamps[-1]:
-                    continue
-                if stamps and stamp < stamps[-1]:
-                    raise self._error(
-                        f"non-monotonic stamps on {topic}: {stamp} ns after {stamps[-1]} ns"
-                    )
-                stamps.append(stamp)
-                poses_T.append(rec.T)
-        if not stamps:
-            what = f"{frames[0]} -> {frames[1]} on {topic}" if is_tf and frames else topic
-            raise self._error(f"no poses for {what}")
-        try:
-            return Trajectory.from_poses(np.asarray(stamps, dtype=np.int64), np.stack(poses_T))
-        except DataError as exc:
-            raise self._error(f"{topic}: {exc}") from None
+        collector = _PoseCollector(self, topic, frames if is_tf else None)
+        for _, mtype, log_time, msg in self._iter_decoded(collector.topics):
+            collector.add(mtype, log_time, msg)
+        return collector.trajectory()
 
     # -- camera
     @cached_property
@@ -342,6 +325,14 @@ class RosLog(Log):
             name = self._detected[k]
             if name is not None:
                 topic_kind[name] = k
+        collector = None
+        if self._pass_gt is not None:
+            plan, where, frames = self._gt_plan()
+            if plan in ("topic", "tf") and where is not None:
+                collector = _PoseCollector(self, where, frames if plan == "tf" else None)
+                self._pass_gt.append(collector)
+                for name in collector.topics:
+                    topic_kind.setdefault(name, StreamKind.GROUND_TRUTH)
         margin = round(self.options.reorder_window_s * 1e9) + round(
             self.options.pair_tolerance_s * 1e9
         )
@@ -350,6 +341,10 @@ class RosLog(Log):
         for topic, msgtype, log_time, msg in self._iter_decoded(list(topic_kind), lo, hi):
             kind = topic_kind[topic]
             payload: ImageMsg | CompressedImageMsg | ImuSample
+            if kind is StreamKind.GROUND_TRUTH:
+                if collector is not None:
+                    collector.add(msgtype, log_time, msg)
+                continue
             if kind is StreamKind.IMU:
                 try:
                     payload = imu_to_sample(msg)
@@ -386,3 +381,50 @@ class RosLog(Log):
             )
         except VicoError as exc:
             raise self._error(f"{item.topic} at {item.stamp_ns} ns: {exc}") from None
+
+
+class _PoseCollector:
+    """Gathers the poses of one trajectory source (a pose topic, or one tf pair) from messages."""
+
+    def __init__(self, log: RosLog, topic: str, frames: tuple[str, str] | None) -> None:
+        self.log = log
+        self.topic = topic
+        self.frames = frames
+        self.topics = (
+            [n for n, t in log._types.items() if t in TF_TYPES] if frames is not None else [topic]
+        )
+        self.stamps: list[int] = []
+        self.poses: list[NDArray[np.float64]] = []
+
+    def add(self, msgtype: str, log_time: int, msg: Any) -> None:
+        try:
+            records = pose_records(msgtype, msg)
+        except LogError as exc:
+            raise self.log._error(f"{self.topic}: {exc}") from None
+        for rec in records:
+            if self.frames is not None and (rec.parent, rec.child) != self.frames:
+                continue
+            stamp = rec.stamp_ns if rec.stamp_ns != 0 else log_time
+            if self.stamps and stamp == self.stamps[-1]:
+                continue
+            if self.stamps and stamp < self.stamps[-1]:
+                raise self.log._error(
+                    f"non-monotonic stamps on {self.topic}: {stamp} ns after {self.stamps[-1]} ns"
+                )
+            self.stamps.append(stamp)
+            self.poses.append(rec.T)
+
+    def trajectory(self) -> Trajectory:
+        if not self.stamps:
+            what = (
+                f"{self.frames[0]} -> {self.frames[1]} on {self.topic}"
+                if self.frames
+                else self.topic
+            )
+            raise self.log._error(f"no poses for {what}")
+        try:
+            return Trajectory.from_poses(
+                np.asarray(self.stamps, dtype=np.int64), np.stack(self.poses)
+            )
+        except DataError as exc:
+            raise self.log._error(f"{self.topic}: {exc}") from None

@@ -19,11 +19,16 @@ from .geometry import pose_from_pq
 from .types import CameraIntrinsics, ImuSample
 
 __all__ = [
+    "CdrWriter",
     "CompressedImageMsg",
     "ImageMsg",
     "PoseRecord",
     "camera_info_to_intrinsics",
     "compressed_image_from_msg",
+    "encode_joint_state",
+    "encode_point_stamped",
+    "encode_pose_stamped",
+    "encode_tf_message",
     "image_from_msg",
     "imu_to_sample",
     "parse_cdr_compressed_image",
@@ -357,3 +362,102 @@ def pose_records(msgtype: str, msg: Any) -> list[PoseRecord]:
         ]
     msg_text = f"message type {msgtype!r} carries no pose"
     raise LogError(msg_text)
+
+
+# ----------------------------------------------------------------------------- CDR encoding fast path
+
+
+class CdrWriter:
+    """Little-endian CDR (XCDR1) serialization of the simple, high-rate messages vico writes.
+
+    Byte-identical to ``mcap-ros2-support``'s generic encoder (a test checks it), several
+    times faster per message; alignment is relative to the payload after the 4-byte header.
+    """
+
+    __slots__ = ("buf",)
+
+    def __init__(self) -> None:
+        self.buf = bytearray(b"\x00\x01\x00\x00")
+
+    def _align(self, n: int) -> None:
+        pad = (-(len(self.buf) - 4)) % n
+        if pad:
+            self.buf += b"\x00" * pad
+
+    def u32(self, value: int) -> None:
+        self._align(4)
+        self.buf += struct.pack("<I", value)
+
+    def i32(self, value: int) -> None:
+        self._align(4)
+        self.buf += struct.pack("<i", value)
+
+    def string(self, text: str) -> None:
+        raw = text.encode("utf-8") + b"\x00"
+        self.u32(len(raw))
+        self.buf += raw
+
+    def f64s(self, values: Any) -> None:
+        self._align(8)
+        self.buf += np.ascontiguousarray(values, dtype="<f8").tobytes()
+
+    def header(self, stamp_ns: int, frame_id: str) -> None:
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        self.i32(sec)
+        self.u32(nanosec)
+        self.string(frame_id)
+
+    def data(self) -> bytes:
+        return bytes(self.buf)
+
+
+def encode_pose_stamped(stamp_ns: int, frame_id: str, position: Any, quat_xyzw: Any) -> bytes:
+    """CDR of ``geometry_msgs/msg/PoseStamped``."""
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.f64s(
+        np.concatenate(
+            [np.asarray(position, float).reshape(3), np.asarray(quat_xyzw, float).reshape(4)]
+        )
+    )
+    return w.data()
+
+
+def encode_point_stamped(stamp_ns: int, frame_id: str, point: Any) -> bytes:
+    """CDR of ``geometry_msgs/msg/PointStamped``."""
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.f64s(np.asarray(point, float).reshape(3))
+    return w.data()
+
+
+def encode_joint_state(
+    stamp_ns: int, frame_id: str, names: Any, position: Any, velocity: Any
+) -> bytes:
+    """CDR of ``sensor_msgs/msg/JointState`` (no efforts)."""
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.u32(len(names))
+    for name in names:
+        w.string(name)
+    for values in (position, velocity):
+        array = np.asarray(values, float).reshape(-1)
+        w.u32(array.shape[0])
+        w.f64s(array)
+    w.u32(0)
+    return w.data()
+
+
+def encode_tf_message(transforms: Any) -> bytes:
+    """CDR of ``tf2_msgs/msg/TFMessage`` from ``(stamp_ns, parent, child, translation, quat_xyzw)``."""
+    w = CdrWriter()
+    w.u32(len(transforms))
+    for stamp_ns, parent, child, translation, quat in transforms:
+        w.header(stamp_ns, parent)
+        w.string(child)
+        w.f64s(
+            np.concatenate(
+                [np.asarray(translation, float).reshape(3), np.asarray(quat, float).reshape(4)]
+            )
+        )
+    return w.data()

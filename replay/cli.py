@@ -28,6 +28,7 @@ EXIT_BAD_INPUT = 2  # bad input or usage
 _COMMAND_MODULES = (
     "vico.replay.cli_logs",
     "vico.replay.cli_localizers",
+    "vico.replay.cli_replay",
     "vico.replay.cli_evaluate",
     "vico.replay.cli_control",
     "vico.replay.cli_report",

@@ -1,4 +1,4 @@
-"""``vico inspect`` and ``vico demo``: what a log holds, and a first run on a generated sample log."""
+"""``vico inspect``: what a log holds, as tables or JSON."""
 
 from __future__ import annotations
 
@@ -121,34 +121,5 @@ def inspect(
     return 0
 
 
-def demo(
-    out: Annotated[Path, typer.Option("--out", help="Folder for the demo's files.")] = Path(
-        "vico-demo"
-    ),
-) -> int:
-    """Generate a sample log into OUT and print what vico reads from it."""
-    from vico.datasets.errors import LogError
-    from vico.datasets.logs import open_log
-    from vico.datasets.sample import write_sample_log
-
-    from .cli import out_console
-
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        msg = f"{out}: cannot create the demo folder ({exc.strerror})"
-        raise LogError(msg) from None
-    path = write_sample_log(out / "sample.mcap", frames=90, size=(320, 240))
-    with open_log(path) as opened:
-        print_summary(opened.summary())
-        frames = sum(1 for e in opened.events() if hasattr(e, "rgb"))
-        stats = opened.stats
-    out_console.print(
-        f"read {frames} RGB-D frames ({stats.paired} paired, {stats.imu} IMU samples) from {path}"
-    )
-    return 0
-
-
 def register(app: typer.Typer) -> None:
     app.command("inspect")(inspect)
-    app.command("demo")(demo)

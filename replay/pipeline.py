@@ -83,11 +83,13 @@ def run_localizer(
     end_ns: int | None = None,
     initial: PoseEstimate | None = None,
     progress: Callable[[RGBDFrame], None] | None = None,
+    ground_truth: bool = False,
 ) -> LocalizerRun:
     """Reset ``localizer`` (at ``initial`` when given), feed it the log, collect its estimates.
 
     Only the streams in ``localizer.needs`` are decoded. ``progress`` is called after each
-    frame.
+    frame. With ``ground_truth`` the same pass gathers the ground truth
+    (``log.pass_ground_truth()`` afterwards).
     """
     needs = frozenset(localizer.needs)
     run = LocalizerRun()
@@ -101,6 +103,7 @@ def run_localizer(
         rgb=Need.RGB in needs,
         depth=Need.DEPTH in needs,
         imu=Need.IMU in needs,
+        ground_truth=ground_truth,
     )
     for event in events:
         if isinstance(event, ImuSample):

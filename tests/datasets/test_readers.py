@@ -742,3 +742,25 @@ def test_chunk_iteration_matches_the_mcap_library(tmp_path: Path, compression: s
     got = [(cid, t, bytes(d)) for cid, t, d in log._iter_chunks(ids - {channels[1]}, lo, hi)]
     assert got == in_range
     log.close()
+
+
+def test_ground_truth_gathered_in_the_same_pass(tmp_path: Path) -> None:
+    path = write_sample_log(tmp_path / "s.mcap", frames=90, size=(16, 12))
+    with open_log(path) as log:
+        whole = log.ground_truth()
+        frames = [e for e in log.events(ground_truth=True) if isinstance(e, RGBDFrame)]
+        passed = log.pass_ground_truth()
+        t0, t1 = frames[40].stamp_ns, frames[45].stamp_ns
+        list(log.events(t0, t1, ground_truth=True))
+        ranged = log.pass_ground_truth()
+    assert whole is not None and passed is not None and ranged is not None
+    np.testing.assert_array_equal(passed.stamps_ns, whole.stamps_ns)
+    np.testing.assert_array_equal(passed.positions, whole.positions)
+    # a time range reads (about) that range, with the reorder margin around it
+    assert ranged.stamps_ns[0] <= t0 and ranged.stamps_ns[-1] >= t1
+    assert len(ranged) < len(whole)
+    with open_log(path, gt_frames=("world", "camera_gt")) as log:
+        list(log.events(ground_truth=True, rgb=False, depth=False))
+        from_tf = log.pass_ground_truth()
+    assert from_tf is not None
+    np.testing.assert_allclose(from_tf.positions, whole.positions)

@@ -93,3 +93,67 @@ def test_truncated_cdr_raises_log_error() -> None:
 def test_normalize_msgtype() -> None:
     assert normalize_msgtype("sensor_msgs/Image") == "sensor_msgs/msg/Image"
     assert normalize_msgtype("sensor_msgs/msg/Image") == "sensor_msgs/msg/Image"
+
+
+def _generic_encode(msgtype: str, message: dict) -> bytes:  # type: ignore[type-arg]
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    return bytes(serialize_dynamic(msgtype, ros2_msgdef(msgtype))[msgtype](message))
+
+
+def _hdr(stamp_ns: int, frame_id: str) -> dict:  # type: ignore[type-arg]
+    sec, nsec = divmod(stamp_ns, 10**9)
+    return {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame_id}
+
+
+@pytest.mark.parametrize("frame_id", ["", "w", "world", "lwr_base_x"])
+def test_cdr_encoders_are_byte_identical_to_mcap_ros2(frame_id: str) -> None:
+    from vico.datasets.rosmsg import (
+        encode_joint_state,
+        encode_point_stamped,
+        encode_pose_stamped,
+        encode_tf_message,
+    )
+
+    stamp = 1_700_000_001_234_567_891
+    p, q = [0.1, -2.5, 3.25], [0.1, 0.2, 0.3, 0.927]
+    pose = {
+        "header": _hdr(stamp, frame_id),
+        "pose": {
+            "position": dict(zip("xyz", p, strict=True)),
+            "orientation": dict(zip("xyzw", q, strict=True)),
+        },
+    }
+    assert encode_pose_stamped(stamp, frame_id, p, q) == _generic_encode(
+        "geometry_msgs/msg/PoseStamped", pose
+    )
+    point = {"header": _hdr(stamp, frame_id), "point": dict(zip("xyz", p, strict=True))}
+    assert encode_point_stamped(stamp, frame_id, p) == _generic_encode(
+        "geometry_msgs/msg/PointStamped", point
+    )
+    names = ["a", "joint_two", "j3"]
+    joints = {
+        "header": _hdr(stamp, frame_id),
+        "name": names,
+        "position": [1.0, 2.0, 3.0],
+        "velocity": [-1.0, 0.5, 0.25],
+        "effort": [],
+    }
+    assert encode_joint_state(
+        stamp, frame_id, names, [1.0, 2.0, 3.0], [-1.0, 0.5, 0.25]
+    ) == _generic_encode("sensor_msgs/msg/JointState", joints)
+    tf = {
+        "transforms": [
+            {
+                "header": _hdr(stamp, frame_id),
+                "child_frame_id": child,
+                "transform": {
+                    "translation": dict(zip("xyz", p, strict=True)),
+                    "rotation": dict(zip("xyzw", q, strict=True)),
+                },
+            }
+            for child in ("camera_est", "c")
+        ]
+    }
+    ours = encode_tf_message([(stamp, frame_id, child, p, q) for child in ("camera_est", "c")])
+    assert ours == _generic_encode("tf2_msgs/msg/TFMessage", tf)

@@ -1,0 +1,328 @@
+"""``vico benchmark``: every localizer on every log, in local processes or on a Dask cluster, resumable.
+
+Each cell (log, localizer) is one :func:`vico.replay.run.replay` into ``OUT/<log>/<localizer>/``,
+keyed by a hash of the log's bytes, the localizer and the whole replay configuration; the key
+and the cell's table row are stored in the cell's ``cell.json``, written with the rest of the
+folder (atomically), so an interrupted benchmark resumes by skipping the cells whose folder
+holds a matching key. A failed cell is a row with ``status = failed`` and its one-line error;
+it does not stop the others and is retried on the next resume.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from vico.datasets.errors import ReportError, VicoError
+from vico.reports.resultsdir import BENCHMARK_CSV, BENCHMARK_JSON, CELL_FILE
+
+from .run import ReplayOptions, log_name, replay
+
+__all__ = [
+    "CELL_FILE",
+    "COLUMNS",
+    "BenchmarkResult",
+    "Cell",
+    "plan_cells",
+    "run_benchmark",
+    "run_cell",
+]
+
+
+#: The columns of ``benchmark.csv`` (DESIGN.md), then where the cell's report is and why it failed.
+COLUMNS = (
+    "log",
+    "localizer",
+    "status",
+    "ape_trans_rmse",
+    "ape_trans_max",
+    "rpe_trans_rmse",
+    "availability_tracking",
+    "availability_predicted",
+    "availability_lost",
+    "jump_max_m",
+    "outliers",
+    "anees_pose",
+    "fps",
+    "e_P_max",
+    "e_rp_max",
+    "report",
+    "error",
+)
+_METRIC_OF_COLUMN = {
+    "ape_trans_rmse": ("ape", "trans_part", "rmse"),
+    "ape_trans_max": ("ape", "trans_part", "max"),
+    "rpe_trans_rmse": ("rpe", "trans_part", "rmse"),
+    "availability_tracking": ("availability", "tracking"),
+    "availability_predicted": ("availability", "predicted"),
+    "availability_lost": ("availability", "lost"),
+    "jump_max_m": ("jumps", "max_m"),
+    "outliers": ("outliers",),
+    "anees_pose": ("nees", "pose", "anees"),
+    "fps": ("timing", "fps"),
+    "e_P_max": ("control", "e_P_max"),
+    "e_rp_max": ("control", "e_rp_max"),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Cell:
+    """One (log, localizer) pair of a benchmark with its cache key."""
+
+    log: str  # absolute path
+    name: str  # the log's folder name in OUT
+    localizer: str
+    options: ReplayOptions
+    key: str
+
+    @property
+    def folder(self) -> str:
+        return f"{self.name}/{self.localizer}"
+
+
+@dataclass(slots=True)
+class BenchmarkResult:
+    rows: list[dict[str, Any]]
+    computed: int
+    cached: int
+    failed: int
+    out: Path
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    if path.is_dir():
+        for child in sorted(p for p in path.rglob("*") if p.is_file()):
+            h.update(str(child.relative_to(path)).encode())
+            h.update(_file_digest(child).encode())
+        return h.hexdigest()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 22), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _options_json(options: ReplayOptions) -> str:
+    data = {f.name: getattr(options, f.name) for f in dataclasses.fields(options)}
+    data["log_options"] = {
+        k: v for k, v in dataclasses.asdict(options.log_options).items() if k != "intrinsics"
+    }
+    intr = options.log_options.intrinsics
+    data["intrinsics"] = intr.to_dict() if intr is not None else None
+    for name in ("markers", "T_cam_imu"):
+        if data[name] is not None:
+            data[name] = _file_digest(Path(data[name]))
+    return json.dumps(data, sort_keys=True, default=str)
+
+
+def plan_cells(
+    logs: Sequence[str | Path], localizers: Sequence[str], options: ReplayOptions
+) -> list[Cell]:
+    """The cells of a benchmark in log-major order; logs that share a name get their parent's too."""
+    paths = [Path(p).resolve() for p in logs]
+    for p in paths:
+        if not p.exists():
+            msg = f"{p}: no such file or folder"
+            raise ReportError(msg)
+    names = [log_name(p) for p in paths]
+    if len(set(names)) != len(names):
+        names = [
+            f"{p.parent.name}-{n}" if names.count(n) > 1 else n
+            for p, n in zip(paths, names, strict=True)
+        ]
+    if len(set(names)) != len(names):
+        msg = f"logs with the same name: {', '.join(sorted({n for n in names if names.count(n) > 1}))}"
+        raise ReportError(msg)
+    cells = []
+    for path, name in zip(paths, names, strict=True):
+        digest = _file_digest(path)
+        for localizer in localizers:
+            cell_options = dataclasses.replace(options, localizer=localizer)
+            key = hashlib.blake2b(
+                f"{digest}|{localizer}|{_options_json(cell_options)}".encode(), digest_size=16
+            ).hexdigest()
+            cells.append(Cell(str(path), name, localizer, cell_options, key))
+    return cells
+
+
+def _get(metrics: dict[str, Any], path: tuple[str, ...]) -> Any:
+    value: Any = metrics
+    for part in path:
+        if not isinstance(value, dict) or part not in value:
+            return None
+        value = value[part]
+    return value
+
+
+def _row(cell: Cell, metrics: dict[str, Any] | None, error: str | None) -> dict[str, Any]:
+    row: dict[str, Any] = {"log": cell.name, "localizer": cell.localizer}
+    row["status"] = "ok" if error is None else "failed"
+    for column, path in _METRIC_OF_COLUMN.items():
+        row[column] = None if metrics is None else _get(metrics, path)
+    row["report"] = f"{cell.folder}/report.html" if error is None else None
+    row["error"] = error
+    return row
+
+
+def run_cell(cell: Cell, out_root: str) -> dict[str, Any]:
+    """Replay one cell into ``out_root`` and return its table row (failures become a row)."""
+    staging = Path(out_root) / ".cells" / cell.key
+    try:
+        # the replay writes OUT/.cells/<key>/<name>/<localizer>, then it is moved into place
+        result = replay(cell.log, staging, cell.options, force=True)
+        metrics = result.metrics
+        row = _row(cell, metrics, None)
+        record = {"key": cell.key, "log": cell.log, "localizer": cell.localizer, "row": row}
+        (result.out_dir / CELL_FILE).write_text(json.dumps(record, sort_keys=True, default=str))
+        target = Path(out_root) / cell.name / cell.localizer
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if target.exists():
+            shutil.rmtree(target)
+        os.replace(result.out_dir, target)
+        return row
+    except VicoError as exc:
+        return _row(cell, None, " ".join(str(exc).split()))
+    except Exception as exc:  # a bug or a library failure in one cell must not stop the others
+        return _row(cell, None, f"{type(exc).__name__}: {' '.join(str(exc).split())}")
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _cached_row(cell: Cell, out_root: Path) -> dict[str, Any] | None:
+    record_path = out_root / cell.name / cell.localizer / CELL_FILE
+    try:
+        record = json.loads(record_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if (
+        not isinstance(record, dict)
+        or record.get("key") != cell.key
+        or not isinstance(record.get("row"), dict)
+    ):
+        return None
+    return record["row"]
+
+
+def _connect(address: str) -> Any:
+    try:
+        from distributed import Client
+    except ImportError:
+        msg = "--scheduler needs dask[distributed], which is not installed"
+        raise ReportError(msg) from None
+    try:
+        return Client(address, timeout="5s")  # type: ignore[no-untyped-call]
+    except (OSError, TimeoutError) as exc:
+        msg = f"cannot reach the Dask scheduler at {address} within 5 s ({type(exc).__name__})"
+        raise ReportError(msg) from None
+
+
+def run_benchmark(
+    logs: Sequence[str | Path],
+    localizers: Sequence[str],
+    out_root: str | Path,
+    options: ReplayOptions | None = None,
+    *,
+    jobs: int | None = None,
+    scheduler: str | Any | None = None,
+    resume: bool = False,
+    force: bool = False,
+    progress: Callable[[dict[str, Any], bool], None] | None = None,
+) -> BenchmarkResult:
+    """Run (or resume) a benchmark; writes ``benchmark.csv``, ``benchmark.json`` and ``index.html``.
+
+    ``jobs`` local worker processes (default: the number of cores), or ``scheduler``: a Dask
+    scheduler address (``tcp://host:8786``) or a ``distributed.Client``, one task per cell.
+    An existing benchmark folder needs ``resume`` (reuse finished cells) or ``force`` (redo all).
+    ``progress(row, cached)`` is called as each cell finishes.
+    """
+    out = Path(out_root)
+    opts = options or ReplayOptions()
+    if out.exists() and any(out.iterdir()) and not (resume or force):
+        msg = f"{out}: a benchmark folder already exists (--resume continues it, --force redoes it)"
+        raise ReportError(msg)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        msg = f"{out}: cannot write the benchmark folder ({exc.strerror or exc})"
+        raise ReportError(msg) from None
+    from vico.localizers import localizer_class
+
+    for name in localizers:
+        localizer_class(name)  # unknown names fail before any work
+    cells = plan_cells(logs, localizers, opts)
+    shutil.rmtree(out / ".cells", ignore_errors=True)  # staging of an interrupted run
+    rows: dict[int, dict[str, Any]] = {}
+    todo: list[int] = []
+    for i, cell in enumerate(cells):
+        cached = None if force else _cached_row(cell, out)
+        if cached is not None:
+            rows[i] = cached
+            if progress is not None:
+                progress(cached, True)
+        else:
+            todo.append(i)
+    client = None
+    if scheduler is not None:
+        client = _connect(scheduler) if isinstance(scheduler, str) else scheduler
+    try:
+        if client is not None:
+            from distributed import as_completed as dask_completed
+
+            futures = {client.submit(run_cell, cells[i], str(out), pure=False): i for i in todo}
+            for future in dask_completed(futures):  # type: ignore[no-untyped-call]
+                i = futures[future]
+                rows[i] = future.result()
+                if progress is not None:
+                    progress(rows[i], False)
+        elif todo:
+            workers = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
+            if workers == 1:
+                for i in todo:
+                    rows[i] = run_cell(cells[i], str(out))
+                    if progress is not None:
+                        progress(rows[i], False)
+            else:
+                with ProcessPoolExecutor(
+                    max_workers=workers, mp_context=get_context("spawn")
+                ) as pool:
+                    pending = {pool.submit(run_cell, cells[i], str(out)): i for i in todo}
+                    for future in as_completed(pending):
+                        i = pending[future]
+                        rows[i] = future.result()
+                        if progress is not None:
+                            progress(rows[i], False)
+    finally:
+        if client is not None and isinstance(scheduler, str):
+            client.close()
+        shutil.rmtree(out / ".cells", ignore_errors=True)
+    ordered = [rows[i] for i in range(len(cells))]
+    _write_tables(out, ordered)
+    from vico.reports.html import render_index
+
+    render_index(out)
+    failed = sum(1 for r in ordered if r["status"] != "ok")
+    return BenchmarkResult(ordered, len(todo), len(cells) - len(todo), failed, out)
+
+
+def _write_tables(out: Path, rows: list[dict[str, Any]]) -> None:
+    import pandas as pd
+
+    from vico.datasets.fileio import atomic_write_text
+
+    frame = pd.DataFrame(rows, columns=list(COLUMNS))
+    atomic_write_text(out / BENCHMARK_CSV, frame.to_csv(index=False))
+    atomic_write_text(
+        out / BENCHMARK_JSON, frame.to_json(orient="records", indent=2, double_precision=15) + "\n"
+    )

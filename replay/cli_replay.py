@@ -1,0 +1,513 @@
+"""``vico replay`` and ``vico benchmark``: what users run on their recordings."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from .cli_common import (
+    CameraInfoTopic,
+    DepthScale,
+    DepthTopic,
+    GroundTruthFile,
+    GtFrames,
+    GtTopic,
+    ImuTopic,
+    PairTolerance,
+    RgbTopic,
+    make_log_options,
+)
+
+__all__ = ["headline", "register"]
+
+Localizer = Annotated[
+    str, typer.Option("--localizer", "-l", help="Localizer name (see vico localizers).")
+]
+ConfigFile = Annotated[
+    Path | None, typer.Option("--config", help="Localizer config file (.toml, .yaml).")
+]
+SetItems = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Localizer config field as key=value (repeatable)."),
+]
+Markers = Annotated[
+    Path | None, typer.Option("--markers", help="Marker map YAML (overrides the log's).")
+]
+TCamImu = Annotated[
+    Path | None,
+    typer.Option("--T-cam-imu", help="Camera-IMU extrinsics YAML (overrides the log's)."),
+]
+Initial = Annotated[
+    str,
+    typer.Option(
+        "--initial", help="Start pose of odometry localizers: ground-truth, first-marker, identity."
+    ),
+]
+Controller = Annotated[str, typer.Option("--controller", help="Control law: ta, pg, qp or none.")]
+Gains = Annotated[
+    str | None,
+    typer.Option("--gains", help="Controller gains as key=value items, comma separated."),
+]
+ControlSet = Annotated[
+    list[str] | None, typer.Option("--control-set", help="Controller config field as key=value.")
+]
+Align = Annotated[
+    str | None,
+    typer.Option("--align", help="Alignment for the metrics: se3, sim3, origin, posyaw, none."),
+]
+Start = Annotated[
+    float | None, typer.Option("--start", help="Start time, seconds after the log's first stamp.")
+]
+End = Annotated[
+    float | None, typer.Option("--end", help="End time, seconds after the log's first stamp.")
+]
+NoMcap = Annotated[bool, typer.Option("--no-mcap", help="Do not write poses.mcap.")]
+
+
+def _items(text: str | None) -> list[str]:
+    if not text:
+        return []
+    return [part for part in (p.strip() for p in text.split(",")) if part]
+
+
+def _replay_options(
+    localizer: str,
+    config: Path | None,
+    set_items: list[str] | None,
+    markers: Path | None,
+    T_cam_imu: Path | None,
+    initial: str,
+    controller: str,
+    gains: str | None,
+    control_set: list[str] | None,
+    align: str | None,
+    start: float | None,
+    end: float | None,
+    no_mcap: bool,
+    log_options: Any,
+) -> Any:
+    from vico.datasets.config import load_config_file, parse_assignments
+    from vico.datasets.errors import LogError
+
+    from .run import ReplayOptions
+
+    for path, what in (
+        (markers, "marker map"),
+        (T_cam_imu, "T_cam_imu file"),
+        (config, "config file"),
+    ):
+        if path is not None and not path.is_file():
+            msg = f"{path}: no such file ({what})"
+            raise LogError(msg)
+    localizer_config = load_config_file(config) if config is not None else {}
+    localizer_config.update(parse_assignments(set_items or []))
+    evaluation = {"align": align} if align else {}
+    return ReplayOptions(
+        localizer=localizer,
+        localizer_config=localizer_config,
+        markers=str(markers) if markers else None,
+        T_cam_imu=str(T_cam_imu) if T_cam_imu else None,
+        initial=initial,  # type: ignore[arg-type]
+        controller=controller,  # type: ignore[arg-type]
+        control=parse_assignments(control_set or []),
+        gains=parse_assignments(_items(gains)),
+        evaluation=evaluation,
+        start_s=start,
+        end_s=end,
+        log_options=log_options,
+        write_mcap=not no_mcap,
+    )
+
+
+def _fmt(value: Any, unit: str = "", digits: int = 4) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}{unit}"
+    return f"{value}{unit}"
+
+
+def headline(metrics: dict[str, Any]) -> list[tuple[str, str]]:
+    """The figures ``vico replay`` prints: ATE/RPE, availability, jumps, ANEES, speed, control."""
+
+    def get(*path: str) -> Any:
+        value: Any = metrics
+        for p in path:
+            if not isinstance(value, dict) or p not in value:
+                return None
+            value = value[p]
+        return value
+
+    rows = [
+        ("matched poses", _fmt(get("n_matched"))),
+        (
+            "ATE rmse / max",
+            f"{_fmt(get('ape', 'trans_part', 'rmse'), ' m')} / {_fmt(get('ape', 'trans_part', 'max'), ' m')}",
+        ),
+        ("ATE rotation rmse", _fmt(get("ape", "angle_deg", "rmse"), " deg")),
+        ("RPE rmse", _fmt(get("rpe", "trans_part", "rmse"), " m")),
+        (
+            "availability",
+            f"tracking {_fmt(get('availability', 'tracking'), '', 3)}, predicted {_fmt(get('availability', 'predicted'), '', 3)}, lost {_fmt(get('availability', 'lost'), '', 3)}",
+        ),
+        (
+            "largest jump",
+            f"{_fmt(get('jumps', 'max_m'), ' m')}, {_fmt(get('jumps', 'max_deg'), ' deg')}",
+        ),
+        ("outliers", _fmt(get("outliers"))),
+        ("ANEES (pose)", _fmt(get("nees", "pose", "anees"))),
+        ("localizer speed", _fmt(get("timing", "fps"), " frames/s", 4)),
+    ]
+    if get("control") is not None:
+        rows.append(
+            (
+                "control max |e_P| / |e_rp|",
+                f"{_fmt(get('control', 'e_P_max'), ' m')} / {_fmt(get('control', 'e_rp_max'))}",
+            )
+        )
+        if get("control_gt") is not None:
+            rows.append(
+                (
+                    "  on ground truth",
+                    f"{_fmt(get('control_gt', 'e_P_max'), ' m')} / {_fmt(get('control_gt', 'e_rp_max'))}",
+                )
+            )
+    if get("evaluation_error") is not None:
+        rows.append(("evaluation", str(get("evaluation_error"))))
+    return rows
+
+
+def replay_command(
+    log: Annotated[
+        Path,
+        typer.Argument(
+            help="An .mcap file, a ROS 1 .bag, a ROS 2 bag folder or a TUM RGB-D folder."
+        ),
+    ],
+    localizer: Localizer = "marker-ekf",
+    out: Annotated[
+        Path, typer.Option("--out", help="Results root: writes OUT/<log>/<localizer>/.")
+    ] = Path("results"),
+    force: Annotated[bool, typer.Option("--force", help="Replace existing results.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    config: ConfigFile = None,
+    set_items: SetItems = None,
+    markers: Markers = None,
+    T_cam_imu: TCamImu = None,
+    initial: Initial = "ground-truth",
+    controller: Controller = "ta",
+    gains: Gains = None,
+    control_set: ControlSet = None,
+    align: Align = None,
+    start: Start = None,
+    end: End = None,
+    no_mcap: NoMcap = False,
+    rgb_topic: RgbTopic = None,
+    depth_topic: DepthTopic = None,
+    camera_info_topic: CameraInfoTopic = None,
+    imu_topic: ImuTopic = None,
+    gt_topic: GtTopic = None,
+    gt_frames: GtFrames = None,
+    ground_truth: GroundTruthFile = None,
+    pair_tolerance: PairTolerance = 0.02,
+    depth_scale: DepthScale = None,
+) -> int:
+    """Replay LOG through a localizer, score it, drive the controller, write the results and report."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+    from rich.table import Table
+    from rich.text import Text
+
+    from vico.datasets.logs import open_log
+
+    from .cli import err_console, out_console
+    from .run import replay
+
+    log_options = make_log_options(
+        rgb_topic,
+        depth_topic,
+        camera_info_topic,
+        imu_topic,
+        gt_topic,
+        gt_frames,
+        ground_truth,
+        pair_tolerance,
+        depth_scale,
+    )
+    options = _replay_options(
+        localizer,
+        config,
+        set_items,
+        markers,
+        T_cam_imu,
+        initial,
+        controller,
+        gains,
+        control_set,
+        align,
+        start,
+        end,
+        no_mcap,
+        log_options,
+    )
+    total = None
+    with open_log(log, log_options) as opened:
+        streams = opened.sensor_streams()
+        counts = {t.name: t.count for t in opened.topics()}
+        for kind in ("rgb", "depth"):
+            topic = next((v for k, v in streams.items() if k.value == kind and v is not None), None)
+            if topic is not None and topic in counts:
+                total = counts[topic]
+                break
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[fps]} frames/s"),
+        TimeRemainingColumn(),
+        console=err_console,
+        disable=quiet,
+        transient=True,
+    )
+    with progress:
+        task = progress.add_task(f"{localizer}", total=total, fps="-")
+        done = [0]
+
+        def on_frame(_: Any) -> None:
+            done[0] += 1
+            if done[0] % 10 == 0:
+                speed = progress.tasks[0].speed
+                progress.update(task, completed=done[0], fps=f"{speed:.0f}" if speed else "-")
+
+        def on_stage(name: str) -> None:
+            progress.update(task, description=f"{localizer}: {name}")
+
+        result = replay(log, out, options, force=force, progress=on_frame, stage=on_stage)
+    table = Table(show_header=False, show_edge=False, box=None, padding=(0, 2))
+    table.add_column(style="bold")
+    table.add_column()
+    for name, value in headline(result.metrics):
+        table.add_row(name, Text(value))
+    out_console.print(Text(f"{result.metrics['log']} / {localizer}", style="bold"))
+    out_console.print(table)
+    out_console.print(Text(f"report: {result.out_dir / 'report.html'}"))
+    return 0
+
+
+def benchmark_command(
+    logs: Annotated[list[Path], typer.Argument(help="Logs to run every localizer on.")],
+    localizers: Annotated[
+        str, typer.Option("--localizers", help="Comma-separated names, or all.")
+    ] = "all",
+    out: Annotated[Path, typer.Option("--out", help="Benchmark folder.")] = Path("benchmark"),
+    jobs: Annotated[
+        int | None, typer.Option("--jobs", help="Local worker processes (default: the cores).")
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="Dask scheduler address, e.g. tcp://host:8786."),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Keep finished cells of an earlier run.")
+    ] = False,
+    force: Annotated[bool, typer.Option("--force", help="Recompute every cell.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    markers: Markers = None,
+    T_cam_imu: TCamImu = None,
+    initial: Initial = "ground-truth",
+    controller: Controller = "ta",
+    gains: Gains = None,
+    align: Align = None,
+    start: Start = None,
+    end: End = None,
+    no_mcap: NoMcap = False,
+) -> int:
+    """Run every localizer on every log; write benchmark.csv, benchmark.json and index.html."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.text import Text
+
+    from vico.datasets.errors import ReportError
+    from vico.datasets.logs import LogOptions
+    from vico.localizers import available
+
+    from .benchmark import run_benchmark
+    from .cli import EXIT_FAILED, err_console, out_console
+
+    names = list(available()) if localizers.strip() == "all" else _items(localizers)
+    if not names:
+        msg = "--localizers names no localizer"
+        raise ReportError(msg)
+    if jobs is not None and jobs < 1:
+        msg = f"--jobs must be at least 1, got {jobs}"
+        raise ReportError(msg)
+    options = _replay_options(
+        names[0],
+        None,
+        None,
+        markers,
+        T_cam_imu,
+        initial,
+        controller,
+        gains,
+        None,
+        align,
+        start,
+        end,
+        no_mcap,
+        LogOptions(),
+    )
+    progress = Progress(
+        TextColumn("[bold]benchmark"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[last]}"),
+        TimeElapsedColumn(),
+        console=err_console,
+        disable=quiet,
+        transient=True,
+    )
+    with progress:
+        task = progress.add_task("cells", total=len(logs) * len(names), last="")
+
+        def on_cell(row: dict[str, Any], cached: bool) -> None:
+            state = "cached" if cached else row["status"]
+            progress.update(task, advance=1, last=f"{row['log']}/{row['localizer']}: {state}")
+
+        result = run_benchmark(
+            logs,
+            names,
+            out,
+            options,
+            jobs=jobs or os.cpu_count(),
+            scheduler=scheduler,
+            resume=resume,
+            force=force,
+            progress=on_cell,
+        )
+    out_console.print(
+        Text(
+            f"{len(result.rows)} cells: {result.computed} computed, {result.cached} cached, {result.failed} failed"
+        )
+    )
+    for row in result.rows:
+        if row["status"] != "ok":
+            out_console.print(Text(f"  failed {row['log']}/{row['localizer']}: {row['error']}"))
+    out_console.print(Text(f"index: {result.out / 'index.html'}"))
+    return EXIT_FAILED if result.failed else 0
+
+
+#: What ``vico demo`` generates: scenario -> duration [s]; size and rate below.
+DEMO_SCENARIOS = {"handheld": 12.0, "stop-no-marker": 12.0}
+DEMO_SIZE = (320, 240)
+
+
+def demo(
+    out: Annotated[
+        Path, typer.Option("--out", help="Folder for the demo's logs and results.")
+    ] = Path("vico-demo"),
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bars.")] = False,
+) -> int:
+    """Generate the handheld and stop-no-marker scenarios, benchmark every localizer on them,
+    replay the best with the TA controller, and print where the reports are."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+    from rich.text import Text
+
+    from vico.datasets.errors import ReportError
+    from vico.datasets.generate import GenerateOptions, generate_log
+    from vico.localizers import available
+
+    from .benchmark import run_benchmark
+    from .cli import err_console, out_console
+    from .run import ReplayOptions, replay
+
+    try:
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = f"{out}: cannot create the demo folder ({exc.strerror})"
+        raise ReportError(msg) from None
+    columns = (
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    logs = []
+    with Progress(*columns, console=err_console, disable=quiet, transient=True) as progress:
+        for name, duration in DEMO_SCENARIOS.items():
+            path = out / "logs" / f"{name}.mcap"
+            task = progress.add_task(f"generate {name}", total=None)
+            options = GenerateOptions(
+                scenario=name, seed=0, duration_s=duration, width=DEMO_SIZE[0], height=DEMO_SIZE[1]
+            )
+            if not path.exists():
+
+                def advance(done: int, total: int, t: Any = task) -> None:
+                    progress.update(t, completed=done, total=total)
+
+                generate_log(path, options, progress=advance)
+            progress.remove_task(task)
+            logs.append(path)
+        names = list(available())
+        task = progress.add_task("benchmark", total=len(logs) * len(names))
+        result = run_benchmark(
+            logs,
+            names,
+            out / "benchmark",
+            ReplayOptions(),
+            resume=True,
+            progress=lambda row, cached: progress.update(task, advance=1),
+        )
+    ok = [
+        r
+        for r in result.rows
+        if r["status"] == "ok" and r["log"] == "handheld" and r["ape_trans_rmse"] is not None
+    ]
+    if not ok:
+        msg = "no localizer produced a trajectory on the handheld log"
+        raise ReportError(msg)
+    best = min(ok, key=lambda r: r["ape_trans_rmse"])
+    replayed = replay(
+        logs[0],
+        out / "replay",
+        ReplayOptions(localizer=best["localizer"], controller="ta"),
+        force=True,
+    )
+    table = Table(show_edge=False, header_style="bold")
+    for column in ("log", "localizer", "ATE rmse [m]", "available", "max |e_P| [m]", "frames/s"):
+        table.add_column(column, justify="left" if column in ("log", "localizer") else "right")
+    for r in result.rows:
+        if r["status"] != "ok":
+            table.add_row(r["log"], r["localizer"], Text(f"failed: {r['error']}"), "", "", "")
+            continue
+        table.add_row(
+            r["log"],
+            r["localizer"],
+            _fmt(r["ape_trans_rmse"], digits=3),
+            _fmt(r["availability_tracking"], digits=3),
+            _fmt(r["e_P_max"], digits=3),
+            _fmt(r["fps"], digits=3),
+        )
+    out_console.print(table)
+    out_console.print(
+        Text(f"best on handheld: {best['localizer']}, replayed with the TA controller")
+    )
+    for name, value in headline(replayed.metrics):
+        out_console.print(Text(f"  {name}: {value}"))
+    out_console.print(Text(f"benchmark index: {result.out / 'index.html'}"))
+    out_console.print(Text(f"report: {replayed.out_dir / 'report.html'}"))
+    return 0
+
+
+def register(app: typer.Typer) -> None:
+    app.command("replay")(replay_command)
+    app.command("benchmark")(benchmark_command)
+    app.command("demo")(demo)

@@ -1,0 +1,390 @@
+"""One replay: a localizer over a log, scored against ground truth, driving the controller, written out.
+
+``replay(log, out, options)`` opens the log, builds the localizer from its config and what the
+log carries, feeds it the events in time order, evaluates the estimates against the ground
+truth (when the log has one), runs the controller on the estimated pose stream and on the
+true one (so localization error and the controller's own error are told apart), and writes
+the results directory of :mod:`vico.reports.resultsdir` atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.metadata
+import math
+import platform
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from vico.datasets.config import config_to_dict
+from vico.datasets.errors import EvaluationError, LocalizerError, ReportError
+from vico.datasets.fileio import atomic_directory
+from vico.datasets.geometry import pose_to_pq
+from vico.datasets.logs import Log, LogOptions, open_log
+from vico.datasets.types import PoseEstimate, RGBDFrame, Status, Trajectory
+from vico.localizers.base import LocalizerContext, ReportFrame
+from vico.localizers.registry import build_localizer
+
+from .pipeline import LocalizerRun, first_frame_stamp, pose_at, run_localizer
+
+__all__ = ["ReplayOptions", "ReplayResult", "log_name", "replay", "results_path"]
+
+InitialPose = Literal["ground-truth", "first-marker", "identity"]
+Law = Literal["ta", "pg", "qp", "none"]
+
+#: The localizer that gives the first fix for ``initial="first-marker"``.
+FIRST_FIX_LOCALIZER = "marker"
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """Everything one replay needs besides the log and the output folder (all with defaults)."""
+
+    localizer: str = "marker-ekf"
+    localizer_config: Mapping[str, Any] = field(default_factory=dict)
+    markers: str | None = None  # marker map YAML overriding the log's
+    T_cam_imu: str | None = None  # camera-IMU extrinsics YAML overriding the log's
+    initial: InitialPose = "ground-truth"  # start pose of odometry localizers
+    controller: Law = "ta"
+    control: Mapping[str, Any] = field(default_factory=dict)  # ControlConfig fields
+    gains: Mapping[str, Any] = field(default_factory=dict)  # Gains fields
+    evaluation: Mapping[str, Any] = field(default_factory=dict)  # EvalOptions fields
+    start_s: float | None = None  # from the log's first stamp [s]
+    end_s: float | None = None
+    log_options: LogOptions = field(default_factory=LogOptions)
+    write_mcap: bool = True
+    write_report: bool = True
+
+    def __post_init__(self) -> None:
+        if self.initial not in ("ground-truth", "first-marker", "identity"):
+            msg = f"initial pose source must be ground-truth, first-marker or identity, not {self.initial!r}"
+            raise LocalizerError(msg)
+        if self.controller not in ("ta", "pg", "qp", "none"):
+            msg = f"unknown controller law {self.controller!r} (valid: ta, pg, qp, none)"
+            raise ReportError(msg)
+        for name in ("start_s", "end_s"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                msg = f"{name.replace('_s', '')} time must be a non-negative number of seconds, got {value}"
+                raise ReportError(msg)
+        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
+            msg = f"end time {self.end_s} s is not after start time {self.start_s} s"
+            raise ReportError(msg)
+
+
+@dataclass(slots=True)
+class ReplayResult:
+    """Where the results went and the headline figures (``metrics`` as in ``metrics.json``)."""
+
+    out_dir: Path
+    metrics: dict[str, Any]
+    run: LocalizerRun
+    seconds: dict[str, float]
+
+
+def log_name(path: str | Path) -> str:
+    """The folder name of a log in a results tree: its file stem or folder name."""
+    p = Path(path).resolve()
+    return p.stem if p.is_file() else p.name
+
+
+def results_path(out_root: str | Path, log: str | Path, localizer: str) -> Path:
+    """``OUT/<log>/<localizer>``."""
+    return Path(out_root) / log_name(log) / localizer
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in (
+        "vico",
+        "numpy",
+        "opencv-python-headless",
+        "open3d",
+        "kiss-icp",
+        "filterpy",
+        "pin",
+        "mcap",
+    ):
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return out
+
+
+def _time_range(log: Log, options: ReplayOptions) -> tuple[int | None, int | None]:
+    first, _ = log.time_range_ns()
+    start = None if options.start_s is None else first + round(options.start_s * 1e9)
+    end = None if options.end_s is None else first + round(options.end_s * 1e9)
+    return start, end
+
+
+def _first_marker_fix(
+    log: Log,
+    context: LocalizerContext,
+    options: ReplayOptions,
+    start_ns: int | None,
+    end_ns: int | None,
+) -> PoseEstimate:
+    """The first TRACKING pose of the plain marker localizer (for odometry start poses)."""
+    marker = build_localizer(FIRST_FIX_LOCALIZER, {}, context)
+    marker.reset(None)
+    for event in log.events(start_ns, end_ns, depth=False, imu=False):
+        if isinstance(event, RGBDFrame):
+            estimate = marker.update_frame(event)
+            if estimate.status is Status.TRACKING:
+                return estimate
+    msg = f"{log.path}: no marker fix in the replayed span, so there is no first-marker start pose"
+    raise LocalizerError(msg)
+
+
+def _initial_pose(
+    log: Log,
+    reports_in: ReportFrame,
+    context: LocalizerContext,
+    options: ReplayOptions,
+    reference: Trajectory | None,
+    start_ns: int | None,
+    end_ns: int | None,
+) -> tuple[PoseEstimate | None, int | None, str]:
+    """``(initial estimate, start stamp, description)`` for the localizer's reset."""
+    if reports_in is ReportFrame.WORLD:
+        return None, start_ns, "world (absolute)"
+    if options.initial == "identity":
+        return None, start_ns, "odometry: its first frame"
+    if options.initial == "first-marker":
+        fix = _first_marker_fix(log, context, options, start_ns, end_ns)
+        return fix, fix.stamp_ns, f"world: first marker fix at {fix.stamp_ns} ns"
+    if reference is None:
+        msg = f"{log.path}: the log has no ground truth for the initial pose; use --initial first-marker or identity"
+        raise LocalizerError(msg)
+    stamp = first_frame_stamp(log, start_ns, end_ns)
+    if stamp is None:
+        msg = f"{log.path}: no frames in the replayed span"
+        raise LocalizerError(msg)
+    try:
+        return pose_at(reference, stamp), start_ns, "world: ground truth at the first frame"
+    except EvaluationError as exc:
+        raise LocalizerError(f"{log.path}: initial pose: {exc}") from None
+
+
+def _evaluation_options(
+    options: ReplayOptions, reports_in: ReportFrame, initial: PoseEstimate | None
+) -> Any:
+    from vico.datasets.config import build_config
+    from vico.reports import EvalOptions
+
+    data = dict(options.evaluation)
+    # world-frame estimates are scored as they are; odometry in its own frame needs an alignment
+    data.setdefault(
+        "align", "none" if reports_in is ReportFrame.WORLD or initial is not None else "se3"
+    )
+    return build_config(EvalOptions, data, error=ReportError, source="evaluation options")
+
+
+def _span(estimates: list[PoseEstimate]) -> tuple[int, int] | None:
+    stamps = [e.stamp_ns for e in estimates]
+    return (min(stamps), max(stamps)) if stamps else None
+
+
+def _availability_only(reference: Trajectory, estimates: list[PoseEstimate]) -> dict[str, Any]:
+    from vico.reports import availability
+
+    stamps = np.array([e.stamp_ns for e in estimates], dtype=np.int64)
+    status = np.array([e.status.value for e in estimates])
+    a = availability((int(reference.stamps_ns[0]), int(reference.stamps_ns[-1])), stamps, status)
+    return {
+        "n_matched": 0,
+        "availability": {
+            "tracking": a.tracking,
+            "predicted": a.predicted,
+            "lost": a.lost,
+            "gaps": a.n_gaps,
+            "max_gap_s": a.max_gap_s,
+        },
+    }
+
+
+def replay(
+    log_path: str | Path,
+    out_root: str | Path,
+    options: ReplayOptions | None = None,
+    *,
+    force: bool = False,
+    progress: Callable[[RGBDFrame], None] | None = None,
+    stage: Callable[[str], None] | None = None,
+) -> ReplayResult:
+    """Run one replay and write ``OUT/<log>/<localizer>/``; returns where and the figures.
+
+    An existing results folder is an error unless ``force`` (then it is replaced only once
+    the new one is complete). Bad input raises a :class:`VicoError` subclass and writes nothing.
+    ``stage(name)`` is told when each stage starts (for a status line).
+    """
+    from vico.control import control_config, gains_from, simulate
+    from vico.reports import evaluate, write_estimates_parquet, write_metrics_json
+    from vico.reports import resultsdir as rd
+
+    opts = options or ReplayOptions()
+    note = stage or (lambda _: None)
+    log_path = Path(log_path)
+    target = results_path(out_root, log_path, opts.localizer)
+    if target.exists() and not force:
+        msg = f"{target}: results already exist (--force replaces them)"
+        raise ReportError(msg)
+    seconds: dict[str, float] = {}
+    clock = time.perf_counter
+    t0 = clock()
+    control_cfg = (
+        control_config(dict(opts.control), gains_from(dict(opts.gains)))
+        if opts.controller != "none"
+        else None
+    )
+    with open_log(log_path, opts.log_options) as log:
+        context = LocalizerContext.from_log(log, marker_map=opts.markers, T_cam_imu=opts.T_cam_imu)
+        localizer = build_localizer(opts.localizer, dict(opts.localizer_config), context)
+        reports_in = ReportFrame(localizer.reports_in)
+        start_ns, end_ns = _time_range(log, opts)
+        reference: Trajectory | None = None
+        if reports_in is ReportFrame.ODOMETRY and opts.initial == "ground-truth":
+            note("ground truth")
+            reference = log.ground_truth()  # needed before the first frame
+        initial, run_start, frame_note = _initial_pose(
+            log, reports_in, context, opts, reference, start_ns, end_ns
+        )
+        seconds["open"] = clock() - t0
+        note("localizer")
+        run = run_localizer(
+            log,
+            localizer,
+            start_ns=run_start,
+            end_ns=end_ns,
+            initial=initial,
+            progress=progress,
+            ground_truth=reference is None,
+        )
+        if reference is None:
+            reference = log.pass_ground_truth()  # read in the same pass as the frames
+        eval_options = (
+            _evaluation_options(opts, reports_in, initial) if reference is not None else None
+        )
+        summary = log.summary()
+    seconds["localize"] = run.wall_seconds
+    estimates = run.estimates
+    span = _span(estimates)
+    window: Trajectory | None = None
+    metrics: dict[str, Any] = {"log": log_name(log_path), "localizer": opts.localizer}
+    result = None
+    t1 = clock()
+    if reference is not None and span is not None:
+        margin = 50_000_000
+        window = reference.between(span[0] - margin, span[1] + margin)
+        if len(window) == 0:
+            window = None
+    if window is not None and eval_options is not None:
+        note("evaluation")
+        usable = [e for e in estimates if e.status is not Status.LOST]
+        try:
+            result = evaluate(window, estimates, eval_options) if usable else None
+        except EvaluationError as exc:
+            metrics["evaluation_error"] = str(exc)
+        metrics.update(
+            result.to_metrics() if result is not None else _availability_only(window, estimates)
+        )
+    seconds["evaluate"] = clock() - t1
+    metrics["timing"] = {
+        "frames": run.frames,
+        "seconds": run.localizer_seconds,
+        "fps": run.frames / run.localizer_seconds if run.localizer_seconds > 0 else None,
+        "wall_seconds": run.wall_seconds,
+    }
+    metrics["events"] = run.stats.to_dict()
+    t2 = clock()
+    control = control_gt = None
+    if control_cfg is not None and any(e.status is not Status.LOST for e in estimates):
+        note("controller")
+        control = simulate(estimates, opts.controller, control_cfg, strict_start=False)
+        metrics["control"] = {k.split(".", 1)[1]: v for k, v in control.metrics().items()}
+        if window is not None and len(window) > 1:
+            control_gt = simulate(window, opts.controller, control_cfg, strict_start=False)
+            metrics["control_gt"] = {k.split(".", 1)[1]: v for k, v in control_gt.metrics().items()}
+    seconds["control"] = clock() - t2
+    config = {
+        "log": str(log_path.resolve()),
+        "localizer": opts.localizer,
+        "localizer_config": config_to_dict(localizer.config)
+        if hasattr(localizer, "config")
+        else dict(opts.localizer_config),
+        "reports_in": frame_note,
+        "initial": opts.initial,
+        "initial_pose": None
+        if initial is None
+        else {
+            "stamp_ns": initial.stamp_ns,
+            "position": pose_to_pq(initial.T_world_cam)[0].tolist(),
+            "quaternion_xyzw": pose_to_pq(initial.T_world_cam)[1].tolist(),
+        },
+        "markers": opts.markers,
+        "T_cam_imu": opts.T_cam_imu,
+        "start_s": opts.start_s,
+        "end_s": opts.end_s,
+        "log_options": {
+            k: v for k, v in dataclasses.asdict(opts.log_options).items() if k != "intrinsics"
+        },
+        "controller": opts.controller,
+        "control_config": config_to_dict(control_cfg) if control_cfg is not None else None,
+        "evaluation": config_to_dict(eval_options) if eval_options is not None else None,
+        "versions": _versions(),
+    }
+    t3 = clock()
+    note("writing")
+    try:
+        with atomic_directory(target, replace=force) as tmp:
+            Trajectory.from_estimates(estimates).write_tum(tmp / rd.ESTIMATE_TUM)
+            write_estimates_parquet(tmp / rd.ESTIMATES, estimates)
+            if window is not None:
+                window.write_tum(tmp / rd.REFERENCE_TUM)
+            if result is not None:
+                _write_parquet(tmp / rd.ERRORS, result.epochs)
+            if control is not None:
+                _write_parquet(tmp / rd.CONTROL, control.to_dataframe())
+            if control_gt is not None:
+                _write_parquet(tmp / rd.CONTROL_GT, control_gt.to_dataframe())
+            write_metrics_json(tmp / rd.METRICS, metrics)
+            rd.write_json(tmp / rd.CONFIG, config)
+            rd.write_json(tmp / rd.LOG_SUMMARY, summary)
+            if opts.write_mcap:
+                from .outputs import write_poses_mcap
+
+                write_poses_mcap(
+                    tmp / rd.POSES_MCAP,
+                    estimates,
+                    window,
+                    control,
+                    {"log": str(log_path), "localizer": opts.localizer},
+                )
+            if opts.write_report:
+                from vico.reports.html import render_report
+
+                render_report(tmp)
+    except OSError as exc:
+        msg = f"{target}: cannot write the results ({exc.strerror or exc})"
+        raise ReportError(msg) from None
+    seconds["write"] = clock() - t3
+    seconds["total"] = clock() - t0
+    return ReplayResult(target, metrics, run, seconds)
+
+
+def _write_parquet(path: Path, frame: Any) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from vico.datasets.fileio import atomic_open
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    with atomic_open(path, "wb") as handle:
+        pq.write_table(table, handle, compression="zstd")

@@ -1,0 +1,188 @@
+"""``vico benchmark``: identical results with 1 or 2 local workers and on a Dask cluster; resume after a kill."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from vico.replay.benchmark import COLUMNS, run_benchmark
+from vico.replay.cli import main
+from vico.replay.run import ReplayOptions
+from vico.reports import resultsdir as rd
+
+LOCALIZERS = ["marker", "marker-ekf"]
+OPTIONS = ReplayOptions(controller="ta", write_mcap=False)
+TIMING = ["fps"]
+
+
+def table(folder: Path) -> pd.DataFrame:
+    return pd.read_csv(folder / rd.BENCHMARK_CSV).drop(columns=TIMING)
+
+
+def test_one_two_workers_and_dask_give_identical_results(
+    small_logs: dict[str, Path], tmp_path: Path
+) -> None:
+    from distributed import Client, LocalCluster
+
+    logs = list(small_logs.values())
+    one = run_benchmark(logs, LOCALIZERS, tmp_path / "one", OPTIONS, jobs=1)
+    two = run_benchmark(logs, LOCALIZERS, tmp_path / "two", OPTIONS, jobs=2)
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        dask = run_benchmark(logs, LOCALIZERS, tmp_path / "dask", OPTIONS, scheduler=client)
+    assert one.computed == two.computed == dask.computed == 4
+    assert one.failed == 0
+    pd.testing.assert_frame_equal(table(tmp_path / "one"), table(tmp_path / "two"))
+    pd.testing.assert_frame_equal(table(tmp_path / "one"), table(tmp_path / "dask"))
+    frame = pd.read_csv(tmp_path / "one" / rd.BENCHMARK_CSV)
+    assert list(frame.columns) == list(COLUMNS)
+    assert set(frame["status"]) == {"ok"}
+    for folder in ("one", "two", "dask"):
+        for row in json.loads((tmp_path / folder / rd.BENCHMARK_JSON).read_text()):
+            assert (tmp_path / folder / row["report"]).is_file()
+        assert (tmp_path / folder / rd.INDEX_HTML).is_file()
+    # the estimates themselves are byte-identical
+    for log in ("handheld", "marker-dropout"):
+        for loc in LOCALIZERS:
+            a = (tmp_path / "one" / log / loc / rd.ESTIMATE_TUM).read_bytes()
+            assert a == (tmp_path / "dask" / log / loc / rd.ESTIMATE_TUM).read_bytes()
+
+
+def test_a_killed_benchmark_resumes_with_only_the_missing_cells(
+    small_logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "bench"
+    logs = [str(p) for p in small_logs.values()]
+    command = [
+        sys.executable,
+        "-m",
+        "vico.replay.cli",
+        "benchmark",
+        *logs,
+        "--localizers",
+        ",".join(LOCALIZERS),
+        "--out",
+        str(out),
+        "--jobs",
+        "1",
+        "--quiet",
+        "--no-mcap",
+    ]
+    child = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    deadline = time.monotonic() + 240
+    try:
+        while not list(out.glob(f"*/*/{rd.CELL_FILE}")):
+            assert child.poll() is None, "the benchmark ended before it could be killed"
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+    finally:
+        os.killpg(child.pid, signal.SIGKILL)
+        child.wait()
+    finished = len(list(out.glob(f"*/*/{rd.CELL_FILE}")))
+    assert 1 <= finished < 4
+    assert not (out / rd.BENCHMARK_CSV).exists()
+    code = main(
+        [
+            "benchmark",
+            *logs,
+            "--localizers",
+            ",".join(LOCALIZERS),
+            "--out",
+            str(out),
+            "--quiet",
+            "--no-mcap",
+        ]
+    )
+    assert code == 2  # an existing folder needs --resume or --force
+    assert "--resume continues it" in capsys.readouterr().err
+    computed: list[bool] = []
+    result = run_benchmark(
+        logs,
+        LOCALIZERS,
+        out,
+        ReplayOptions(write_mcap=False),
+        jobs=1,
+        resume=True,
+        progress=lambda row, cached: computed.append(not cached),
+    )
+    assert result.cached == finished
+    assert result.computed == 4 - finished == sum(computed)
+    assert not list(out.glob(".cells/*"))  # no staging left behind
+
+
+def test_a_failed_cell_does_not_stop_the_others(
+    small_logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    broken = tmp_path / "broken.mcap"
+    data = small_logs["handheld"].read_bytes()
+    broken.write_bytes(data[: len(data) // 3])
+    out = tmp_path / "bench"
+    code = main(
+        [
+            "benchmark",
+            str(small_logs["handheld"]),
+            str(broken),
+            "--localizers",
+            "marker",
+            "--out",
+            str(out),
+            "--jobs",
+            "1",
+            "--quiet",
+            "--no-mcap",
+            "--controller",
+            "none",
+        ]
+    )
+    assert code == 1
+    stdout = capsys.readouterr().out
+    assert "1 failed" in stdout
+    frame = pd.read_csv(out / rd.BENCHMARK_CSV)
+    failed = frame[frame["status"] == "failed"]
+    assert list(failed["log"]) == ["broken"]
+    assert "broken.mcap" in failed["error"].iloc[0]
+    assert list(frame[frame["status"] == "ok"]["log"]) == ["handheld"]
+
+
+def test_bad_benchmark_input(
+    small_logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = str(small_logs["handheld"])
+    t0 = time.monotonic()
+    code = main(
+        [
+            "benchmark",
+            log,
+            "--localizers",
+            "marker",
+            "--out",
+            str(tmp_path / "a"),
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+            "--quiet",
+        ]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err[0]
+    assert time.monotonic() - t0 < 20
+    code = main(
+        ["benchmark", log, "--localizers", "marker,nope", "--out", str(tmp_path / "b"), "--quiet"]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "unknown localizer 'nope'" in err[0]
+    assert not list((tmp_path / "b").glob("*/*"))
