@@ -35,6 +35,10 @@ BUILTIN: dict[str, str] = {
     "marker": "vico.localizers.marker:MarkerLocalizer",
     "marker-ekf": "vico.localizers.marker_ekf:MarkerEkfLocalizer",
     "marker-ekf-imu": "vico.localizers.marker_ekf_imu:MarkerEkfImuLocalizer",
+    "kiss-icp": "vico.localizers.kiss:KissIcpLocalizer",
+    "p2plane": "vico.localizers.icp:P2PlaneLocalizer",
+    "rgbd-odometry": "vico.localizers.rgbd_odometry:RgbdOdometryLocalizer",
+    "orb-vo": "vico.localizers.orb_vo:OrbVoLocalizer",
 }
 
 

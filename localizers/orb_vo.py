@@ -1,0 +1,450 @@
+"""``orb-vo``: ORB features with depth-backprojected 3D points, PnP RANSAC against a keyframe map (the PTAM role).
+
+Each frame's ORB features (OpenCV) are matched (Hamming distance, ratio test) to the map
+points of the most recent keyframes; ``cv2.solvePnPRansac`` from the constant-velocity
+prediction, refined by Levenberg-Marquardt on the inliers, gives the pose. Too few features,
+matches or inliers make the frame ``LOST``. A tracked frame becomes a keyframe when its
+parallax to the last keyframe (travel over the median scene depth, or rotation) is large, or
+when it overlaps little with it (few of its features matched); its features with valid
+depth, back-projected with the estimated pose, become new map points.
+
+After a ``LOST`` frame the localizer re-localizes: like PTAM, it ranks all stored keyframes by
+the difference of small blurred thumbnails to the current image and tries PnP against the best
+few, and resumes tracking when one gives enough inliers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vico.datasets.config import doc
+from vico.datasets.errors import LocalizerError
+from vico.datasets.geometry import invert_pose, so3_log
+from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, RGBDFrame
+
+from .base import LocalizerContext, Need, ReportFrame
+from .clouds import (
+    Motion,
+    OdometryFrame,
+    covariance_from_information,
+    normalized_rays,
+    require_intrinsics,
+    rigid,
+)
+
+__all__ = ["OrbVoConfig", "OrbVoLocalizer", "reprojection_information"]
+
+F64 = NDArray[np.float64]
+U8 = NDArray[np.uint8]
+
+_THUMB = (40, 30)  # PTAM's small blurry image [px]
+
+
+@dataclass(frozen=True)
+class OrbVoConfig:
+    """Settings of :class:`OrbVoLocalizer` (pixels of the full image, metres, degrees)."""
+
+    features: int = doc("ORB features per frame", default=1000)
+    scale_factor: float = doc("ORB pyramid scale factor", default=1.2)
+    levels: int = doc("ORB pyramid levels", default=8)
+    fast_threshold: int = doc("ORB FAST threshold (grey levels)", default=20)
+    min_depth_m: float = doc("nearest depth of a map point [m]", default=0.3)
+    max_depth_m: float = doc("farthest depth of a map point [m]", default=5.0)
+    ratio: float = doc("Lowe's ratio test: best over second-best Hamming distance", default=0.8)
+    max_hamming: int = doc("largest Hamming distance of a match (of 256 bits)", default=64)
+    local_keyframes: int = doc("recent keyframes whose map points a frame is matched to", default=3)
+    max_keyframes: int = doc("keyframes stored for re-localization (oldest dropped)", default=300)
+    ransac_iterations: int = doc("PnP RANSAC iterations", default=200)
+    reprojection_px: float = doc("PnP RANSAC inlier threshold [px]", default=3.0)
+    min_features: int = doc("fewest ORB features a frame must have", default=50)
+    min_inliers: int = doc("fewest PnP inliers of an accepted pose", default=30)
+    min_inlier_ratio: float = doc(
+        "smallest accepted fraction of matches that are inliers", default=0.3
+    )
+    keyframe_parallax: float = doc(
+        "camera travel over the median scene depth that makes a new keyframe", default=0.08
+    )
+    keyframe_angle_deg: float = doc("camera rotation that makes a new keyframe [deg]", default=10.0)
+    keyframe_overlap: float = doc(
+        "a frame matching fewer than this fraction of its features to the last keyframe makes a new one",
+        default=0.35,
+    )
+    relocalization_candidates: int = doc(
+        "keyframes tried when re-localizing (best thumbnails first)", default=3
+    )
+    max_position_std_m: float = doc(
+        "largest accepted position standard deviation (degenerate geometry) [m]", default=0.05
+    )
+    seed: int = doc("seed of OpenCV's random generator for RANSAC", default=0)
+
+    def __post_init__(self) -> None:
+        positive = (
+            "features",
+            "levels",
+            "fast_threshold",
+            "max_hamming",
+            "local_keyframes",
+            "max_keyframes",
+            "ransac_iterations",
+            "reprojection_px",
+            "min_features",
+            "min_inliers",
+            "keyframe_parallax",
+            "keyframe_angle_deg",
+            "relocalization_candidates",
+            "max_position_std_m",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                msg = f"{name} must be positive, got {getattr(self, name)}"
+                raise LocalizerError(msg)
+        if not self.scale_factor > 1.0:
+            msg = f"scale_factor must exceed 1, got {self.scale_factor}"
+            raise LocalizerError(msg)
+        if not 0 < self.min_depth_m < self.max_depth_m:
+            msg = f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty or negative"
+            raise LocalizerError(msg)
+        for name in ("ratio", "min_inlier_ratio", "keyframe_overlap"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                msg = f"{name} must be in (0, 1], got {getattr(self, name)}"
+                raise LocalizerError(msg)
+        if self.min_inliers < 6:
+            msg = f"min_inliers must be at least 6 (a pose has 6 unknowns), got {self.min_inliers}"
+            raise LocalizerError(msg)
+        if self.seed < 0:
+            msg = f"seed must be non-negative, got {self.seed}"
+            raise LocalizerError(msg)
+
+
+@dataclass(frozen=True, slots=True)
+class Track:
+    """What the last frame's tracking measured."""
+
+    accepted: bool
+    reason: str
+    features: int = 0
+    matches: int = 0
+    inliers: int = 0
+    rmse_px: float = math.nan
+    relocalized: bool = False
+    new_keyframe: bool = False
+    keyframes: int = 0
+
+
+@dataclass(slots=True)
+class _Keyframe:
+    T_world_cam: F64
+    descriptors: U8  # (M, 32) of the features with a map point
+    points_world: F64  # (M, 3)
+    thumbnail: NDArray[np.float32]  # zero-mean small blurred image
+    median_depth_m: float
+
+
+@dataclass(slots=True)
+class _Features:
+    uv: F64  # (N, 2) [px]
+    descriptors: U8  # (N, 32)
+    points_cam: F64  # (N, 3), NaN without valid depth
+
+
+def reprojection_information(
+    points_world: F64, T_world_cam: F64, K: CameraIntrinsics, residuals_px: F64
+) -> tuple[F64, float]:
+    """Gauss-Newton information of pinhole reprojection residuals over vico's ``[position, body rotation]``.
+
+    With ``X_c = R^T (X_w - t)``, ``t' = t + dp`` and ``R' = R exp(dtheta)``:
+    ``dX_c/ddp = -R^T`` and ``dX_c/ddtheta = [X_c]x``, chained with the projection Jacobian.
+    ``residuals_px`` ``(N, 2)`` give the variance ``sigma^2`` per image axis [px^2]; returns
+    ``J^T J / sigma^2`` and ``sigma`` [px].
+    """
+    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    Xc = (points_world - t) @ R
+    x, y, z = Xc[:, 0], Xc[:, 1], Xc[:, 2]
+    n = Xc.shape[0]
+    P = np.zeros((n, 2, 3))
+    P[:, 0, 0] = K.fx / z
+    P[:, 0, 2] = -K.fx * x / z**2
+    P[:, 1, 1] = K.fy / z
+    P[:, 1, 2] = -K.fy * y / z**2
+    D = np.zeros((n, 3, 6))
+    D[:, :, :3] = -R.T
+    # [X_c]x
+    D[:, 0, 4], D[:, 0, 5] = z, -y
+    D[:, 1, 3], D[:, 1, 5] = -z, x
+    D[:, 2, 3], D[:, 2, 4] = y, -x
+    J = np.einsum("nij,njk->nik", P, D).reshape(2 * n, 6)
+    sigma2 = max(float((residuals_px**2).sum()) / max(1, 2 * n - 6), 1e-6)
+    return (J.T @ J) / sigma2, math.sqrt(sigma2)
+
+
+class OrbVoLocalizer:
+    """ORB + depth visual odometry with a keyframe map and PTAM-style re-localization."""
+
+    name: ClassVar[str] = "orb-vo"
+    description: ClassVar[str] = (
+        "ORB features with depth, PnP RANSAC against a keyframe map, re-localization (the PTAM role)"
+    )
+    Config: ClassVar[type[OrbVoConfig]] = OrbVoConfig
+    needs: ClassVar[frozenset[Need]] = frozenset({Need.RGB, Need.DEPTH})
+    reports_in: ClassVar[ReportFrame] = ReportFrame.ODOMETRY
+
+    def __init__(self, config: OrbVoConfig, context: LocalizerContext) -> None:
+        import cv2
+
+        self.config = config
+        self.context = context
+        require_intrinsics(context, self.name)
+        self._orb = cv2.ORB.create(
+            nfeatures=config.features,
+            scaleFactor=config.scale_factor,
+            nlevels=config.levels,
+            fastThreshold=config.fast_threshold,
+        )
+        self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        self.reset()
+
+    def reset(self, initial: PoseEstimate | None = None) -> None:
+        self.odometry_frame = OdometryFrame.from_initial(initial)
+        self._keyframes: list[_Keyframe] = []
+        self._motion = Motion()
+        self._lost = False
+        self.last_track: Track | None = None
+
+    @property
+    def in_world(self) -> bool:
+        """Whether the poses are in the world frame (``reset`` got an initial pose)."""
+        return self.odometry_frame.in_world
+
+    def update_imu(self, sample: ImuSample) -> None:
+        """IMU samples are not used."""
+
+    # -- features
+    def _features(self, frame: RGBDFrame) -> tuple[_Features, NDArray[np.float32]]:
+        import cv2
+
+        assert frame.rgb is not None
+        grey = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+        keypoints, descriptors = self._orb.detectAndCompute(grey, None)
+        small = cv2.resize(grey, _THUMB, interpolation=cv2.INTER_AREA).astype(np.float32)
+        thumb = np.asarray(cv2.GaussianBlur(small, (5, 5), 1.0), dtype=np.float32)
+        thumb -= thumb.mean()
+        if descriptors is None or not keypoints:
+            empty = _Features(np.zeros((0, 2)), np.zeros((0, 32), np.uint8), np.zeros((0, 3)))
+            return empty, thumb
+        uv = np.array([kp.pt for kp in keypoints], dtype=np.float64)
+        points = np.full((uv.shape[0], 3), np.nan)
+        if frame.depth_m is not None:
+            K = frame.intrinsics
+            ui = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, K.width - 1)
+            vi = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, K.height - 1)
+            z = frame.depth_m[vi, ui].astype(np.float64)
+            with np.errstate(invalid="ignore"):
+                ok = (z >= self.config.min_depth_m) & (z <= self.config.max_depth_m)
+            rays = normalized_rays(K, uv[ok])
+            points[ok] = np.column_stack([rays * z[ok, None], z[ok]])
+        return _Features(uv, np.ascontiguousarray(descriptors), points), thumb
+
+    def _match(self, query: U8, train: U8) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """Indices ``(query, train)`` of matches passing the ratio test and the distance limit, one per train feature."""
+        if query.shape[0] == 0 or train.shape[0] < 2:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp)
+        pairs = self._matcher.knnMatch(query, train, k=2)
+        q, t, d = [], [], []
+        for pair in pairs:
+            if len(pair) < 2:
+                continue
+            best, second = pair
+            if best.distance <= self.config.max_hamming and best.distance < (
+                self.config.ratio * second.distance
+            ):
+                q.append(best.queryIdx)
+                t.append(best.trainIdx)
+                d.append(best.distance)
+        if not q:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp)
+        qa, ta, da = np.array(q, np.intp), np.array(t, np.intp), np.array(d)
+        # one query per train feature: keep the closest (stable order for determinism)
+        order = np.lexsort((qa, da))
+        _, first = np.unique(ta[order], return_index=True)
+        keep = np.sort(order[first])
+        return qa[keep], ta[keep]
+
+    # -- pose
+    def _pnp(
+        self,
+        features: _Features,
+        keyframes: list[_Keyframe],
+        guess: F64 | None,
+        K: CameraIntrinsics,
+    ) -> tuple[F64, int, int, float, F64] | str:
+        """``(T_world_cam, matches, inliers, rmse_px, covariance)`` or why no pose was found."""
+        import cv2
+
+        cfg = self.config
+        object_points, image_points = [], []
+        for kf in keyframes:
+            qi, ti = self._match(features.descriptors, kf.descriptors)
+            object_points.append(kf.points_world[ti])
+            image_points.append(features.uv[qi])
+        X = np.vstack(object_points) if object_points else np.zeros((0, 3))
+        uv = np.vstack(image_points) if image_points else np.zeros((0, 2))
+        n = X.shape[0]
+        if n < cfg.min_inliers:
+            return f"{n} matches"
+        dist = K.distortion_coefficients
+        if guess is not None:
+            T_cw = invert_pose(guess)
+            rvec0 = cv2.Rodrigues(T_cw[:3, :3])[0]
+            tvec0 = T_cw[:3, 3].reshape(3, 1).copy()
+        else:
+            rvec0, tvec0 = np.zeros((3, 1)), np.zeros((3, 1))
+        cv2.setRNGSeed(cfg.seed)
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            X,
+            uv,
+            K.K,
+            dist,
+            rvec0,
+            tvec0,
+            useExtrinsicGuess=guess is not None,
+            iterationsCount=cfg.ransac_iterations,
+            reprojectionError=cfg.reprojection_px,
+            confidence=0.999,
+            flags=cv2.SOLVEPNP_EPNP,
+        )
+        if not ok or inliers is None or len(inliers) < cfg.min_inliers:
+            return f"{0 if inliers is None else len(inliers)} PnP inliers of {n} matches"
+        idx = inliers.reshape(-1)
+        if idx.size < cfg.min_inlier_ratio * n:
+            return f"{idx.size} PnP inliers of {n} matches"
+        rvec, tvec = cv2.solvePnPRefineLM(X[idx], uv[idx], K.K, dist, rvec, tvec)
+        T_cw = np.eye(4)
+        T_cw[:3, :3] = cv2.Rodrigues(rvec)[0]
+        T_cw[:3, 3] = tvec.reshape(3)
+        T = rigid(invert_pose(T_cw))
+        projected = cv2.projectPoints(X[idx], rvec, tvec, K.K, dist)[0].reshape(-1, 2)
+        residuals = projected - uv[idx]
+        # the inlier set after refinement: points behind the camera cannot be inliers
+        depth_ok = ((X[idx] - T[:3, 3]) @ T[:3, :3])[:, 2] > 0
+        if int(depth_ok.sum()) < cfg.min_inliers:
+            return "PnP pose puts the map behind the camera"
+        information, sigma = reprojection_information(X[idx][depth_ok], T, K, residuals[depth_ok])
+        cov = covariance_from_information(information)
+        if cov is None or float(np.sqrt(np.diag(cov)[:3].max())) > cfg.max_position_std_m:
+            return "degenerate point geometry"
+        return T, n, int(idx.size), sigma, cov
+
+    def _relocalize(
+        self, features: _Features, thumb: NDArray[np.float32], K: CameraIntrinsics
+    ) -> tuple[F64, int, int, float, F64] | str:
+        scores = np.array([float(((kf.thumbnail - thumb) ** 2).sum()) for kf in self._keyframes])
+        order = np.argsort(scores, kind="stable")[: self.config.relocalization_candidates]
+        reason = "no keyframe"
+        for i in order:
+            kf = self._keyframes[int(i)]
+            found = self._pnp(features, [kf], kf.T_world_cam, K)
+            if not isinstance(found, str):
+                return found
+            reason = found
+        return f"re-localization failed ({reason})"
+
+    # -- Localizer protocol
+    def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
+        cfg = self.config
+        if frame.rgb is None:
+            return self._reject(frame.stamp_ns, Track(False, "no colour image"))
+        features, thumb = self._features(frame)
+        n_features = features.uv.shape[0]
+        if n_features < cfg.min_features:
+            return self._reject(frame.stamp_ns, Track(False, f"{n_features} ORB features"))
+        K = frame.intrinsics
+        if not self._keyframes:
+            with_depth = int(np.isfinite(features.points_cam[:, 2]).sum())
+            if with_depth < cfg.min_inliers:
+                return self._reject(
+                    frame.stamp_ns,
+                    Track(False, f"{with_depth} features with depth", features=n_features),
+                )
+            T = np.eye(4)  # the odometry frame is the first camera frame
+            self._add_keyframe(features, thumb, T)
+            self._motion.accept(T, frame.stamp_ns)
+            self.last_track = Track(
+                True, "", n_features, new_keyframe=True, keyframes=len(self._keyframes)
+            )
+            return self.odometry_frame.estimate(frame.stamp_ns, T, None)
+        relocalized = False
+        if self._lost:
+            found = self._relocalize(features, thumb, K)
+            relocalized = True
+        else:
+            local = self._keyframes[-cfg.local_keyframes :]
+            found = self._pnp(features, local, self._motion.predict(frame.stamp_ns), K)
+        if isinstance(found, str):
+            return self._reject(
+                frame.stamp_ns,
+                Track(
+                    False,
+                    found,
+                    n_features,
+                    relocalized=relocalized,
+                    keyframes=len(self._keyframes),
+                ),
+            )
+        T, n_matches, n_inliers, sigma, cov = found
+        self._lost = False
+        self._motion.accept(T, frame.stamp_ns)
+        new_kf = self._wants_keyframe(features, T)
+        if new_kf:
+            self._add_keyframe(features, thumb, T)
+        self.last_track = Track(
+            True,
+            "",
+            n_features,
+            n_matches,
+            n_inliers,
+            sigma,
+            relocalized,
+            new_kf,
+            len(self._keyframes),
+        )
+        return self.odometry_frame.estimate(frame.stamp_ns, T, cov, self._motion.velocity())
+
+    def _reject(self, stamp_ns: int, track: Track) -> PoseEstimate:
+        self.last_track = track
+        if self._keyframes:
+            self._lost = True
+        self._motion.forget_velocity()
+        return PoseEstimate.lost(stamp_ns)
+
+    def _wants_keyframe(self, features: _Features, T: F64) -> bool:
+        cfg = self.config
+        last = self._keyframes[-1]
+        rel = invert_pose(last.T_world_cam) @ T
+        parallax = float(np.linalg.norm(rel[:3, 3])) / max(last.median_depth_m, 1e-3)
+        angle = math.degrees(float(np.linalg.norm(so3_log(rel[:3, :3]))))
+        if parallax > cfg.keyframe_parallax or angle > cfg.keyframe_angle_deg:
+            return True
+        qi, _ = self._match(features.descriptors, last.descriptors)
+        return qi.size < cfg.keyframe_overlap * features.uv.shape[0]
+
+    def _add_keyframe(self, features: _Features, thumb: NDArray[np.float32], T: F64) -> None:
+        ok = np.isfinite(features.points_cam[:, 2])
+        if int(ok.sum()) < self.config.min_inliers:
+            return
+        points = features.points_cam[ok]
+        world = points @ T[:3, :3].T + T[:3, 3]
+        self._keyframes.append(
+            _Keyframe(
+                T.copy(),
+                features.descriptors[ok].copy(),
+                world,
+                thumb,
+                float(np.median(points[:, 2])),
+            )
+        )
+        del self._keyframes[: -self.config.max_keyframes]
