@@ -7,16 +7,13 @@ it like a real one. The same options and seed give a byte-identical file.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import ctypes.util
 import json
 import math
 import os
 import re
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +24,7 @@ from numpy.typing import NDArray
 
 from .errors import ScenarioError, VicoError
 from .imu import DEFAULT_T_CAM_IMU, ImuModel, synthesize_imu
+from .memory import retained_heap
 from .render import DEFAULT_INTRINSICS, RenderedFrame, Renderer, SensorModel
 from .scenarios import SCENARIOS, ScenarioPlan, get_scenario, plan_scenario
 from .scene import SceneSpec, build_scene, default_scene_spec
@@ -212,34 +210,6 @@ def _metadata(
     }
 
 
-@contextlib.contextmanager
-def _retained_heap() -> Iterator[None]:
-    """Keep freed heap memory mapped while rendering (glibc only).
-
-    Each frame allocates tens of MB of temporaries; by default glibc returns them to the kernel
-    and pays the page faults again on the next frame (a third of the frame time at 640x480).
-    The defaults (dynamic thresholds) are restored and the heap trimmed afterwards.
-    """
-    path = ctypes.util.find_library("c")
-    libc = None
-    with contextlib.suppress(OSError):
-        libc = ctypes.CDLL(path) if path else None
-    mallopt = getattr(libc, "mallopt", None)
-    if mallopt is None:
-        yield
-        return
-    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
-    mallopt(M_TRIM_THRESHOLD, 1 << 30)
-    mallopt(M_MMAP_THRESHOLD, 1 << 26)
-    try:
-        yield
-    finally:
-        mallopt(M_TRIM_THRESHOLD, 128 * 1024)
-        mallopt(M_MMAP_THRESHOLD, 128 * 1024)
-        with contextlib.suppress(AttributeError):
-            libc.malloc_trim(0)  # type: ignore[union-attr]
-
-
 def _frame_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence((seed, 1, index)))
 
@@ -290,7 +260,7 @@ def generate_log(
 
     try:
         with (
-            _retained_heap(),
+            retained_heap(),
             ThreadPoolExecutor(options.workers) as pool,
             McapLogWriter(out, compression=options.compression) as writer,
         ):

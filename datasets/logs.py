@@ -128,6 +128,14 @@ _FRAME_NEXT = 1
 _Ready = tuple[int, int, int, Callable[[], "RGBDFrame | ImuSample"]]  # stamp, order, seq, make
 
 
+def _heap_retained(events: Iterator[RGBDFrame | ImuSample]) -> Iterator[RGBDFrame | ImuSample]:
+    """``events`` with freed frame buffers kept mapped while they stream (no page faults per frame)."""
+    from .memory import retained_heap
+
+    with retained_heap():
+        yield from events
+
+
 def _constant(sample: ImuSample) -> Callable[[], ImuSample]:
     return lambda: sample
 
@@ -284,7 +292,9 @@ class Log(abc.ABC):
         )
         self.stats = EventStats()
         self._pass_gt = [] if ground_truth else None
-        return self._merge(self._items(start_ns, end_ns, kinds), kinds, intr, start_ns, end_ns)
+        return _heap_retained(
+            self._merge(self._items(start_ns, end_ns, kinds), kinds, intr, start_ns, end_ns)
+        )
 
     def pass_ground_truth(self) -> Trajectory | None:
         """The ground truth after an ``events(..., ground_truth=True)`` pass (readers whose ground
