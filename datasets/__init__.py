@@ -11,6 +11,7 @@ from .errors import (
     ScenarioError,
     VicoError,
 )
+from .logs import Log, LogOptions, open_log
 from .types import (
     CameraIntrinsics,
     ImuSample,
@@ -30,7 +31,9 @@ __all__ = [
     "EvaluationError",
     "ImuSample",
     "LocalizerError",
+    "Log",
     "LogError",
+    "LogOptions",
     "Marker",
     "MarkerMap",
     "PoseEstimate",
@@ -40,4 +43,5 @@ __all__ = [
     "Status",
     "Trajectory",
     "VicoError",
+    "open_log",
 ]
