@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "invert_pose",
@@ -53,6 +52,8 @@ def so3_exp(phi: ArrayLike) -> F64:
 
 def so3_log(R: ArrayLike) -> F64:
     """Rotation vector [rad] of the rotation matrix ``R`` (inverse of :func:`so3_exp`)."""
+    from scipy.spatial.transform import Rotation
+
     return np.asarray(Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec(), dtype=float)
 
 
@@ -88,6 +89,8 @@ def so3_right_jacobian_inv(phi: ArrayLike) -> F64:
 
 def quat_to_rotmat(q_xyzw: ArrayLike) -> F64:
     """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)`` in ``(x, y, z, w)`` order."""
+    from scipy.spatial.transform import Rotation
+
     q = np.asarray(q_xyzw, dtype=float)
     return np.asarray(Rotation.from_quat(q.reshape(-1, 4)).as_matrix(), dtype=float).reshape(
         (*q.shape[:-1], 3, 3)
@@ -96,6 +99,8 @@ def quat_to_rotmat(q_xyzw: ArrayLike) -> F64:
 
 def rotmat_to_quat(R: ArrayLike) -> F64:
     """Unit quaternions ``(..., 4)`` ``(x, y, z, w)`` with ``w >= 0`` of rotation matrices ``(..., 3, 3)``."""
+    from scipy.spatial.transform import Rotation
+
     m = np.asarray(R, dtype=float)
     q = np.asarray(Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat(), dtype=float)
     q[q[:, 3] < 0] *= -1.0

@@ -15,16 +15,18 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import DataError, LogError
 from .fileio import atomic_open, atomic_write_text, read_text
 from .geometry import pose_from_pq, pose_to_pq, poses_from_pq, poses_to_pq
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "CameraIntrinsics",
@@ -311,6 +313,8 @@ class Trajectory:
     # -- pandas
     def to_dataframe(self) -> pd.DataFrame:
         """Columns ``stamp_ns, x, y, z, qx, qy, qz, qw``."""
+        import pandas as pd
+
         data: dict[str, NDArray[Any]] = {"stamp_ns": self.stamps_ns.copy()}
         values = np.hstack([self.positions, self.quats_xyzw])
         for j, name in enumerate(_TUM_COLUMNS):
