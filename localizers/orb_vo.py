@@ -174,9 +174,9 @@ def reprojection_information(
     D = np.zeros((n, 3, 6))
     D[:, :, :3] = -R.T
     # [X_c]x
-    D[:, 0, 4], D[:, 0, 5] = z, -y
-    D[:, 1, 3], D[:, 1, 5] = -z, x
-    D[:, 2, 3], D[:, 2, 4] = y, -x
+    D[:, 0, 4], D[:, 0, 5] = -z, y
+    D[:, 1, 3], D[:, 1, 5] = z, -x
+    D[:, 2, 3], D[:, 2, 4] = -y, x
     J = np.einsum("nij,njk->nik", P, D).reshape(2 * n, 6)
     sigma2 = max(float((residuals_px**2).sum()) / max(1, 2 * n - 6), 1e-6)
     return (J.T @ J) / sigma2, math.sqrt(sigma2)

@@ -300,3 +300,46 @@ def test_colour_is_needed_by_orb_vo_and_rgbd_odometry_only() -> None:
             build_localizer(name, {}, depth_only)
     for name in ("p2plane", "kiss-icp"):
         assert build_localizer(name, {}, depth_only).name == name
+
+
+def _colour_only_log(path: Path, intrinsics: CameraIntrinsics, depth: bool = False) -> Path:
+    """A 5-frame log: colour, camera_info and ground truth, depth only when asked."""
+    from vico.datasets.mcap_writer import McapLogWriter
+    from vico.datasets.sample import SAMPLE_TOPICS
+
+    rng = np.random.default_rng(0)
+    with McapLogWriter(path) as w:
+        for i in range(5):
+            t = 1_700_000_000_000_000_000 + i * 33_333_333
+            w.write_camera_info(SAMPLE_TOPICS["camera_info"], t, intrinsics)
+            rgb = rng.integers(0, 256, (intrinsics.height, intrinsics.width, 3), dtype=np.uint8)
+            w.write_image(SAMPLE_TOPICS["rgb"], t, rgb)
+            if depth:
+                d = np.full((intrinsics.height, intrinsics.width), 1.5, np.float32)
+                w.write_depth(SAMPLE_TOPICS["depth"], t, d)
+            w.write_pose(SAMPLE_TOPICS["ground_truth"], t, np.eye(4))
+    return path
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_vico_replay_refuses_bad_input_in_one_line(
+    name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from vico.replay.cli import main
+
+    K = CameraIntrinsics(32, 24, 30.0, 30.0, 15.5, 11.5)
+    no_depth = _colour_only_log(tmp_path / "no-depth.mcap", K)
+    bad_k = _colour_only_log(tmp_path / "bad-k.mcap", dataclasses.replace(K, cx=-3.0), depth=True)
+    good = _colour_only_log(tmp_path / "good.mcap", K, depth=True)
+    out = tmp_path / "out"
+    cases = [
+        ([str(no_depth)], f"{no_depth}: {name} needs depth images, and the log has none"),
+        ([str(bad_k)], f"{bad_k}: degenerate intrinsics: principal point (-3, 11.5) px"),
+        ([str(good), "--set", "voxel=0.1"], f"localizer {name!r} config: unknown field 'voxel'"),
+    ]
+    for args, expected in cases:
+        code = main(["replay", *args, "--localizer", name, "--out", str(out), "--quiet"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2
+        assert len(err) == 1 and expected in err[0], err
+    assert not out.exists() or not any(out.rglob("*.parquet"))  # nothing was written
