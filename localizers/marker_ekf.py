@@ -53,6 +53,10 @@ class FilterConfig(MarkerConfig):
     lost_after_s: float = doc(
         "report LOST after this long without a marker update [s]", default=0.5
     )
+    lost_position_sigma_m: float = doc(
+        "report LOST once the predicted position standard deviation (largest axis) exceeds this [m]",
+        default=0.03,
+    )
     init_fixes: int = doc(
         "start (or restart after LOST) on this many consecutive marker fixes that agree with each other",
         default=3,
@@ -91,6 +95,7 @@ class FilterConfig(MarkerConfig):
             msg = f"gate_probability must be in (0, 1), got {self.gate_probability}"
             raise LocalizerError(msg)
         _positive("lost_after_s", self.lost_after_s)
+        _positive("lost_position_sigma_m", self.lost_position_sigma_m)
         _positive("initial_velocity_sigma_m_s", self.initial_velocity_sigma_m_s)
         if self.init_fixes < 1:
             msg = f"init_fixes must be at least 1, got {self.init_fixes}"
@@ -248,11 +253,16 @@ class MarkerFilterLocalizer:
         if not self.initialized:
             return PoseEstimate.lost(stamp_ns)
         T, cov = self._camera()
+        if not tracked and self._too_uncertain(cov):
+            self.initialized = False
+            self._reset_model()
+            return PoseEstimate.lost(stamp_ns)
         status = Status.TRACKING if tracked else Status.PREDICTED
         return PoseEstimate(stamp_ns, T, cov, status, self._velocity())
 
     def _check_timeout(self, stamp_ns: int) -> None:
-        """Drop the state after ``lost_after_s`` without a marker update."""
+        """Drop the state after ``lost_after_s`` without a marker update (or a zero-velocity
+        update of the IMU filter)."""
         if (
             self.initialized
             and self.last_fix_ns is not None
@@ -260,6 +270,11 @@ class MarkerFilterLocalizer:
         ):
             self.initialized = False
             self._reset_model()
+
+    def _too_uncertain(self, covariance: F64) -> bool:
+        """Whether the predicted position is too uncertain to report (``lost_position_sigma_m``)."""
+        variance = float(np.linalg.eigvalsh(covariance[:3, :3]).max())
+        return variance > self.config.lost_position_sigma_m**2
 
     def _blur_sigma_px(self, detections: list[Detection], stamp_ns: int) -> float:
         """Corner noise [px] from motion blur: the image speed over the exposure.

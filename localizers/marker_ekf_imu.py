@@ -45,7 +45,11 @@ class MarkerEkfImuConfig(FilterConfig):
     """``marker-ekf-imu``: IMU noise (defaults: a cheap BMI055-class MEMS part) and the zero-velocity detector."""
 
     lost_after_s: float = doc(
-        "report LOST after this long without a marker update [s]", default=10.0
+        "report LOST after this long without a marker or zero-velocity update [s]", default=2.0
+    )
+    lost_position_sigma_m: float = doc(
+        "report LOST once the predicted position standard deviation (largest axis) exceeds this [m]",
+        default=0.05,
     )
     gyro_noise_density: float = doc("gyroscope white noise [rad/s/sqrt(Hz)]", default=2.4e-4)
     gyro_random_walk: float = doc("gyroscope bias random walk [rad/s^2/sqrt(Hz)]", default=2.0e-5)
@@ -64,7 +68,7 @@ class MarkerEkfImuConfig(FilterConfig):
         "apply zero-velocity updates while the IMU says the camera is at rest", default=True
     )
     zupt_window_s: float = doc(
-        "length of the IMU window the rest detector looks at [s]", default=0.25
+        "length of the IMU window the rest detector looks at [s]", default=0.15
     )
     zupt_gyro_std_rad_s: float = doc(
         "at rest: standard deviation of each gyroscope axis over the window below this [rad/s]",
@@ -294,6 +298,7 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
         result = self.filter.update(r, H, R)
         if result.accepted:
             self.state = self.state.inject(result.dx)
+            self.last_fix_ns = stamp_ns  # at rest the estimate holds: no timeout
 
     def _velocity(self) -> tuple[F64, F64]:
         assert self.state is not None

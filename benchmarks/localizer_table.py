@@ -1,0 +1,188 @@
+"""Every registered localizer (or those named) on every scenario at full size: the accuracy table of ``RESULTS.md``.
+
+Each scenario is generated once at 640x480 (seed 0, its default duration) into
+``benchmarks/out/logs/`` and reused. Every localizer runs with its default config (odometry
+localizers start at the true first pose); the estimates are scored by ``vico.reports.evaluate``
+against the log's ground truth: ATE rmse without alignment (``none``) and after an SE(3)
+alignment (``se3``), RPE (translation, consecutive frames), availability (tracking / predicted /
+lost), the largest jump, outliers (APE position error > 0.1 m) and the pose ANEES.
+
+    .venv/bin/python benchmarks/localizer_table.py [--localizers all|a,b] [--scenarios all|a,b]
+        [--set NAME.FIELD=VALUE ...] [--no-write]
+
+The table goes into the ``localizers`` section of ``benchmarks/RESULTS.md`` (with
+``--no-write`` it is only printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+OUT = Path(__file__).resolve().parent / "out" / "logs"
+SIZE = (640, 480)
+SEED = 0
+
+
+def ensure_log(scenario: str, seed: int = SEED, size: tuple[int, int] = SIZE) -> Path:
+    """The cached full-size log of a scenario, generated on first use."""
+    from vico.datasets.generate import GenerateOptions, generate_log
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / f"{scenario}-seed{seed}-{size[0]}x{size[1]}.mcap"
+    if not path.exists():
+        t0 = time.perf_counter()
+        print(f"generating {path.name} ...", file=sys.stderr, flush=True)
+        generate_log(
+            path, GenerateOptions(scenario=scenario, seed=seed, width=size[0], height=size[1])
+        )
+        print(f"  {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return path
+
+
+def parse_sets(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``["marker.select=best"]`` -> ``{"marker": {"select": "best"}}`` (YAML values)."""
+    from vico.datasets.config import parse_assignments
+
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        name, dot, rest = item.partition(".")
+        if not dot:
+            msg = f"--set {item!r}: expected NAME.FIELD=VALUE"
+            raise SystemExit(msg)
+        out.setdefault(name, {}).update(parse_assignments([rest]))
+    return out
+
+
+def run_one(path: Path, name: str, config: dict[str, Any]) -> dict[str, Any]:
+    """Run one localizer on one log; the row of the table (``error`` when it cannot run)."""
+    from vico.datasets.errors import VicoError
+    from vico.datasets.logs import open_log
+    from vico.localizers import LocalizerContext, ReportFrame, build_localizer
+    from vico.replay.pipeline import first_frame_stamp, pose_at, run_localizer
+    from vico.reports import EvalOptions, evaluate, flatten_metrics
+
+    with open_log(path) as log:
+        reference = log.ground_truth()
+        try:
+            localizer = build_localizer(name, config, LocalizerContext.from_log(log))
+        except VicoError as exc:
+            return {"error": str(exc).split(": ", 1)[-1]}
+        initial = None
+        if localizer.reports_in is ReportFrame.ODOMETRY and reference is not None:
+            stamp = first_frame_stamp(log)
+            initial = pose_at(reference, stamp) if stamp is not None else None
+        run = run_localizer(log, localizer, initial=initial)
+    assert reference is not None
+    row: dict[str, Any] = {
+        "fps": run.frames / run.localizer_seconds if run.localizer_seconds else math.nan
+    }
+    for align in ("none", "se3"):
+        try:
+            m = flatten_metrics(
+                evaluate(reference, run.estimates, EvalOptions(align=align)).to_metrics()
+            )
+        except VicoError as exc:
+            row[f"ate_{align}"] = math.nan
+            row.setdefault("note", str(exc))
+            continue
+        row[f"ate_{align}"] = m.get("ape.trans_part.rmse", math.nan)
+        if align == "none":
+            row |= {
+                "rpe": m.get("rpe.trans_part.rmse", math.nan),
+                "tracking": m.get("availability.tracking", math.nan),
+                "predicted": m.get("availability.predicted", math.nan),
+                "lost": m.get("availability.lost", math.nan),
+                "jump": m.get("jumps.max_m", math.nan),
+                "outliers": m.get("outliers", 0),
+                "anees": m.get("nees.pose.anees", math.nan),
+            }
+    return row
+
+
+def _cm(v: float) -> str:
+    return "-" if not math.isfinite(v) else f"{100 * v:.1f}"
+
+
+def _frac(v: float) -> str:
+    return "-" if not math.isfinite(v) else f"{100 * v:.0f}"
+
+
+def markdown(rows: list[tuple[str, str, dict[str, Any]]]) -> str:
+    lines = [
+        "| scenario | localizer | ATE none [cm] | ATE se3 [cm] | RPE [cm] | tracking / predicted / lost [%] | largest jump [cm] | outliers | ANEES | frames/s |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for scenario, name, r in rows:
+        if "error" in r:
+            lines.append(f"| {scenario} | {name} | cannot run: {r['error']} | | | | | | | |")
+            continue
+        anees = r.get("anees", math.nan)
+        lines.append(
+            f"| {scenario} | {name} | {_cm(r['ate_none'])} | {_cm(r['ate_se3'])} | {_cm(r.get('rpe', math.nan))} | "
+            f"{_frac(r.get('tracking', math.nan))} / {_frac(r.get('predicted', math.nan))} / {_frac(r.get('lost', math.nan))} | "
+            f"{_cm(r.get('jump', math.nan))} | {r.get('outliers', '-')} | "
+            f"{'-' if not math.isfinite(anees) else f'{anees:.1f}'} | {r['fps']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--localizers", default="all", help="comma-separated names, or all")
+    parser.add_argument("--scenarios", default="all", help="comma-separated names, or all")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME.FIELD=VALUE",
+        help="config of a localizer",
+    )
+    parser.add_argument(
+        "--no-write", action="store_true", help="print only, leave RESULTS.md alone"
+    )
+    args = parser.parse_args()
+
+    from vico.datasets.scenarios import scenario_names
+    from vico.localizers import available
+
+    names = list(available()) if args.localizers == "all" else args.localizers.split(",")
+    scenarios = scenario_names() if args.scenarios == "all" else args.scenarios.split(",")
+    configs = parse_sets(args.set)
+    rows: list[tuple[str, str, dict[str, Any]]] = []
+    for scenario in scenarios:
+        path = ensure_log(scenario)
+        for name in names:
+            t0 = time.perf_counter()
+            row = run_one(path, name, configs.get(name, {}))
+            rows.append((scenario, name, row))
+            print(
+                f"{scenario:16s} {name:16s} {time.perf_counter() - t0:6.1f} s  "
+                + ("cannot run" if "error" in row else f"ATE {_cm(row['ate_none'])} cm"),
+                file=sys.stderr,
+                flush=True,
+            )
+    table = markdown(rows)
+    print(table)
+    if not args.no_write:
+        from results_md import update_section
+
+        settings = "; ".join(args.set) if args.set else "default configs"
+        body = (
+            "## Localizers on the scenario suite (`benchmarks/localizer_table.py`)\n\n"
+            f"Every scenario at {SIZE[0]}x{SIZE[1]}, seed {SEED}, its default duration; {settings}. "
+            "ATE: RMS position error without alignment (none) and after an SE(3) alignment; RPE: "
+            "RMS translation error between consecutive frames; availability: fractions of the "
+            "ground-truth time; largest jump: the largest difference between an estimated step and "
+            "the true step (across LOST gaps too); outliers: estimates more than 0.1 m off; ANEES: "
+            "mean pose NEES (6 dof; consistent: about 6).\n\n" + table
+        )
+        update_section("localizers", body)
+
+
+if __name__ == "__main__":
+    main()
