@@ -32,7 +32,7 @@ __all__ = [
 F64 = NDArray[np.float64]
 
 #: A predicted region extends this fraction of the marker's side beyond its projected corners.
-SIDE_MARGIN = 0.15
+SIDE_MARGIN = 0.1
 #: Regions whose total area exceeds this fraction of the image are replaced by the full image.
 FULL_IMAGE_FRACTION = 0.5
 
@@ -222,7 +222,7 @@ def predicted_regions(
     T_world_cam: F64,
     covariance: F64 | None,
     *,
-    margin_px: float = 16.0,
+    margin_px: float = 12.0,
     sigmas: float = 3.0,
     min_depth_m: float = 0.05,
 ) -> list[Region] | None:
@@ -242,8 +242,19 @@ def predicted_regions(
     else:
         sigma_p = sigma_r = 0.0
     boxes: list[Region] = []
-    for marker in marker_map:
-        uv, z = project_marker_corners(marker, intrinsics, T_world_cam)
+    corners = np.stack([m.corners_world() for m in marker_map])  # (M, 4, 3)
+    T_cam_world = invert_pose(T_world_cam)
+    X = corners @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    Z = X[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        UV = np.stack(
+            [
+                intrinsics.fx * X[..., 0] / Z + intrinsics.cx,
+                intrinsics.fy * X[..., 1] / Z + intrinsics.cy,
+            ],
+            axis=-1,
+        )
+    for uv, z in zip(UV, Z, strict=True):
         if (z < min_depth_m).any():
             if (z > 0).any() and sigma_p + sigma_r > 0:
                 return None  # straddles the image plane under uncertainty: look everywhere

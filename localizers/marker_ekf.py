@@ -79,14 +79,15 @@ class FilterConfig(MarkerConfig):
         "detect only in regions around the markers the filter predicts in view", default=True
     )
     roi_margin_px: float = doc(
-        "margin of a predicted region beyond half a marker side [px]", default=24.0
+        "margin of a predicted region beyond its marker's projected corners (plus 10 % of its side) [px]",
+        default=12.0,
     )
     roi_sigmas: float = doc(
         "predicted regions also cover this many standard deviations of the pose prediction",
         default=3.0,
     )
     full_frame_every: int = doc(
-        "detect on the whole image at least every this many frames", default=10
+        "detect on the whole image at least every this many frames", default=30
     )
 
     def __post_init__(self) -> None:
