@@ -47,6 +47,7 @@ __all__ = [
     "kiss_to_optical",
     "knn_normals",
     "optical_to_kiss",
+    "smallest_eigenvectors",
 ]
 
 F64 = NDArray[np.float64]
@@ -185,7 +186,44 @@ class Check:
     sigma_m: float = math.nan  # KISS-ICP's adaptive threshold
 
 
-def knn_normals(points: F64, tree: Any, k: int = 10) -> F64:
+def smallest_eigenvectors(S: F64) -> F64:
+    """Unit eigenvectors ``(N, 3)`` of the smallest eigenvalues of symmetric 3x3 matrices ``S`` ``(N, 3, 3)``.
+
+    Closed form (the trigonometric solution of the characteristic cubic), then the largest cross
+    product of two rows of ``S - lambda I``: several times faster than ``numpy.linalg.eigh`` on
+    many small matrices. Isotropic matrices (no preferred direction) give ``(0, 0, 1)``.
+    """
+    q = np.trace(S, axis1=1, axis2=2) / 3.0
+    p1 = S[:, 0, 1] ** 2 + S[:, 0, 2] ** 2 + S[:, 1, 2] ** 2
+    p2 = (S[:, 0, 0] - q) ** 2 + (S[:, 1, 1] - q) ** 2 + (S[:, 2, 2] - q) ** 2 + 2.0 * p1
+    p = np.sqrt(p2 / 6.0)
+    safe = np.where(p > 0, p, 1.0)
+    B = (S - q[:, None, None] * np.eye(3)) / safe[:, None, None]
+    r = np.clip(np.linalg.det(B) / 2.0, -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    smallest = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    M = S - smallest[:, None, None] * np.eye(3)
+    candidates = np.stack(
+        [
+            np.cross(M[:, 0], M[:, 1]),
+            np.cross(M[:, 0], M[:, 2]),
+            np.cross(M[:, 1], M[:, 2]),
+        ],
+        axis=1,
+    )
+    norms = np.linalg.norm(candidates, axis=2)
+    best = np.argmax(norms, axis=1)
+    rows = np.arange(S.shape[0])
+    v = candidates[rows, best]
+    length = norms[rows, best]
+    out = np.zeros_like(v)
+    out[:, 2] = 1.0
+    ok = length > 1e-300
+    out[ok] = v[ok] / length[ok, None]
+    return out
+
+
+def knn_normals(points: F64, tree: Any, k: int = 8) -> F64:
     """Unit normals ``(N, 3)`` of ``points`` (world frame): the smallest principal axis of each point's ``k`` nearest neighbours in ``tree``.
 
     Their sign is arbitrary (the point-to-plane information does not depend on it).
@@ -194,9 +232,7 @@ def knn_normals(points: F64, tree: Any, k: int = 10) -> F64:
     _, index = tree.query(points, k=k)
     neighbours = points[index.reshape(points.shape[0], k)]
     centred = neighbours - neighbours.mean(axis=1, keepdims=True)
-    scatter = np.einsum("nki,nkj->nij", centred, centred)
-    _, vectors = np.linalg.eigh(scatter)
-    return np.ascontiguousarray(vectors[:, :, 0])
+    return smallest_eigenvectors(np.matmul(centred.transpose(0, 2, 1), centred))
 
 
 @dataclass(slots=True)

@@ -118,3 +118,20 @@ def test_knn_normals_of_a_plane() -> None:
     points = ab[:, :1] * u + ab[:, 1:] * v + 2.0 * n
     normals = knn_normals(points, cKDTree(points))
     np.testing.assert_allclose(np.abs(normals @ n), 1.0, atol=1e-9)
+
+
+def test_smallest_eigenvectors_match_numpy() -> None:
+    from vico.localizers.kiss import smallest_eigenvectors
+
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(2000, 3, 3))
+    S = A @ A.transpose(0, 2, 1)
+    S[0] = np.diag([3.0, 1.0, 2.0])  # already diagonal
+    S[1] = np.diag([1.0, 1.0, 4.0])  # a repeated smallest eigenvalue: any vector of its plane
+    _, V = np.linalg.eigh(S)
+    v = smallest_eigenvectors(S)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.einsum("ni,ni->n", v[2:], V[2:, :, 0])), 1.0, atol=1e-9)
+    np.testing.assert_allclose(np.abs(v[0]), [0, 1, 0], atol=1e-12)
+    assert abs(v[1, 2]) < 1e-12  # in the x-y plane
+    np.testing.assert_array_equal(smallest_eigenvectors(np.eye(3)[None] * 2.0), [[0, 0, 1]])
