@@ -1,8 +1,10 @@
-"""``make bench``: run every benchmark script here; each rewrites its section of RESULTS.md.
+"""``make bench``: run every benchmark script here and rewrite RESULTS.md with their figures.
 
 Scripts run one after another (they measure speed, so they must not share the cores), each
-in its own process; the run stops at nothing: a failing script is reported at the end and
-the exit status is 1.
+in its own process. A script that writes its own section of RESULTS.md (through
+``results_md.update_section``) is left to do so; the printed output of any other script
+becomes its section, as a code block. A failing script is reported at the end, and the exit
+status is then 1.
 
     .venv/bin/python benchmarks/run_all.py [--only NAME ...]
 """
@@ -31,13 +33,32 @@ def main() -> int:
     args = parser.parse_args()
     chosen = [p for p in scripts() if args.only is None or p.stem in args.only]
     failed = []
+    sys.path.insert(0, str(HERE))
+    from results_md import update_section
+
     for script in chosen:
         print(f"== {script.name}", flush=True)
         t0 = time.perf_counter()
-        code = subprocess.call([sys.executable, str(script)], cwd=HERE.parent)
-        print(f"== {script.name}: exit {code} after {time.perf_counter() - t0:.0f} s", flush=True)
-        if code != 0:
+        writes_own = "update_section" in script.read_text(encoding="utf-8")
+        run = subprocess.run(
+            [sys.executable, str(script)],
+            cwd=HERE.parent,
+            stdout=subprocess.PIPE,
+            text=True,
+            check=False,
+        )
+        sys.stdout.write(run.stdout)
+        seconds = time.perf_counter() - t0
+        print(f"== {script.name}: exit {run.returncode} after {seconds:.0f} s", flush=True)
+        if run.returncode != 0:
             failed.append(script.name)
+        elif not writes_own:
+            title = (
+                script.read_text(encoding="utf-8").split('"""')[1].strip().splitlines()
+                or [script.stem]
+            )[0]
+            body = f"## {title} (`benchmarks/{script.name}`)\n\n```\n{run.stdout.rstrip()}\n```"
+            update_section(script.stem, body)
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
         return 1
