@@ -13,18 +13,19 @@ The paper reports for (1) ``max |e_rp| = 5.4e-4`` and ``max ||e_P|| = 2e-3 m``. 
 feed-forward of section IV-A: the exact camera velocity at the control rate, and a 30 Hz pose
 stream with velocity estimates (as the EKF localizers give) held to the 200 Hz loop.
 
-The experiment's cautious gains (``K_P = 1.5 I``, ``k_rp = 1.5``) on the ``handheld`` scenario
-with ``marker-ekf`` poses are one call once those estimates exist::
+Then the experiment of section V-B: the cautious gains ``K_P = 1.5 I``, ``k_rp = 1.5`` with TA on
+the ``handheld`` scenario (640x480, 40 s, cached in ``benchmarks/out/logs``) localized by
+``marker-ekf``, without feed-forward (as in the paper, which reports ``max e_rp ~ 0.04`` and
+``max ||e_P|| ~ 0.14 m``), driven by the ground truth for comparison, and with the filter's
+velocity as feed-forward.
 
-    simulate(estimates, "ta", control_config({"feed_forward": False},
-             gains_from({"K_P": 1.5, "k_rp": 1.5})))
-
-    .venv/bin/python benchmarks/paper_simulations.py
+    .venv/bin/python benchmarks/paper_simulations.py [--no-experiment]
 """
 
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
@@ -90,9 +91,51 @@ def main() -> None:
         print(
             f"  {name}: feed-forward divides the rms position error of the 30 Hz stream by {reduction:.1f}"
         )
+    if "--no-experiment" not in sys.argv:
+        experiment()
+
+
+def experiment() -> None:
+    """Section V-B: cautious gains on the handheld scenario with marker-ekf poses."""
+    from localizer_table import ensure_log
+
+    from vico.control.config import control_config, gains_from
+    from vico.datasets.logs import open_log
+    from vico.localizers import LocalizerContext, build_localizer
+    from vico.replay.pipeline import run_localizer
+
+    path = ensure_log("handheld")
+    with open_log(path) as log:
+        localizer = build_localizer("marker-ekf", {}, LocalizerContext.from_log(log))
+        run = run_localizer(log, localizer, ground_truth=True)
+        truth = log.pass_ground_truth()
+    gains = gains_from({"K_P": 1.5, "k_rp": 1.5})
     print(
-        "handheld scenario with marker-ekf poses and the cautious gains K_P = 1.5 I, k_rp = 1.5: "
-        "not run here (needs the marker-ekf localizer's estimates; see the module docstring)"
+        "experiment (section V-B): handheld, 640x480, 40 s, TA with K_P = 1.5 I, k_rp = 1.5; paper: max||e_P|| ~ 0.14 m, max e_rp ~ 0.04"
+    )
+    print(
+        line(
+            "marker-ekf poses, no ff",
+            simulate(run.estimates, "ta", control_config({}, gains), strict_start=False),
+        )
+    )
+    if truth is not None:
+        print(
+            line(
+                "ground-truth poses, no ff",
+                simulate(truth, "ta", control_config({}, gains), strict_start=False),
+            )
+        )
+    print(
+        line(
+            "marker-ekf poses, EKF velocity ff",
+            simulate(
+                run.estimates,
+                "ta",
+                control_config({"feed_forward": True}, gains),
+                strict_start=False,
+            ),
+        )
     )
 
 
