@@ -211,6 +211,10 @@ class Motion:
         assert self.last is not None
         return constant_velocity(self.last, self.delta, self.step_ns, stamp_ns - self.last_stamp_ns)
 
+    def unobserved_s(self, stamp_ns: int) -> float:
+        """Seconds from the last accepted pose to ``stamp_ns`` (0 before the first)."""
+        return 0.0 if self.last is None else (stamp_ns - self.last_stamp_ns) * 1e-9
+
     def forget_velocity(self) -> None:
         self.delta = None
         self.step_ns = 0

@@ -73,6 +73,10 @@ class P2PlaneConfig:
     keyframe_distance_m: float = doc("camera travel that makes a new keyframe [m]", default=0.10)
     keyframe_angle_deg: float = doc("camera rotation that makes a new keyframe [deg]", default=10.0)
     keyframe_fitness: float = doc("a fitness below this makes a new keyframe", default=0.85)
+    max_lost_s: float = doc(
+        "after this long without an accepted frame the pose is lost for good (until reset) [s]",
+        default=0.25,
+    )
     min_points: int = doc("fewest valid depth points a frame must have", default=500)
     min_fitness: float = doc("smallest accepted fraction of frame points with a match", default=0.5)
     max_rmse_m: float = doc("largest accepted point-to-plane RMSE of the inliers [m]", default=0.02)
@@ -100,6 +104,7 @@ class P2PlaneConfig:
             "keyframe_distance_m",
             "keyframe_angle_deg",
             "min_points",
+            "max_lost_s",
             "max_rmse_m",
             "min_inliers",
             "max_position_std_m",
@@ -226,6 +231,12 @@ class P2PlaneLocalizer:
         import open3d as o3d
 
         cfg = self.config
+        gap = self._motion.unobserved_s(frame.stamp_ns)
+        if gap > cfg.max_lost_s:
+            return self._reject(
+                frame.stamp_ns,
+                f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from",
+            )
         if frame.depth_m is None:
             return self._reject(frame.stamp_ns, "no depth image")
         organized = self._projector(frame.intrinsics).organized(

@@ -103,6 +103,10 @@ class KissIcpConfig:
         "KISS-ICP registration.max_num_threads (1: bit-identical results run to run; 0: automatic)",
         default=1,
     )
+    max_lost_s: float = doc(
+        "after this long without an accepted frame the pose is lost for good (until reset) [s]",
+        default=0.25,
+    )
     min_points: int = doc("fewest valid depth points a frame must have", default=500)
     min_fitness: float = doc(
         "smallest accepted fraction of registered points near the previous frame's", default=0.5
@@ -126,6 +130,7 @@ class KissIcpConfig:
             "max_iterations",
             "convergence",
             "min_points",
+            "max_lost_s",
             "max_rmse_m",
             "max_position_std_m",
             "max_rotation_std_deg",
@@ -294,6 +299,15 @@ class KissIcpLocalizer:
 
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         cfg = self.config
+        gap = self._motion.unobserved_s(frame.stamp_ns)
+        if gap > cfg.max_lost_s:
+            return self._lost(
+                frame.stamp_ns,
+                Check(
+                    False,
+                    f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from",
+                ),
+            )
         if frame.depth_m is None:
             return self._lost(frame.stamp_ns, Check(False, "no depth image"))
         points = self.points(frame)

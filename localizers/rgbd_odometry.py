@@ -80,6 +80,10 @@ class RgbdOdometryConfig:
     keyframe_distance_m: float = doc("camera travel that makes a new keyframe [m]", default=0.10)
     keyframe_angle_deg: float = doc("camera rotation that makes a new keyframe [deg]", default=10.0)
     keyframe_fitness: float = doc("a fitness below this makes a new keyframe", default=0.7)
+    max_lost_s: float = doc(
+        "after this long without an accepted frame the pose is lost for good (until reset) [s]",
+        default=0.25,
+    )
     min_points: int = doc("fewest valid depth pixels a frame must have (downsampled)", default=500)
     min_fitness: float = doc(
         "smallest accepted fraction of valid frame pixels matched in the keyframe", default=0.4
@@ -114,6 +118,7 @@ class RgbdOdometryConfig:
             "keyframe_distance_m",
             "keyframe_angle_deg",
             "min_points",
+            "max_lost_s",
             "max_rmse_m",
             "max_position_std_m",
             "max_rotation_std_deg",
@@ -396,6 +401,15 @@ class RgbdOdometryLocalizer:
         import open3d as o3d
 
         cfg = self.config
+        gap = self._motion.unobserved_s(frame.stamp_ns)
+        if gap > cfg.max_lost_s:
+            return self._lost(
+                frame.stamp_ns,
+                Check(
+                    False,
+                    f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from",
+                ),
+            )
         if frame.depth_m is None:
             return self._lost(frame.stamp_ns, Check(False, "no depth image"))
         if cfg.method != "point-to-plane" and frame.rgb is None:
@@ -420,17 +434,24 @@ class RgbdOdometryLocalizer:
 
         odo = o3d.t.pipelines.odometry
         guess = invert_pose(kf.T_world_cam) @ self._motion.predict(frame.stamp_ns)
-        result = odo.rgbd_odometry_multi_scale(
-            image,
-            kf.image,
-            _tensor(camera.K.K),
-            _tensor(guess),
-            1.0,
-            float(cfg.max_depth_m),
-            [odo.OdometryConvergenceCriteria(int(n)) for n in camera.iterations],
-            getattr(odo.Method, _METHODS[cfg.method]),
-            odo.OdometryLossParams(cfg.depth_outlier_m, cfg.depth_huber_m, cfg.intensity_huber),
-        )
+        try:
+            result = odo.rgbd_odometry_multi_scale(
+                image,
+                kf.image,
+                _tensor(camera.K.K),
+                _tensor(guess),
+                1.0,
+                float(cfg.max_depth_m),
+                [odo.OdometryConvergenceCriteria(int(n)) for n in camera.iterations],
+                getattr(odo.Method, _METHODS[cfg.method]),
+                odo.OdometryLossParams(cfg.depth_outlier_m, cfg.depth_huber_m, cfg.intensity_huber),
+            )
+        except RuntimeError as exc:
+            # Open3D gives up on a singular system: "Singular 6x6 linear system detected"
+            reason = "Open3D odometry failed" + (
+                " (singular system)" if "Singular" in str(exc) else ""
+            )
+            return self._lost(frame.stamp_ns, Check(False, reason))
         T_kf_cam = rigid(result.transformation.numpy())
         T = rigid(kf.T_world_cam @ T_kf_cam)
 

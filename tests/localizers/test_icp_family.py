@@ -176,6 +176,28 @@ def test_frames_without_valid_depth_are_lost_then_tracking_resumes(
         assert np.linalg.norm(e.T_world_cam[:3, 3] - t.T_world_cam[:3, 3]) < DRIFT[name][1]
 
 
+@pytest.mark.parametrize("name", ["p2plane", "rgbd-odometry", "kiss-icp"])
+def test_after_a_long_dropout_the_pose_stays_lost_until_reset(
+    name: str, slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
+) -> None:
+    """0.33 s without depth (more than max_lost_s = 0.25 s): an odometry cannot know where the
+    camera went, so it does not resume from a stale pose (p2plane resumed 30 cm off on the
+    marker-dropout scenario before this rule)."""
+    loc = _build(name, slow_log)
+    loc.reset(truth[0])
+    for f in frames[:10]:
+        assert loc.update_frame(f).status is Status.TRACKING
+    for f in frames[10:20]:
+        assert loc.update_frame(_without_depth(f, np.nan)).status is Status.LOST
+    for f in frames[20:24]:
+        assert loc.update_frame(f).status is Status.LOST
+    check = getattr(loc, "last_registration", None) or loc.last_check  # type: ignore[attr-defined]
+    assert check.reason.startswith("lost for 0.4") and "no pose to resume from" in check.reason
+    loc.reset(truth[24])
+    assert loc.update_frame(frames[24]).status is Status.TRACKING
+    assert loc.update_frame(frames[25]).status is Status.TRACKING
+
+
 def test_orb_vo_tracks_its_map_without_depth_but_cannot_start_without_it(
     slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
 ) -> None:
@@ -280,6 +302,7 @@ def test_bad_input_is_one_line_naming_the_log(name: str) -> None:
         ("p2plane", "max_depth_m", 0.1, "depth range"),
         ("p2plane", "min_fitness", 1.5, "min_fitness must be in [0, 1]"),
         ("kiss-icp", "voxel_size_m", 0.0, "voxel_size_m must be positive"),
+        ("rgbd-odometry", "max_lost_s", 0.0, "max_lost_s must be positive"),
         ("kiss-icp", "threads", -1, "threads must be 0"),
         ("rgbd-odometry", "method", "colour", "is not one of"),
         ("rgbd-odometry", "iterations", [], "iterations must list"),
