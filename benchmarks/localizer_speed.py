@@ -12,8 +12,14 @@ same corners.
 Targets (issue 5): ``marker-ekf-imu`` >= 300 frames/s including detection and IMU propagation,
 and at least 0.8 of the bare detection's frames/s.
 
+The odometry family (:func:`icp_family`, issue 6) is timed on the ``slow-static`` log: frames/s
+(wall and CPU) of kiss-icp, p2plane, rgbd-odometry and orb-vo at 640x480 with the downsampling
+each uses, their ATE on the whole log, and (:func:`kiss_overhead`) KISS-ICP's time per frame in
+vico against its own ``register_frame`` on the same clouds. Target: p2plane or rgbd-odometry at
+least 30 frames/s with an ATE no worse than 2 cm.
+
     .venv/bin/python benchmarks/localizer_speed.py [--log PATH] [--frames 300] [--repeat 3]
-        [--localizers a,b] [--no-suite] [--no-write]
+        [--localizers a,b] [--no-suite] [--odometry-log PATH] [--no-odometry] [--no-write]
 """
 
 from __future__ import annotations
@@ -218,6 +224,128 @@ def _rms(v: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(v)))) if v else math.nan
 
 
+# ----------------------------------------------------------------------------- odometry family (issue 6)
+
+ICP_FAMILY = ("p2plane", "rgbd-odometry", "orb-vo", "kiss-icp")
+
+#: What each odometry localizer makes of a 640x480 frame with its default config.
+ICP_DOWNSAMPLING = {
+    "p2plane": "depth every 4th pixel (160x120), at most 2500 points registered to a 2 cm map",
+    "rgbd-odometry": "320x240 (2x2 block means), pyramid 160 and 320 px wide, hybrid loss",
+    "orb-vo": "full 640x480 grey image, 1000 ORB features",
+    "kiss-icp": "depth every 2nd pixel (320x240), KISS-ICP voxels 2 cm (frame) / 6 cm (registered)",
+}
+
+
+def _cpu_timer(run: Callable[[], float]) -> Callable[[], tuple[float, float]]:
+    def timed() -> tuple[float, float]:
+        c0 = time.process_time()
+        wall = run()
+        return wall, time.process_time() - c0
+
+    return timed
+
+
+def kiss_overhead(data: Events, repeat: int) -> tuple[float, float, float]:
+    """ms/frame of ``KissIcpLocalizer.update_frame`` and of bare ``KissICP.register_frame`` on the
+    same clouds (already in KISS-ICP's frame), and of vico's cloud back-projection alone."""
+    from kiss_icp.kiss_icp import KissICP
+
+    from vico.localizers import build_localizer
+    from vico.localizers.kiss import KissIcpLocalizer, kiss_config, optical_to_kiss
+
+    loc = build_localizer("kiss-icp", {}, data.context)
+    assert isinstance(loc, KissIcpLocalizer)
+    clouds = [optical_to_kiss(loc.points(f)) for f in data.frames]
+    no_stamps = np.zeros(0)
+
+    def wrapped() -> float:
+        loc.reset()
+        t0 = time.perf_counter()
+        for f in data.frames:
+            loc.update_frame(f)
+        return time.perf_counter() - t0
+
+    def bare() -> float:
+        kiss = KissICP(kiss_config(loc.config))
+        t0 = time.perf_counter()
+        for c in clouds:
+            kiss.register_frame(c, no_stamps)
+        return time.perf_counter() - t0
+
+    def project() -> float:
+        t0 = time.perf_counter()
+        for f in data.frames:
+            optical_to_kiss(loc.points(f))
+        return time.perf_counter() - t0
+
+    n = len(data.frames)
+    times = best_of(repeat, [wrapped, bare, project])
+    return 1e3 * times[0] / n, 1e3 * times[1] / n, 1e3 * times[2] / n
+
+
+def whole_log_ate(path: Path, name: str) -> float:
+    """Translation ATE RMSE [m] of a localizer over a whole log, started at the true first pose."""
+    from vico.datasets.logs import open_log
+    from vico.localizers import LocalizerContext, build_localizer
+    from vico.replay.pipeline import first_frame_stamp, pose_at, run_localizer
+    from vico.reports import EvalOptions, evaluate
+
+    with open_log(path) as log:
+        reference = log.ground_truth()
+        stamp = first_frame_stamp(log)
+        assert reference is not None
+        assert stamp is not None
+        localizer = build_localizer(name, {}, LocalizerContext.from_log(log))
+        run = run_localizer(log, localizer, initial=pose_at(reference, stamp))
+    metrics = evaluate(reference, run.estimates, EvalOptions()).to_metrics()
+    return float(metrics["ape"]["trans_part"]["rmse"])
+
+
+def icp_family(path: Path, frames: int, repeat: int) -> list[str]:
+    """Frames/s (wall and CPU) of the four odometry localizers at 640x480, their ATE on the whole
+    log, and KISS-ICP's time per frame against its own ``register_frame``."""
+    data = load_events(path, frames, depth=True)
+    assert data.frames[0].intrinsics.width == 640, "the speed figures are for 640x480 frames"
+    timers = [_cpu_timer(localizer_timer(n, data)) for n in ICP_FAMILY]
+    best = [(math.inf, math.inf)] * len(timers)
+    for _ in range(repeat):
+        for i, t in enumerate(timers):
+            wall, cpu = t()
+            best[i] = (min(best[i][0], wall), min(best[i][1], cpu))
+    lines = [
+        "",
+        "### Odometry localizers (issue 6)",
+        "",
+        f"`{path.name}`, first {len(data.frames)} frames at 640x480 in memory, default configs "
+        f"(Open3D and KISS-ICP on 1 thread, for bit-identical results); best of {repeat} "
+        "interleaved runs, wall and CPU time (the machine is shared: CPU time is the steadier "
+        f"figure). ATE: translation RMSE over the whole log from the "
+        "true first pose, no alignment. Target: p2plane or rgbd-odometry >= 30 frames/s with "
+        "ATE <= 2 cm.",
+        "",
+        "| localizer | frames/s (wall) | frames/s (CPU) | ATE [cm] | what it registers |",
+        "| --- | ---: | ---: | ---: | --- |",
+    ]
+    n = len(data.frames)
+    for name, (wall, cpu) in zip(ICP_FAMILY, best, strict=True):
+        ate = whole_log_ate(path, name)
+        lines.append(
+            f"| {name} | {n / wall:.1f} | {n / cpu:.1f} | {100 * ate:.2f} | {ICP_DOWNSAMPLING[name]} |"
+        )
+    wrapped, bare, project = kiss_overhead(data, repeat)
+    lines += [
+        "",
+        f"KISS-ICP wrapper overhead on the same {n} frames: vico's `update_frame` "
+        f"{wrapped:.1f} ms/frame, bare `KissICP.register_frame` on the same clouds (already in "
+        f"KISS-ICP's frame) {bare:.1f} ms/frame: ratio {wrapped / bare:.2f}, overhead "
+        f"{wrapped - bare:.1f} ms/frame, of which {project:.1f} ms back-projecting the depth and "
+        "changing frames; the rest is vico's fit check (k-d tree of the registered points, "
+        "normals, point-to-plane information).",
+    ]
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument(
@@ -230,6 +358,15 @@ def main() -> None:
     )
     parser.add_argument(
         "--no-suite", action="store_true", help="skip the detection check on the scenario suite"
+    )
+    parser.add_argument(
+        "--odometry-log",
+        type=Path,
+        default=None,
+        help="a 640x480 log for the odometry family (default: the slow-static scenario)",
+    )
+    parser.add_argument(
+        "--no-odometry", action="store_true", help="skip the odometry family (issue 6)"
     )
     parser.add_argument(
         "--no-write", action="store_true", help="print only, leave RESULTS.md alone"
@@ -263,6 +400,12 @@ def main() -> None:
         ).items():
             lines.append(f"| {name} | {fps:.0f} | |")
     print("\n".join(lines), flush=True)
+    if not args.no_odometry:
+        odometry = icp_family(
+            args.odometry_log or ensure_log("slow-static"), args.frames, args.repeat
+        )
+        print("\n".join(odometry), flush=True)
+        lines += odometry
 
     if not args.no_suite:
         check = [
