@@ -74,6 +74,10 @@ class OrbVoConfig:
         "a frame matching fewer than this fraction of its features to the last keyframe makes a new one",
         default=0.35,
     )
+    extend_map: bool = doc(
+        "add keyframes as the camera moves (false: only the first view is mapped, as a map that never grows)",
+        default=True,
+    )
     relocalization_candidates: int = doc(
         "keyframes tried when re-localizing (best thumbnails first)", default=3
     )
@@ -398,7 +402,7 @@ class OrbVoLocalizer:
         T, n_matches, n_inliers, sigma, cov = found
         self._lost = False
         self._motion.accept(T, frame.stamp_ns)
-        new_kf = self._wants_keyframe(features, T)
+        new_kf = self.config.extend_map and self._wants_keyframe(features, T)
         if new_kf:
             self._add_keyframe(features, thumb, T)
         self.last_track = Track(

@@ -111,3 +111,19 @@ def test_known_motion_and_keyframes_by_parallax(
         else:  # ... or the turn passes 2 deg: every 5th frame
             every = 5
         assert keyframes == list(range(0, len(frames), every))
+
+
+def test_a_map_that_never_grows_keeps_the_first_keyframe_only(
+    moving: dict[str, list[tuple[RGBDFrame, np.ndarray]]],
+) -> None:
+    loc = build_localizer(
+        "orb-vo",
+        {"extend_map": False, "keyframe_parallax": 0.02, "keyframe_angle_deg": 2.0},
+        LocalizerContext(intrinsics=K),
+    )
+    assert isinstance(loc, OrbVoLocalizer)
+    for frame, truth in moving["turn"]:
+        e = loc.update_frame(frame)
+        assert e.status is Status.TRACKING
+        np.testing.assert_allclose(e.T_world_cam[:3, 3], truth[:3, 3], atol=0.006)
+    assert len(loc._keyframes) == 1
