@@ -78,6 +78,11 @@ def run_one(path: Path, name: str, config: dict[str, Any]) -> dict[str, Any]:
             initial = pose_at(reference, stamp) if stamp is not None else None
         run = run_localizer(log, localizer, initial=initial)
     assert reference is not None
+    n = max(len(run.estimates), 1)
+    by_status = {
+        s: sum(e.status.value.lower() == s for e in run.estimates) / n
+        for s in ("tracking", "predicted", "lost")
+    }
     row: dict[str, Any] = {
         "fps": run.frames / run.localizer_seconds if run.localizer_seconds else math.nan
     }
@@ -86,17 +91,19 @@ def run_one(path: Path, name: str, config: dict[str, Any]) -> dict[str, Any]:
             m = flatten_metrics(
                 evaluate(reference, run.estimates, EvalOptions(align=align)).to_metrics()
             )
-        except VicoError as exc:
+        except VicoError:
+            # nothing to score (e.g. every frame LOST): availability from the statuses alone
             row[f"ate_{align}"] = math.nan
-            row.setdefault("note", str(exc))
+            for status, fraction in by_status.items():
+                row.setdefault(status, fraction)
             continue
         row[f"ate_{align}"] = m.get("ape.trans_part.rmse", math.nan)
         if align == "none":
             row |= {
                 "rpe": m.get("rpe.trans_part.rmse", math.nan),
-                "tracking": m.get("availability.tracking", math.nan),
-                "predicted": m.get("availability.predicted", math.nan),
-                "lost": m.get("availability.lost", math.nan),
+                "tracking": m.get("availability.tracking", by_status["tracking"]),
+                "predicted": m.get("availability.predicted", by_status["predicted"]),
+                "lost": m.get("availability.lost", by_status["lost"]),
                 "jump": m.get("jumps.max_m", math.nan),
                 "outliers": m.get("outliers", 0),
                 "anees": m.get("nees.pose.anees", math.nan),
