@@ -1,14 +1,18 @@
 """``p2plane``: Open3D point-to-plane ICP of each depth frame against a local map of recent keyframes (the NICP role).
 
-Each frame's depth is subsampled to about ``cloud_width_px`` columns, back-projected,
-voxel-filtered and registered by Open3D's ``registration_icp`` (point-to-plane, Tukey kernel)
-to the merged clouds of the last ``keyframes`` keyframes, starting from a constant-velocity
-prediction. Fitness, inlier RMSE, inlier count and the conditioning of the point-to-plane
-information matrix decide ``TRACKING`` or ``LOST``; the covariance is the inverse of that
-information matrix scaled by the residual variance.
+Each frame's depth is subsampled to about ``cloud_width_px`` columns, back-projected, thinned
+evenly to ``max_points`` and registered by Open3D's ``registration_icp`` (point-to-plane, Tukey
+kernel) to the merged clouds of the last ``keyframes`` keyframes (voxel-filtered, normals
+fitted to each point's neighbours), starting from a constant-velocity prediction. The fitness,
+the inlier count, the point-to-plane RMSE of the inliers and the conditioning of their
+point-to-plane information matrix decide ``TRACKING`` or ``LOST``; the covariance is the inverse
+of that information matrix (residual variance included). The map lives in the odometry frame
+(the first camera frame); :class:`~vico.localizers.clouds.OdometryFrame` reports in the world.
 
 After a ``LOST`` frame the map is kept and frozen: the next frames are registered from the last
-accepted pose with zero velocity (and twice the correspondence distance) until one is accepted.
+accepted pose with zero velocity (and twice the correspondence distance) until one is accepted;
+after ``max_lost_s`` without an accepted frame the camera may be anywhere, and the pose stays
+``LOST`` until ``reset``.
 """
 
 from __future__ import annotations
@@ -193,7 +197,7 @@ class P2PlaneLocalizer:
     def reset(self, initial: PoseEstimate | None = None) -> None:
         self.odometry_frame = OdometryFrame.from_initial(initial)
         self._keyframes: list[_Keyframe] = []
-        self._map: Any = None  # open3d.geometry.PointCloud with normals, world frame
+        self._map: Any = None  # open3d.geometry.PointCloud with normals, odometry frame
         self._motion = Motion()
         self._lost_since_accept = False
         self.last_registration: Registration | None = None

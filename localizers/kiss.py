@@ -11,7 +11,11 @@ leaves in-plane motion unobserved, which point-to-point matching would hide).
 
 KISS-ICP keeps its own map and constant-velocity model: a frame without enough valid depth is
 not given to it (its state stays at the last frame), and a rejected frame is still part of its
-map, as in KISS-ICP itself; vico only reports that frame ``LOST``.
+map, as in KISS-ICP itself; vico only reports that frame ``LOST``. After ``max_lost_s`` without
+an accepted frame the pose stays ``LOST`` until ``reset``. The default range is 0.3-3 m: depth
+noise grows with the square of the range (over 1.5 cm beyond 3 m for a Kinect-like sensor), and
+with depth to 5 m its point-to-point registration drifted about nine times faster on the
+synthetic slow-static log.
 """
 
 from __future__ import annotations

@@ -10,7 +10,9 @@ depth, back-projected with the estimated pose, become new map points.
 
 After a ``LOST`` frame the localizer re-localizes: like PTAM, it ranks all stored keyframes by
 the difference of small blurred thumbnails to the current image and tries PnP against the best
-few, and resumes tracking when one gives enough inliers.
+few, and resumes tracking when one gives enough inliers. With ``extend_map`` false only the first
+view is mapped, the failure mode of PTAM in the paper (Fig. 4): the camera is lost once it
+leaves that view and found again when it comes back.
 """
 
 from __future__ import annotations

@@ -11,7 +11,9 @@ covariance. A frame that moved far enough from its keyframe, or matched too litt
 becomes the next keyframe.
 
 After a ``LOST`` frame the keyframe is kept and the next frames are registered to it from the
-last accepted pose with zero velocity, until one is accepted.
+last accepted pose with zero velocity, until one is accepted; after ``max_lost_s`` without an
+accepted frame the pose stays ``LOST`` until ``reset``. Colour is decoded for every method (the
+class declares what the default, hybrid, needs); the point-to-plane method ignores it.
 """
 
 from __future__ import annotations
