@@ -19,33 +19,36 @@ import json
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from vico.datasets.logs import open_log
 from vico.datasets.sample import write_sample_log
-from vico.datasets.types import RGBDFrame
 
-
-def time_events(path: Path) -> tuple[float, int]:
+_TIMED = """
+import sys, time
+kind, path = sys.argv[1], sys.argv[2]
+if kind == "events":
+    from vico.datasets.logs import open_log
+    from vico.datasets.types import RGBDFrame
     t0 = time.perf_counter()
-    frames = 0
     with open_log(path) as log:
-        for event in log.events():
-            if isinstance(event, RGBDFrame):
-                frames += 1
-    return time.perf_counter() - t0, frames
-
-
-def time_bare(path: Path) -> tuple[float, int]:
+        n = sum(isinstance(e, RGBDFrame) for e in log.events())
+else:
     from mcap.reader import make_reader
-
     t0 = time.perf_counter()
-    n = 0
-    with path.open("rb") as f:
-        for _ in make_reader(f).iter_messages():
-            n += 1
-    return time.perf_counter() - t0, n
+    with open(path, "rb") as f:
+        n = sum(1 for _ in make_reader(f).iter_messages())
+print(time.perf_counter() - t0, n)
+"""
+
+
+def timed_in_fresh_process(kind: str, path: Path) -> tuple[float, int]:
+    """Seconds of one ``events`` or ``bare`` pass in its own interpreter (imports not timed),
+    so neither measurement inherits the other's allocator state, and the frames or messages."""
+    out = subprocess.run(
+        [sys.executable, "-c", _TIMED, kind, str(path)], check=True, capture_output=True, text=True
+    )
+    seconds, count = out.stdout.split()
+    return float(seconds), int(count)
 
 
 _PEAK = """
@@ -95,10 +98,10 @@ def main() -> None:
             # interleaved, best of N: the machine is shared, so both see the same load
             ours_runs, bare_runs = [], []
             for _ in range(args.repeat):
-                bare_runs.append(time_bare(path)[0])
-                ours_runs.append(time_events(path)[0])
+                bare_runs.append(timed_in_fresh_process("bare", path)[0])
+                seconds, frames = timed_in_fresh_process("events", path)
+                ours_runs.append(seconds)
             ours, bare = min(ours_runs), min(bare_runs)
-            _, frames = time_events(path)
             row = {
                 "frames": frames,
                 "file_mib": path.stat().st_size / 2**20,
@@ -136,7 +139,7 @@ def main() -> None:
             "",
             f"640x480 rgb8 + 16UC1 at 30 Hz with 200 Hz IMU, {args.frames} frames; `Log.events()` (decode, depth to",
             "float32 metres, pairing, time order) against a bare `mcap` iteration of every message without decoding;",
-            f"interleaved, best of {args.repeat}. Targets: >= 300 frames/s, ratio >= 0.8.",
+            f"each pass in a fresh process, interleaved, best of {args.repeat}. Targets: >= 300 frames/s, ratio >= 0.8.",
             "",
             "| compression | file [MiB] | events() [frames/s] | bare mcap [frames/s] | ratio |",
             "| --- | ---: | ---: | ---: | ---: |",
