@@ -15,6 +15,7 @@ __all__ = [
     "atomic_open",
     "atomic_write_bytes",
     "atomic_write_text",
+    "read_json_object",
     "read_text",
 ]
 
@@ -60,6 +61,28 @@ def read_text(path: str | os.PathLike[str], error: type[Exception] | None = None
     except (OSError, UnicodeDecodeError) as exc:
         msg = f"{path}: cannot read ({exc})"
         raise exc_type(msg) from None
+
+
+def read_json_object(
+    path: str | os.PathLike[str], error: type[Exception] | None = None
+) -> dict[str, Any]:
+    """The JSON object in ``path``; a missing file, invalid JSON or another JSON value raises
+    ``error`` (default :class:`~vico.datasets.errors.LogError`) naming the file."""
+    import json
+
+    from .errors import LogError
+
+    exc_type = error or LogError
+    text = read_text(path, exc_type)
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        msg = f"{path}: not valid JSON ({exc})"
+        raise exc_type(msg) from None
+    if not isinstance(data, dict):
+        msg = f"{path}: expected a JSON object, found {type(data).__name__}"
+        raise exc_type(msg)
+    return data
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

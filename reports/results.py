@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from vico.datasets.errors import ReportError
-from vico.datasets.fileio import atomic_write_text, read_text
+from vico.datasets.fileio import atomic_write_text, read_json_object
 
 from .alignment import Alignment
 from .association import Association
@@ -202,14 +202,4 @@ def write_metrics_json(path: str | Path, metrics: Mapping[str, Any] | EvalResult
 
 def read_metrics_json(path: str | Path) -> dict[str, Any]:
     """Read ``metrics.json`` (nested dicts); problems name the file."""
-    path = Path(path)
-    text = read_text(path, ReportError)
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        msg = f"{path}: not a readable metrics.json ({exc})"
-        raise ReportError(msg) from None
-    if not isinstance(data, dict):
-        msg = f"{path}: metrics.json holds a JSON object"
-        raise ReportError(msg)
-    return data
+    return read_json_object(path, ReportError)

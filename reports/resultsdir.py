@@ -31,7 +31,7 @@ from typing import Any
 import pandas as pd
 
 from vico.datasets.errors import ReportError
-from vico.datasets.fileio import atomic_write_text, read_text
+from vico.datasets.fileio import atomic_write_text, read_json_object
 from vico.datasets.types import PoseEstimate, Trajectory
 
 __all__ = [
@@ -111,16 +111,7 @@ class ResultsDir:
         return (self.path / name).is_file()
 
     def _json(self, name: str) -> dict[str, Any]:
-        text = read_text(self.path / name, ReportError)
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            msg = f"{self.path / name}: not valid JSON ({exc})"
-            raise ReportError(msg) from None
-        if not isinstance(data, dict):
-            msg = f"{self.path / name}: expected a JSON object"
-            raise ReportError(msg)
-        return data
+        return read_json_object(self.path / name, ReportError)
 
     def _parquet(self, name: str) -> pd.DataFrame:
         try:

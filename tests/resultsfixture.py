@@ -25,6 +25,7 @@ from vico.datasets.logs import open_log
 from vico.datasets.mcap_writer import McapLogWriter
 from vico.datasets.paths import look_at_rotation
 from vico.datasets.types import CameraIntrinsics, PoseEstimate, Status, Trajectory
+from vico.replay.benchmark import COLUMNS
 from vico.reports.estimates import write_estimates_parquet
 from vico.reports.evaluation import EvalOptions, evaluate
 from vico.reports.results import nest_metrics, write_metrics_json
@@ -227,25 +228,7 @@ BENCHMARK_CELLS = (
 )
 FAILED_ERROR = f"LocalizerError: marker map {EVIL_TOPIC} is empty"
 
-_CSV_COLUMNS = (
-    "log",
-    "localizer",
-    "status",
-    "ape_trans_rmse",
-    "ape_trans_max",
-    "rpe_trans_rmse",
-    "availability_tracking",
-    "availability_predicted",
-    "availability_lost",
-    "jump_max_m",
-    "outliers",
-    "anees_pose",
-    "fps",
-    "e_P_max",
-    "e_rp_max",
-    "report",
-    "error",
-)
+_CSV_COLUMNS = COLUMNS  # the benchmark's own column list
 
 
 def benchmark_row(folder: Path, root: Path) -> dict:
