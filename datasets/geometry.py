@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -51,10 +53,23 @@ def so3_exp(phi: ArrayLike) -> F64:
 
 
 def so3_log(R: ArrayLike) -> F64:
-    """Rotation vector [rad] of the rotation matrix ``R`` (inverse of :func:`so3_exp`)."""
+    """Rotation vector [rad] of a rotation matrix ``R`` (inverse of :func:`so3_exp`).
+
+    One matrix in closed form (the hot path of filters and odometry); near pi, and for stacks
+    ``(..., 3, 3)``, through scipy.
+    """
+    m = np.asarray(R, dtype=float)
+    if m.shape == (3, 3):
+        c = 0.5 * (m[0, 0] + m[1, 1] + m[2, 2] - 1.0)
+        w = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+        if c > 0.999999:  # small angle: sin(theta) ~ theta
+            return 0.5 * w
+        if c > -0.99:  # away from pi, where the antisymmetric part vanishes
+            theta = math.acos(c)
+            return (theta / (2.0 * math.sin(theta))) * w
     from scipy.spatial.transform import Rotation
 
-    return np.asarray(Rotation.from_matrix(np.asarray(R, dtype=float)).as_rotvec(), dtype=float)
+    return np.asarray(Rotation.from_matrix(m).as_rotvec(), dtype=float)
 
 
 def so3_right_jacobian(phi: ArrayLike) -> F64:

@@ -32,7 +32,6 @@ __all__ = [
     "imu_transition",
     "pose_residual",
     "reset_jacobian",
-    "rotation_log",
 ]
 
 F64 = NDArray[np.float64]
@@ -50,18 +49,6 @@ P_, TH, V_, W_, BG, BA = (
 # ----------------------------------------------------------------------------- residuals
 
 
-def rotation_log(R: F64) -> F64:
-    """Rotation vector [rad] of a rotation matrix, closed form (a fast :func:`so3_log` for one matrix)."""
-    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if c > 0.999999:  # small angle: sin(theta) ~ theta
-        return 0.5 * w
-    if c < -0.99:  # near pi: the antisymmetric part vanishes, use the general routine
-        return np.asarray(so3_log(R), dtype=float)
-    theta = np.arccos(c)
-    return float(theta / (2.0 * np.sin(theta))) * w
-
-
 def pose_residual(T_pred: F64, T_meas: F64) -> F64:
     """``[p_meas - p_pred, log(R_pred^T R_meas)]`` (6,): a measured pose minus a predicted one.
 
@@ -70,7 +57,7 @@ def pose_residual(T_pred: F64, T_meas: F64) -> F64:
     """
     r = np.empty(6)
     r[:3] = T_meas[:3, 3] - T_pred[:3, 3]
-    r[3:] = rotation_log(T_pred[:3, :3].T @ T_meas[:3, :3])
+    r[3:] = so3_log(T_pred[:3, :3].T @ T_meas[:3, :3])
     return r
 
 

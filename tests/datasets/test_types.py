@@ -281,3 +281,18 @@ def test_trajectory_copies_the_callers_arrays() -> None:
     positions[0, 0] = 5.0  # still writable, and the trajectory keeps its own values
     assert traj.positions[0, 0] == 0.0
     assert not traj.positions.flags.writeable
+
+
+def test_so3_log_closed_form_matches_scipy_everywhere() -> None:
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(1)
+    for angle in (0.0, 1e-9, 1e-4, 0.3, 2.0, 3.0, np.pi - 1e-3, np.pi - 1e-7):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        R = so3_exp(angle * axis)
+        np.testing.assert_allclose(so3_log(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)
+    stack = Rotation.random(20, random_state=2)
+    np.testing.assert_allclose(so3_log(stack.as_matrix()), stack.as_rotvec(), atol=1e-12)
+    for R in stack.as_matrix():
+        np.testing.assert_allclose(so3_log(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)

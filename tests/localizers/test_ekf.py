@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -27,7 +25,6 @@ from vico.localizers.ekf import (
     imu_transition,
     pose_residual,
     reset_jacobian,
-    rotation_log,
 )
 from vico.localizers.marker import MarkerFix
 from vico.localizers.marker_ekf import MarkerEkfConfig, MarkerEkfLocalizer
@@ -58,18 +55,6 @@ def _numeric_jacobian(f, n: int) -> np.ndarray:  # type: ignore[no-untyped-def]
         d[i] = EPS
         cols.append((f(d) - f(-d)) / (2 * EPS))
     return np.stack(cols, axis=1)
-
-
-def test_rotation_log_matches_scipy_everywhere() -> None:
-    rng = np.random.default_rng(1)
-    for angle in (0.0, 1e-9, 1e-4, 0.3, 2.0, 3.0, math.pi - 1e-3):
-        axis = rng.normal(size=3)
-        axis /= np.linalg.norm(axis)
-        R = so3_exp(angle * axis)
-        np.testing.assert_allclose(rotation_log(R), so3_log(R), atol=1e-9)
-    for _ in range(20):
-        R = _random_rotation(rng)
-        np.testing.assert_allclose(rotation_log(R), so3_log(R), atol=1e-9)
 
 
 def test_pose_residual_is_the_right_perturbation() -> None:
