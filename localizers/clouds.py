@@ -26,6 +26,7 @@ __all__ = [
     "DepthProjector",
     "Motion",
     "OdometryFrame",
+    "ProjectorCache",
     "adjoint_rotation_first",
     "check_intrinsics",
     "cloud_with_normals",
@@ -153,6 +154,23 @@ class DepthProjector:
         return np.column_stack([self._rx[valid] * zv, self._ry[valid] * zv, zv])
 
 
+class ProjectorCache:
+    """One :class:`DepthProjector` per camera, its grid stride chosen for ``cloud_width_px`` columns."""
+
+    def __init__(self, cloud_width_px: int) -> None:
+        self.cloud_width_px = cloud_width_px
+        self._projectors: dict[CameraIntrinsics, DepthProjector] = {}
+
+    def get(self, intrinsics: CameraIntrinsics) -> DepthProjector:
+        projector = self._projectors.get(intrinsics)
+        if projector is None:
+            projector = DepthProjector(
+                intrinsics, stride_for_width(intrinsics.width, self.cloud_width_px)
+            )
+            self._projectors[intrinsics] = projector
+        return projector
+
+
 def cloud_with_normals(
     points: F64, voxel_m: float, normal_radius_m: float, max_nn: int = 30
 ) -> tuple[F64, F64]:
@@ -214,6 +232,13 @@ class Motion:
     def unobserved_s(self, stamp_ns: int) -> float:
         """Seconds from the last accepted pose to ``stamp_ns`` (0 before the first)."""
         return 0.0 if self.last is None else (stamp_ns - self.last_stamp_ns) * 1e-9
+
+    def lost_for_good(self, stamp_ns: int, max_lost_s: float) -> str | None:
+        """Why the odometry cannot resume at ``stamp_ns`` (more than ``max_lost_s`` unobserved), or ``None``."""
+        gap = self.unobserved_s(stamp_ns)
+        if gap > max_lost_s:
+            return f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from"
+        return None
 
     def forget_velocity(self) -> None:
         self.delta = None

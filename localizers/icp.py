@@ -27,19 +27,18 @@ from numpy.typing import NDArray
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import so3_log
-from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, RGBDFrame
+from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, ReportFrame
 from .clouds import (
-    DepthProjector,
     Motion,
     OdometryFrame,
+    ProjectorCache,
     cloud_with_normals,
     covariance_from_information,
     open3d_threads,
     require_intrinsics,
     rigid,
-    stride_for_width,
 )
 
 __all__ = ["P2PlaneConfig", "P2PlaneLocalizer", "Registration", "point_to_plane_information"]
@@ -190,7 +189,7 @@ class P2PlaneLocalizer:
         self.config = config
         self.context = context
         require_intrinsics(context, self.name)
-        self._projectors: dict[CameraIntrinsics, DepthProjector] = {}
+        self._projectors = ProjectorCache(config.cloud_width_px)
         self.reset()
 
     # -- Localizer protocol
@@ -215,14 +214,6 @@ class P2PlaneLocalizer:
             return self._update(frame)
 
     # -- internals
-    def _projector(self, intrinsics: CameraIntrinsics) -> DepthProjector:
-        projector = self._projectors.get(intrinsics)
-        if projector is None:
-            stride = stride_for_width(intrinsics.width, self.config.cloud_width_px)
-            projector = DepthProjector(intrinsics, stride)
-            self._projectors[intrinsics] = projector
-        return projector
-
     def _reject(self, stamp_ns: int, reason: str, **values: Any) -> PoseEstimate:
         self.last_registration = Registration(
             False, reason, keyframes=len(self._keyframes), **values
@@ -235,15 +226,12 @@ class P2PlaneLocalizer:
         import open3d as o3d
 
         cfg = self.config
-        gap = self._motion.unobserved_s(frame.stamp_ns)
-        if gap > cfg.max_lost_s:
-            return self._reject(
-                frame.stamp_ns,
-                f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from",
-            )
+        gone = self._motion.lost_for_good(frame.stamp_ns, cfg.max_lost_s)
+        if gone is not None:
+            return self._reject(frame.stamp_ns, gone)
         if frame.depth_m is None:
             return self._reject(frame.stamp_ns, "no depth image")
-        organized = self._projector(frame.intrinsics).organized(
+        organized = self._projectors.get(frame.intrinsics).organized(
             frame.depth_m, cfg.min_depth_m, cfg.max_depth_m
         )
         valid = np.isfinite(organized[..., 2])

@@ -29,17 +29,16 @@ from numpy.typing import NDArray
 
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
-from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, RGBDFrame
+from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, ReportFrame
 from .clouds import (
-    DepthProjector,
     Motion,
     OdometryFrame,
+    ProjectorCache,
     covariance_from_information,
     require_intrinsics,
     rigid,
-    stride_for_width,
 )
 from .icp import point_to_plane_information
 
@@ -269,7 +268,7 @@ class KissIcpLocalizer:
         self.context = context
         require_intrinsics(context, self.name)
         self._kiss_config = kiss_config(config)
-        self._projectors: dict[CameraIntrinsics, DepthProjector] = {}
+        self._projectors = ProjectorCache(config.cloud_width_px)
         self.reset()
 
     def reset(self, initial: PoseEstimate | None = None) -> None:
@@ -294,24 +293,15 @@ class KissIcpLocalizer:
         """The frame's optical-frame cloud [m] as given to KISS-ICP (before its frame change)."""
         if frame.depth_m is None:
             return np.zeros((0, 3))
-        projector = self._projectors.get(frame.intrinsics)
-        if projector is None:
-            stride = stride_for_width(frame.intrinsics.width, self.config.cloud_width_px)
-            projector = DepthProjector(frame.intrinsics, stride)
-            self._projectors[frame.intrinsics] = projector
-        return projector.points(frame.depth_m, self.config.min_depth_m, self.config.max_depth_m)
+        return self._projectors.get(frame.intrinsics).points(
+            frame.depth_m, self.config.min_depth_m, self.config.max_depth_m
+        )
 
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         cfg = self.config
-        gap = self._motion.unobserved_s(frame.stamp_ns)
-        if gap > cfg.max_lost_s:
-            return self._lost(
-                frame.stamp_ns,
-                Check(
-                    False,
-                    f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from",
-                ),
-            )
+        gone = self._motion.lost_for_good(frame.stamp_ns, cfg.max_lost_s)
+        if gone is not None:
+            return self._lost(frame.stamp_ns, Check(False, gone))
         if frame.depth_m is None:
             return self._lost(frame.stamp_ns, Check(False, "no depth image"))
         points = self.points(frame)

@@ -403,15 +403,9 @@ class RgbdOdometryLocalizer:
         import open3d as o3d
 
         cfg = self.config
-        gap = self._motion.unobserved_s(frame.stamp_ns)
-        if gap > cfg.max_lost_s:
-            return self._lost(
-                frame.stamp_ns,
-                Check(
-                    False,
-                    f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from",
-                ),
-            )
+        gone = self._motion.lost_for_good(frame.stamp_ns, cfg.max_lost_s)
+        if gone is not None:
+            return self._lost(frame.stamp_ns, Check(False, gone))
         if frame.depth_m is None:
             return self._lost(frame.stamp_ns, Check(False, "no depth image"))
         if cfg.method != "point-to-plane" and frame.rgb is None:
