@@ -24,8 +24,51 @@ from pathlib import Path
 from typing import Any
 
 OUT = Path(__file__).resolve().parent / "out" / "logs"
+CACHE = Path(__file__).resolve().parent / "out" / "table"
 SIZE = (640, 480)
 SEED = 0
+
+#: Extra rows of the table: (label, localizer, config); run with ``--localizers all``.
+VARIANTS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    # PTAM as in the paper: a map of the initialization view only (no new keyframes)
+    ("orb-vo (first view)", "orb-vo", {"extend_map": False}),
+)
+
+
+def _source_digest() -> str:
+    """A hash of vico's localizer, reader and evaluation code: cached rows of older code are redone."""
+    import hashlib
+
+    import vico.datasets
+    import vico.localizers
+    import vico.reports
+
+    h = hashlib.blake2b(digest_size=12)
+    for package in (vico.datasets, vico.localizers, vico.reports):
+        for path in sorted(Path(package.__path__[0]).glob("*.py")):
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def cached_row(
+    path: Path, label: str, name: str, config: dict[str, Any], fresh: bool
+) -> dict[str, Any]:
+    """:func:`run_one`, remembered in ``benchmarks/out/table`` by log, localizer, config and code."""
+    import hashlib
+    import json
+
+    stat = path.stat()
+    key_text = json.dumps(
+        [path.name, stat.st_size, stat.st_mtime_ns, name, config, _source_digest()], sort_keys=True
+    )
+    key = hashlib.blake2b(key_text.encode(), digest_size=12).hexdigest()
+    cache = CACHE / f"{path.stem}--{label.replace(' ', '_').replace('/', '_')}--{key}.json"
+    if cache.exists() and not fresh:
+        return dict(json.loads(cache.read_text()))
+    row = run_one(path, name, config)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(row, default=float))
+    return row
 
 
 def ensure_log(scenario: str, seed: int = SEED, size: tuple[int, int] = SIZE) -> Path:
@@ -138,6 +181,77 @@ def markdown(rows: list[tuple[str, str, dict[str, Any]]]) -> str:
     return "\n".join(lines)
 
 
+def findings(rows: list[tuple[str, str, dict[str, Any]]]) -> str:
+    """The paper's findings (section III) against the table's numbers, each with a verdict."""
+    table = {(s, n): r for s, n, r in rows if "error" not in r}
+
+    def get(scenario: str, name: str, key: str) -> float:
+        value = table.get((scenario, name), {}).get(key, math.nan)
+        return float(value) if value is not None else math.nan
+
+    def verdict(ok: bool) -> str:
+        return "**reproduced**" if ok else "**not reproduced**"
+
+    out = ["### The paper's findings against these numbers", ""]
+    for name in ("p2plane", "kiss-icp"):
+        slow, fast = get("slow-static", name, "ate_none"), get("fast-static", name, "ate_none")
+        if math.isfinite(slow) and math.isfinite(fast):
+            out.append(
+                f"- NICP fine when slow and static, worse when faster ({name}): ATE {_cm(slow)} cm at about "
+                f"0.14 m/s, {_cm(fast)} cm faster ({fast / slow:.1f}x): {verdict(fast > 1.5 * slow)}."
+            )
+        still, moving = get("static-dynamic", name, "jump"), get("slow-static", name, "jump")
+        drift = get("static-dynamic", name, "ate_none")
+        if math.isfinite(still) and math.isfinite(moving):
+            out.append(
+                f"- NICP wanders with a static camera in a dynamic scene ({name}): ATE {_cm(drift)} cm, largest "
+                f"jump {_cm(still)} cm against {_cm(moving)} cm in a static scene: {verdict(still > 2 * moving or drift > 0.05)}."
+            )
+    first, init = (
+        get("leave-init-view", "orb-vo (first view)", "lost"),
+        get("slow-static", "orb-vo (first view)", "lost"),
+    )
+    if math.isfinite(first):
+        out.append(
+            f"- PTAM loses the camera when it leaves the initial view (orb-vo, first view only): LOST {_frac(first)} % "
+            f"of leave-init-view against {_frac(init)} % on slow-static: {verdict(first > 0.3 and first > init + 0.2)}; "
+            f"the default orb-vo extends its map and stays {_frac(get('leave-init-view', 'orb-vo', 'tracking'))} % tracking."
+        )
+    m_out, e_out = (
+        get("marker-dropout", "marker", "outliers"),
+        get("marker-dropout", "marker-ekf", "outliers"),
+    )
+    m_jump, e_jump = (
+        get("marker-dropout", "marker", "jump"),
+        get("marker-dropout", "marker-ekf", "jump"),
+    )
+    if math.isfinite(m_jump) and math.isfinite(e_jump):
+        out.append(
+            f"- ARToolKit shows discontinuities and outliers without markers, the EKF removes them (marker-dropout): "
+            f"outliers {m_out:.0f} -> {e_out:.0f}, largest jump {_cm(m_jump)} -> {_cm(e_jump)} cm: "
+            f"{verdict(e_out <= m_out and e_jump < m_jump)}."
+        )
+    lost_ekf, lost_imu = (
+        get("stop-no-marker", "marker-ekf", "lost"),
+        get("stop-no-marker", "marker-ekf-imu", "lost"),
+    )
+    if math.isfinite(lost_ekf) and math.isfinite(lost_imu):
+        out.append(
+            f"- When the camera stops with no marker in view the EKF has nothing to go on and the IMU keeps the "
+            f"estimate (stop-no-marker): marker-ekf LOST {_frac(lost_ekf)} % (it reports LOST rather than the paper's "
+            f"false poses), marker-ekf-imu LOST {_frac(lost_imu)} % with ATE {_cm(get('stop-no-marker', 'marker-ekf-imu', 'ate_none'))} cm: "
+            f"{verdict(lost_imu < lost_ekf)}."
+        )
+    hand = {n: get("handheld", n, "ate_none") for n in ("marker", "marker-ekf", "marker-ekf-imu")}
+    if all(math.isfinite(v) for v in hand.values()):
+        out.append(
+            "- Markers + EKF (+ IMU) give accurate world-frame poses on the hand-held path of Fig. 11: ATE "
+            + ", ".join(f"{n} {_cm(v)} cm" for n, v in hand.items())
+            + f": {verdict(hand['marker-ekf-imu'] <= min(hand.values()) + 1e-9)} (the IMU variant is the most accurate)."
+        )
+    return "\n".join(out)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--localizers", default="all", help="comma-separated names, or all")
@@ -152,6 +266,9 @@ def main() -> None:
     parser.add_argument(
         "--no-write", action="store_true", help="print only, leave RESULTS.md alone"
     )
+    parser.add_argument(
+        "--fresh", action="store_true", help="recompute rows remembered from earlier runs"
+    )
     args = parser.parse_args()
 
     from vico.datasets.scenarios import scenario_names
@@ -160,15 +277,18 @@ def main() -> None:
     names = list(available()) if args.localizers == "all" else args.localizers.split(",")
     scenarios = scenario_names() if args.scenarios == "all" else args.scenarios.split(",")
     configs = parse_sets(args.set)
+    runs = [(name, name, configs.get(name, {})) for name in names]
+    if args.localizers == "all" and not args.set:
+        runs += list(VARIANTS)
     rows: list[tuple[str, str, dict[str, Any]]] = []
     for scenario in scenarios:
         path = ensure_log(scenario)
-        for name in names:
+        for label, name, config in runs:
             t0 = time.perf_counter()
-            row = run_one(path, name, configs.get(name, {}))
-            rows.append((scenario, name, row))
+            row = cached_row(path, label, name, config, args.fresh)
+            rows.append((scenario, label, row))
             print(
-                f"{scenario:16s} {name:16s} {time.perf_counter() - t0:6.1f} s  "
+                f"{scenario:16s} {label:20s} {time.perf_counter() - t0:6.1f} s  "
                 + ("cannot run" if "error" in row else f"ATE {_cm(row['ate_none'])} cm"),
                 file=sys.stderr,
                 flush=True,
@@ -186,7 +306,10 @@ def main() -> None:
             "RMS translation error between consecutive frames; availability: fractions of the "
             "ground-truth time; largest jump: the largest difference between an estimated step and "
             "the true step (across LOST gaps too); outliers: estimates more than 0.1 m off; ANEES: "
-            "mean pose NEES (6 dof; consistent: about 6).\n\n" + table
+            "mean pose NEES (6 dof; consistent: about 6). Odometry localizers start at the true "
+            "first pose; `orb-vo (first view)` maps only its first view, as PTAM did in the paper. "
+            "Rows are remembered in `benchmarks/out/table` by log, config and code (`--fresh` redoes "
+            "them).\n\n" + table + "\n\n" + findings(rows)
         )
         update_section("localizers", body)
 
