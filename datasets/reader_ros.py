@@ -162,8 +162,12 @@ class RosLog(Log):
         pairs: dict[tuple[str, str], int] = {}
         if not tf_topics:
             return pairs
-        for _, msgtype, _, msg in self._iter_decoded(tf_topics):
-            for rec in pose_records(msgtype, msg):
+        for topic, msgtype, _, msg in self._iter_decoded(tf_topics):
+            try:
+                records = pose_records(msgtype, msg)
+            except LogError as exc:
+                raise self._error(f"{topic}: {exc}") from None
+            for rec in records:
                 key = (rec.parent, rec.child)
                 pairs[key] = pairs.get(key, 0) + 1
         return pairs

@@ -8,8 +8,10 @@ converters here read any of them by attribute, tolerating ROS 1 field spellings 
 
 from __future__ import annotations
 
+import functools
 import struct
-from typing import Any, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple, ParamSpec, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -216,6 +218,28 @@ def parse_cdr_compressed_image(data: bytes | memoryview) -> CompressedImageMsg:
 
 # ----------------------------------------------------------------------------- converters
 
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+
+
+def _converter(func: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Report a decoded message that lacks the fields of its type as a :class:`LogError`.
+
+    A log whose schema text is damaged still decodes (the decoder builds classes from whatever
+    definition it finds), but the objects miss fields or hold the wrong types; that is a
+    problem of the log, not a bug, so it must reach the user as one line.
+    """
+
+    @functools.wraps(func)
+    def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        try:
+            return func(*args, **kwargs)
+        except (AttributeError, TypeError, ValueError, OverflowError) as exc:
+            msg = f"message does not match its type (damaged schema?): {exc}"
+            raise LogError(msg) from None
+
+    return wrapper
+
 
 def _field(msg: Any, *names: str) -> Any:
     for name in names:
@@ -240,6 +264,7 @@ def _buffer(data: Any) -> memoryview:
     return memoryview(data).cast("B")
 
 
+@_converter
 def image_from_msg(msg: Any) -> ImageMsg:
     """:class:`ImageMsg` of a decoded ``sensor_msgs/Image`` (any decoder)."""
     if isinstance(msg, ImageMsg):
@@ -256,6 +281,7 @@ def image_from_msg(msg: Any) -> ImageMsg:
     )
 
 
+@_converter
 def compressed_image_from_msg(msg: Any) -> CompressedImageMsg:
     """:class:`CompressedImageMsg` of a decoded ``sensor_msgs/CompressedImage`` (any decoder)."""
     if isinstance(msg, CompressedImageMsg):
@@ -265,6 +291,7 @@ def compressed_image_from_msg(msg: Any) -> CompressedImageMsg:
     )
 
 
+@_converter
 def camera_info_to_intrinsics(msg: Any) -> CameraIntrinsics:
     """Pinhole intrinsics of a ``sensor_msgs/CameraInfo`` (``K``, ``D``; ROS 1 or ROS 2 names)."""
     K = np.asarray(_field(msg, "k", "K"), dtype=float).reshape(-1)
@@ -292,6 +319,7 @@ def _quat(q: Any) -> F64:
     return np.array([float(q.x), float(q.y), float(q.z), float(q.w)])
 
 
+@_converter
 def imu_to_sample(msg: Any) -> ImuSample:
     """:class:`ImuSample` of a ``sensor_msgs/Imu`` (stamped by its header)."""
     if isinstance(msg, ImuSample):
@@ -319,6 +347,7 @@ def _transform_T(tr: Any) -> F64:
     return pose_from_pq(_xyz(tr.translation), q / norm)
 
 
+@_converter
 def pose_records(msgtype: str, msg: Any) -> list[PoseRecord]:
     """The stamped poses a pose-carrying message holds (``tf`` messages may hold several)."""
     kind = normalize_msgtype(msgtype).split("/")[-1]

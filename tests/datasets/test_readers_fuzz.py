@@ -6,7 +6,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from rosfixtures import CONTAINERS, log_path, sensor_log
 
@@ -48,9 +48,15 @@ mutations = st.lists(st.tuples(st.integers(0, 2**31), st.integers(0, 255)), min_
 
 @pytest.mark.parametrize("kind", ["mcap", "bag"])
 @settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=60,
+    deadline=None,
+    derandomize=True,  # CI runs the same cases every time; explore by raising max_examples
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(edits=mutations, cut=st.one_of(st.none(), st.floats(0.0, 1.0)))
+# a damaged byte in the Header definition of the schema text: mcap_ros2 still decodes, into
+# objects without `stamp` (found by this test; now a LogError naming the topic)
+@example(edits=[(3331373, 10)], cut=None)
 def test_mutated_logs_raise_only_vico_errors(
     tmp_path: Path, kind: str, edits: list[tuple[int, int]], cut: float | None
 ) -> None:
