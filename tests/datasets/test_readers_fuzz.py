@@ -50,7 +50,6 @@ mutations = st.lists(st.tuples(st.integers(0, 2**31), st.integers(0, 255)), min_
 @settings(
     max_examples=60,
     deadline=None,
-    derandomize=True,  # CI runs the same cases every time; explore by raising max_examples
     suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(edits=mutations, cut=st.one_of(st.none(), st.floats(0.0, 1.0)))
