@@ -267,7 +267,9 @@ def test_unreachable_first_pose_starts_at_the_closest_configuration() -> None:
     from vico.datasets.types import Trajectory
 
     # camera at the base looking straight up: x_d right above the base, pointing down
-    traj = Trajectory(np.array([0, 100_000_000]), np.zeros((2, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (2, 1)))
+    traj = Trajectory(
+        np.array([0, 100_000_000]), np.zeros((2, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+    )
     with pytest.raises(ControlError, match="cannot solve the initial task"):
         simulate(traj, "ta")
     result = simulate(traj, "ta", strict_start=False)
