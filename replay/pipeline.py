@@ -2,14 +2,19 @@
 
 This is the inner loop of ``vico replay`` and ``vico benchmark``: it decodes only the streams
 the localizer needs, times the localizer's own calls separately from reading, and can start an
-odometry localizer at the true pose of the first frame.
+odometry localizer at the true pose of the first frame. Reading runs one step ahead in a
+thread of its own (:func:`prefetched`), so on a machine with a second core decoding the next
+frame overlaps the localizer's work on this one (OpenCV, Open3D and zstd release the GIL).
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 
@@ -19,7 +24,65 @@ from vico.datasets.logs import EventStats, Log
 from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame, Status, Trajectory
 from vico.localizers.base import Localizer, Need
 
-__all__ = ["LocalizerRun", "first_frame_stamp", "pose_at", "run_localizer"]
+__all__ = [
+    "LocalizerRun",
+    "first_frame_stamp",
+    "ground_truth_near",
+    "pose_at",
+    "prefetched",
+    "run_localizer",
+]
+
+_T = TypeVar("_T")
+_DONE = object()
+
+
+def prefetched(items: Iterable[_T], depth: int = 4) -> Iterator[_T]:
+    """``items`` in the same order, produced by a worker thread up to ``depth`` items ahead.
+
+    An exception in the producer is raised here, at the item where it happened. Leaving the
+    loop early (``break``, an exception, ``close()``) stops the producer and closes its
+    iterator in its own thread before this generator returns.
+    """
+    hand: queue.Queue[object] = queue.Queue(maxsize=max(1, depth))
+    stop = threading.Event()
+
+    def offer(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                hand.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        source = iter(items)
+        try:
+            for item in source:
+                if not offer((item,)):
+                    return
+            offer(_DONE)
+        except BaseException as exc:  # handed to the consumer, raised there
+            offer(exc)
+        finally:
+            close = getattr(source, "close", None)
+            if close is not None:
+                close()
+
+    worker = threading.Thread(target=produce, name="vico-prefetch", daemon=True)
+    worker.start()
+    try:
+        while True:
+            got = hand.get()
+            if got is _DONE:
+                return
+            if isinstance(got, BaseException):
+                raise got
+            yield got[0]  # type: ignore[index]
+    finally:
+        stop.set()
+        worker.join()
 
 
 @dataclass(slots=True)
@@ -47,6 +110,19 @@ def first_frame_stamp(
         if isinstance(event, RGBDFrame):
             return event.stamp_ns
     return None
+
+
+def ground_truth_near(log: Log, stamp_ns: int, half_window_s: float = 0.5) -> Trajectory | None:
+    """The log's ground truth within ``half_window_s`` of ``stamp_ns`` (a short read, not the file).
+
+    Readers whose ground truth is not in the message stream (TUM folders) give all of it.
+    """
+    half = round(half_window_s * 1e9)
+    for _ in log.events(
+        stamp_ns - half, stamp_ns + half, rgb=False, depth=False, imu=False, ground_truth=True
+    ):
+        pass
+    return log.pass_ground_truth()
 
 
 def pose_at(trajectory: Trajectory, stamp_ns: int, max_gap_s: float = 0.1) -> PoseEstimate:
@@ -105,7 +181,7 @@ def run_localizer(
         imu=Need.IMU in needs,
         ground_truth=ground_truth,
     )
-    for event in events:
+    for event in prefetched(events):
         if isinstance(event, ImuSample):
             t0 = clock()
             localizer.update_imu(event)

@@ -30,7 +30,7 @@ from vico.datasets.types import PoseEstimate, RGBDFrame, Status, Trajectory
 from vico.localizers.base import LocalizerContext, ReportFrame
 from vico.localizers.registry import build_localizer
 
-from .pipeline import LocalizerRun, first_frame_stamp, pose_at, run_localizer
+from .pipeline import LocalizerRun, first_frame_stamp, ground_truth_near, pose_at, run_localizer
 
 __all__ = ["ReplayOptions", "ReplayResult", "log_name", "replay", "results_path"]
 
@@ -148,27 +148,39 @@ def _initial_pose(
     reports_in: ReportFrame,
     context: LocalizerContext,
     options: ReplayOptions,
-    reference: Trajectory | None,
     start_ns: int | None,
     end_ns: int | None,
-) -> tuple[PoseEstimate | None, int | None, str]:
-    """``(initial estimate, start stamp, description)`` for the localizer's reset."""
+) -> tuple[PoseEstimate | None, int | None, str, Trajectory | None]:
+    """``(initial estimate, start stamp, description, ground truth read for it)``.
+
+    The true first pose comes from a short read of the ground truth around the first frame;
+    only when that does not bracket the frame (sparse ground truth) is all of it read here.
+    Otherwise the whole ground truth is gathered later, in the localizer's pass.
+    """
     if reports_in is ReportFrame.WORLD:
-        return None, start_ns, "world (absolute)"
+        return None, start_ns, "world (absolute)", None
     if options.initial == "identity":
-        return None, start_ns, "odometry: its first frame"
+        return None, start_ns, "odometry: its first frame", None
     if options.initial == "first-marker":
         fix = _first_marker_fix(log, context, options, start_ns, end_ns)
-        return fix, fix.stamp_ns, f"world: first marker fix at {fix.stamp_ns} ns"
-    if reference is None:
-        msg = f"{log.path}: the log has no ground truth for the initial pose; use --initial first-marker or identity"
-        raise LocalizerError(msg)
+        return fix, fix.stamp_ns, f"world: first marker fix at {fix.stamp_ns} ns", None
     stamp = first_frame_stamp(log, start_ns, end_ns)
     if stamp is None:
         msg = f"{log.path}: no frames in the replayed span"
         raise LocalizerError(msg)
+    described = "world: ground truth at the first frame"
+    near = ground_truth_near(log, stamp)
+    if near is not None and len(near) > 0:
+        try:
+            return pose_at(near, stamp), start_ns, described, None
+        except EvaluationError:
+            pass  # the short read does not bracket the frame: read all of it
+    reference = log.ground_truth()
+    if reference is None:
+        msg = f"{log.path}: the log has no ground truth for the initial pose; use --initial first-marker or identity"
+        raise LocalizerError(msg)
     try:
-        return pose_at(reference, stamp), start_ns, "world: ground truth at the first frame"
+        return pose_at(reference, stamp), start_ns, described, reference
     except EvaluationError as exc:
         raise LocalizerError(f"{log.path}: initial pose: {exc}") from None
 
@@ -249,12 +261,8 @@ def replay(
         localizer = build_localizer(opts.localizer, dict(opts.localizer_config), context)
         reports_in = ReportFrame(localizer.reports_in)
         start_ns, end_ns = _time_range(log, opts)
-        reference: Trajectory | None = None
-        if reports_in is ReportFrame.ODOMETRY and opts.initial == "ground-truth":
-            note("ground truth")
-            reference = log.ground_truth()  # needed before the first frame
-        initial, run_start, frame_note = _initial_pose(
-            log, reports_in, context, opts, reference, start_ns, end_ns
+        initial, run_start, frame_note, reference = _initial_pose(
+            log, reports_in, context, opts, start_ns, end_ns
         )
         seconds["open"] = clock() - t0
         note("localizer")

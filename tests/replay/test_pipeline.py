@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +16,13 @@ from vico.datasets.logs import open_log
 from vico.datasets.sample import write_sample_log
 from vico.datasets.types import Trajectory
 from vico.localizers.base import LocalizerContext, Need
-from vico.replay.pipeline import first_frame_stamp, pose_at, run_localizer
+from vico.replay.pipeline import (
+    first_frame_stamp,
+    ground_truth_near,
+    pose_at,
+    prefetched,
+    run_localizer,
+)
 
 
 class ImuCounting(ConstantLocalizer):
@@ -54,3 +62,52 @@ def test_pose_at_interpolates_and_refuses_gaps() -> None:
         pose_at(traj, 200_000_000)
     with pytest.raises(EvaluationError, match="0.100 s gap"):
         pose_at(traj, 50_000_000, max_gap_s=0.05)
+
+
+def test_prefetched_keeps_order_raises_where_the_source_fails_and_closes_it_early() -> None:
+    threads: list[str] = []
+    closed: list[str] = []
+
+    def source(n: int, fail_at: int | None = None) -> Iterator[int]:
+        try:
+            for i in range(n):
+                threads.append(threading.current_thread().name)
+                if i == fail_at:
+                    raise ValueError(f"bad item {i}")
+                yield i
+        finally:
+            closed.append(threading.current_thread().name)
+
+    assert list(prefetched(source(50), depth=3)) == list(range(50))
+    assert set(threads) == {"vico-prefetch"} and closed == ["vico-prefetch"]
+    failing = prefetched(source(20, fail_at=7), depth=2)
+    got = [next(failing) for _ in range(7)]
+    with pytest.raises(ValueError, match="bad item 7"):
+        next(failing)
+    assert got == list(range(7))
+    closed.clear()
+    early = prefetched(source(10_000), depth=2)
+    assert [next(early) for _ in range(3)] == [0, 1, 2]
+    early.close()  # the consumer leaves: the producer stops and closes its source
+    assert closed == ["vico-prefetch"] and len(threads) < 2 * 50 + 20 + 10
+    assert not any(t.name == "vico-prefetch" for t in threading.enumerate())
+
+
+def test_ground_truth_near_is_the_full_ground_truth_around_the_stamp(tmp_path: Path) -> None:
+    path = write_sample_log(tmp_path / "s.mcap", frames=60, size=(32, 24), rate_hz=30.0)
+    with open_log(path) as log:
+        full = log.ground_truth()
+        assert full is not None
+        stamp = int(full.stamps_ns[len(full) // 2])
+        near = ground_truth_near(log, stamp, half_window_s=0.2)
+        assert near is not None and 0 < len(near) < len(full)
+        inside = (full.stamps_ns >= near.stamps_ns[0]) & (full.stamps_ns <= near.stamps_ns[-1])
+        np.testing.assert_array_equal(near.stamps_ns, full.stamps_ns[inside])
+        np.testing.assert_array_equal(near.positions, full.positions[inside])
+        assert (
+            near.stamps_ns[0] <= stamp - 150_000_000 and near.stamps_ns[-1] >= stamp + 150_000_000
+        )
+        np.testing.assert_allclose(
+            pose_at(near, stamp + 1_000_000).T_world_cam,
+            pose_at(full, stamp + 1_000_000).T_world_cam,
+        )
