@@ -28,7 +28,33 @@ __all__ = [
     "LocalizerContext",
     "Need",
     "ReportFrame",
+    "check_config",
 ]
+
+
+def check_config(
+    config: Any,
+    *,
+    positive: tuple[str, ...] = (),
+    fractions: tuple[str, ...] = (),
+    depth_range: bool = False,
+) -> None:
+    """Raise :class:`LocalizerError` naming the first field of ``config`` out of its range.
+
+    ``positive`` fields must be > 0, ``fractions`` in [0, 1]; with ``depth_range``,
+    ``0 < min_depth_m < max_depth_m``.
+    """
+    for name in positive:
+        if not getattr(config, name) > 0:
+            msg = f"{name} must be positive, got {getattr(config, name)}"
+            raise LocalizerError(msg)
+    for name in fractions:
+        if not 0.0 <= getattr(config, name) <= 1.0:
+            msg = f"{name} must be in [0, 1], got {getattr(config, name)}"
+            raise LocalizerError(msg)
+    if depth_range and not 0 < config.min_depth_m < config.max_depth_m:
+        msg = f"depth range [{config.min_depth_m}, {config.max_depth_m}] m is empty or negative"
+        raise LocalizerError(msg)
 
 
 class Need(enum.StrEnum):

@@ -29,7 +29,7 @@ from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import so3_log
 from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame
+from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
     OdometryFrame,
@@ -95,38 +95,32 @@ class P2PlaneConfig:
     )
 
     def __post_init__(self) -> None:
-        positive = (
-            "cloud_width_px",
-            "max_points",
-            "map_voxel_m",
-            "max_correspondence_m",
-            "tukey_k_m",
-            "normal_radius_m",
-            "max_iterations",
-            "keyframes",
-            "keyframe_distance_m",
-            "keyframe_angle_deg",
-            "min_points",
-            "max_lost_s",
-            "max_rmse_m",
-            "min_inliers",
-            "max_position_std_m",
-            "max_rotation_std_deg",
+        check_config(
+            self,
+            positive=(
+                "cloud_width_px",
+                "max_points",
+                "map_voxel_m",
+                "max_correspondence_m",
+                "tukey_k_m",
+                "normal_radius_m",
+                "max_iterations",
+                "keyframes",
+                "keyframe_distance_m",
+                "keyframe_angle_deg",
+                "min_points",
+                "max_lost_s",
+                "max_rmse_m",
+                "min_inliers",
+                "max_position_std_m",
+                "max_rotation_std_deg",
+            ),
+            fractions=("min_fitness", "keyframe_fitness"),
+            depth_range=True,
         )
-        for name in positive:
-            if not getattr(self, name) > 0:
-                msg = f"{name} must be positive, got {getattr(self, name)}"
-                raise LocalizerError(msg)
         if not self.voxel_m >= 0:
             msg = f"voxel_m must be 0 (no voxel filter) or positive, got {self.voxel_m}"
             raise LocalizerError(msg)
-        if not 0 < self.min_depth_m < self.max_depth_m:
-            msg = f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty or negative"
-            raise LocalizerError(msg)
-        for name in ("min_fitness", "keyframe_fitness"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                msg = f"{name} must be in [0, 1], got {getattr(self, name)}"
-                raise LocalizerError(msg)
         if self.threads < 0:
             msg = f"threads must be 0 (Open3D's choice) or positive, got {self.threads}"
             raise LocalizerError(msg)

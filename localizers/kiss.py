@@ -31,7 +31,7 @@ from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame
+from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
     OdometryFrame,
@@ -125,31 +125,26 @@ class KissIcpConfig:
     )
 
     def __post_init__(self) -> None:
-        positive = (
-            "cloud_width_px",
-            "voxel_size_m",
-            "max_points_per_voxel",
-            "initial_threshold_m",
-            "max_iterations",
-            "convergence",
-            "min_points",
-            "max_lost_s",
-            "max_rmse_m",
-            "max_position_std_m",
-            "max_rotation_std_deg",
+        check_config(
+            self,
+            positive=(
+                "cloud_width_px",
+                "voxel_size_m",
+                "max_points_per_voxel",
+                "initial_threshold_m",
+                "max_iterations",
+                "convergence",
+                "min_points",
+                "max_lost_s",
+                "max_rmse_m",
+                "max_position_std_m",
+                "max_rotation_std_deg",
+            ),
+            fractions=("min_fitness",),
+            depth_range=True,
         )
-        for name in positive:
-            if not getattr(self, name) > 0:
-                msg = f"{name} must be positive, got {getattr(self, name)}"
-                raise LocalizerError(msg)
-        if not 0 < self.min_depth_m < self.max_depth_m:
-            msg = f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty or negative"
-            raise LocalizerError(msg)
         if self.min_motion_m < 0:
             msg = f"min_motion_m must be non-negative, got {self.min_motion_m}"
-            raise LocalizerError(msg)
-        if not 0.0 <= self.min_fitness <= 1.0:
-            msg = f"min_fitness must be in [0, 1], got {self.min_fitness}"
             raise LocalizerError(msg)
         if self.threads < 0:
             msg = f"threads must be 0 (automatic) or positive, got {self.threads}"

@@ -29,7 +29,7 @@ from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import invert_pose, so3_log
 from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame
+from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
     OdometryFrame,
@@ -89,31 +89,28 @@ class OrbVoConfig:
     seed: int = doc("seed of OpenCV's random generator for RANSAC", default=0)
 
     def __post_init__(self) -> None:
-        positive = (
-            "features",
-            "levels",
-            "fast_threshold",
-            "max_hamming",
-            "local_keyframes",
-            "max_keyframes",
-            "ransac_iterations",
-            "reprojection_px",
-            "min_features",
-            "min_inliers",
-            "keyframe_parallax",
-            "keyframe_angle_deg",
-            "relocalization_candidates",
-            "max_position_std_m",
+        check_config(
+            self,
+            positive=(
+                "features",
+                "levels",
+                "fast_threshold",
+                "max_hamming",
+                "local_keyframes",
+                "max_keyframes",
+                "ransac_iterations",
+                "reprojection_px",
+                "min_features",
+                "min_inliers",
+                "keyframe_parallax",
+                "keyframe_angle_deg",
+                "relocalization_candidates",
+                "max_position_std_m",
+            ),
+            depth_range=True,
         )
-        for name in positive:
-            if not getattr(self, name) > 0:
-                msg = f"{name} must be positive, got {getattr(self, name)}"
-                raise LocalizerError(msg)
         if not self.scale_factor > 1.0:
             msg = f"scale_factor must exceed 1, got {self.scale_factor}"
-            raise LocalizerError(msg)
-        if not 0 < self.min_depth_m < self.max_depth_m:
-            msg = f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty or negative"
             raise LocalizerError(msg)
         for name in ("ratio", "min_inlier_ratio", "keyframe_overlap"):
             if not 0.0 < getattr(self, name) <= 1.0:

@@ -30,7 +30,7 @@ from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import invert_pose, so3_log
 from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame
+from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
     OdometryFrame,
@@ -111,32 +111,26 @@ class RgbdOdometryConfig:
                 f"iterations must list at least one positive count per level, got {self.iterations}"
             )
             raise LocalizerError(msg)
-        positive = (
-            "image_width_px",
-            "min_level_width_px",
-            "depth_outlier_m",
-            "depth_huber_m",
-            "intensity_huber",
-            "keyframe_distance_m",
-            "keyframe_angle_deg",
-            "min_points",
-            "max_lost_s",
-            "max_rmse_m",
-            "max_position_std_m",
-            "max_rotation_std_deg",
-            "check_stride",
+        check_config(
+            self,
+            positive=(
+                "image_width_px",
+                "min_level_width_px",
+                "depth_outlier_m",
+                "depth_huber_m",
+                "intensity_huber",
+                "keyframe_distance_m",
+                "keyframe_angle_deg",
+                "min_points",
+                "max_lost_s",
+                "max_rmse_m",
+                "max_position_std_m",
+                "max_rotation_std_deg",
+                "check_stride",
+            ),
+            fractions=("min_fitness", "keyframe_fitness"),
+            depth_range=True,
         )
-        for name in positive:
-            if not getattr(self, name) > 0:
-                msg = f"{name} must be positive, got {getattr(self, name)}"
-                raise LocalizerError(msg)
-        if not 0 < self.min_depth_m < self.max_depth_m:
-            msg = f"depth range [{self.min_depth_m}, {self.max_depth_m}] m is empty or negative"
-            raise LocalizerError(msg)
-        for name in ("min_fitness", "keyframe_fitness"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                msg = f"{name} must be in [0, 1], got {getattr(self, name)}"
-                raise LocalizerError(msg)
         if self.threads < 0:
             msg = f"threads must be 0 (Open3D's choice) or positive, got {self.threads}"
             raise LocalizerError(msg)

@@ -308,6 +308,9 @@ def test_bad_input_is_one_line_naming_the_log(name: str) -> None:
         ("rgbd-odometry", "iterations", [], "iterations must list"),
         ("orb-vo", "min_inliers", 4, "min_inliers must be at least 6"),
         ("orb-vo", "scale_factor", 1.0, "scale_factor must exceed 1"),
+        ("orb-vo", "min_depth_m", 0.0, "depth range"),
+        ("kiss-icp", "min_fitness", -0.1, "min_fitness must be in [0, 1]"),
+        ("rgbd-odometry", "keyframe_fitness", 2.0, "keyframe_fitness must be in [0, 1]"),
     ],
 )
 def test_config_values_are_checked(name: str, field: str, value: object, problem: str) -> None:
