@@ -8,6 +8,7 @@ constant-velocity motion model.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass
 from typing import ClassVar
@@ -156,12 +157,12 @@ def fixes_agree(a: MarkerFix, b: MarkerFix, dt_s: float) -> bool:
     )
 
 
-class MarkerFilterLocalizer:
+class MarkerFilterLocalizer(abc.ABC):
     """Marker measurements through an error-state filter; subclasses give the motion model.
 
-    Subclass hooks: ``_initialize(fix, stamp_ns)``, ``_predict(stamp_ns)`` (to the frame
-    time), ``_camera(stamp_ns) -> (T_world_cam, covariance 6x6)``, ``_update(fix, gate_d2)
-    -> accepted``, ``_after_update(stamp_ns)``, ``_velocity() -> (v_world, omega_world)``.
+    Subclasses implement the abstract hooks below (the model's reset, initialization,
+    prediction, camera pose, update and velocity); ``_forget_inputs`` and ``_after_update``
+    do nothing unless overridden.
     """
 
     config: FilterConfig
@@ -196,7 +197,7 @@ class MarkerFilterLocalizer:
             self._initialize_pose(initial.T_world_cam, initial.covariance, initial.stamp_ns, None)
             self.last_fix_ns = initial.stamp_ns
 
-    def update_imu(self, sample: ImuSample) -> None:
+    def update_imu(self, sample: ImuSample) -> None:  # noqa: B027 (overridden by the IMU filter)
         """Not used by the constant-velocity model."""
 
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
@@ -345,31 +346,37 @@ class MarkerFilterLocalizer:
         self._pending = []
 
     # -- hooks
-    def _forget_inputs(self) -> None:
+    def _forget_inputs(self) -> None:  # noqa: B027 (optional hook)
         """Drop buffered sensor input (the IMU filter's last sample and rest window)."""
 
+    @abc.abstractmethod
     def _reset_model(self) -> None:
-        raise NotImplementedError
+        """Forget the filter state (before a new initialization)."""
 
+    @abc.abstractmethod
     def _initialize(
         self, T_world_cam: F64, covariance: F64, stamp_ns: int, velocity: F64 | None
     ) -> None:
-        raise NotImplementedError
+        """Start the filter at the camera pose (6x6 covariance) and, when known, the velocity."""
 
+    @abc.abstractmethod
     def _predict(self, stamp_ns: int) -> None:
-        raise NotImplementedError
+        """Propagate the state to ``stamp_ns`` (the frame time)."""
 
+    @abc.abstractmethod
     def _camera(self) -> tuple[F64, F64]:
-        raise NotImplementedError
+        """``(T_world_cam, covariance 6x6)`` of the current state."""
 
+    @abc.abstractmethod
     def _update(self, fix: MarkerFix) -> bool:
-        raise NotImplementedError
+        """Apply one marker fix if it passes the gate; whether it was accepted."""
 
-    def _after_update(self, stamp_ns: int) -> None:
+    def _after_update(self, stamp_ns: int) -> None:  # noqa: B027 (optional hook)
         """Further updates at the frame time (the IMU filter's zero-velocity update)."""
 
+    @abc.abstractmethod
     def _velocity(self) -> tuple[F64, F64]:
-        raise NotImplementedError
+        """``(v_world, omega_world)`` of the current state [m/s, rad/s]."""
 
 
 class MarkerEkfLocalizer(MarkerFilterLocalizer):
