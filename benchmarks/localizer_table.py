@@ -207,14 +207,19 @@ def findings(rows: list[tuple[str, str, dict[str, Any]]]) -> str:
                 f"- NICP wanders with a static camera in a dynamic scene ({name}): ATE {_cm(drift)} cm, largest "
                 f"jump {_cm(still)} cm against {_cm(moving)} cm in a static scene: {verdict(still > 2 * moving or drift > 0.05)}."
             )
-    first, init = (
-        get("leave-init-view", "orb-vo (first view)", "lost"),
-        get("slow-static", "orb-vo (first view)", "lost"),
-    )
-    if math.isfinite(first):
+    # the control condition: scenarios whose camera stays in its first view (at rest, or the
+    # paper's simulations in front of the table); every other scenario walks round the table
+    first = get("leave-init-view", "orb-vo (first view)", "lost")
+    in_view = [
+        get(s, "orb-vo (first view)", "lost")
+        for s in ("static-dynamic", "paper-circle", "paper-yaw")
+    ]
+    in_view = [v for v in in_view if math.isfinite(v)]
+    if math.isfinite(first) and in_view:
         out.append(
             f"- PTAM loses the camera when it leaves the initial view (orb-vo, first view only): LOST {_frac(first)} % "
-            f"of leave-init-view against {_frac(init)} % on slow-static: {verdict(first > 0.3 and first > init + 0.2)}; "
+            f"of leave-init-view against at most {_frac(max(in_view))} % where the camera stays in its first view "
+            f"(static-dynamic, paper-circle, paper-yaw): {verdict(first > 0.3 and first > max(in_view) + 0.2)}; "
             f"the default orb-vo extends its map and stays {_frac(get('leave-init-view', 'orb-vo', 'tracking'))} % tracking."
         )
     m_out, e_out = (
