@@ -2,19 +2,17 @@
 
 This is the inner loop of ``vico replay`` and ``vico benchmark``: it decodes only the streams
 the localizer needs, times the localizer's own calls separately from reading, and can start an
-odometry localizer at the true pose of the first frame. Reading runs one step ahead in a
-thread of its own (:func:`prefetched`), so on a machine with a second core decoding the next
-frame overlaps the localizer's work on this one (OpenCV, Open3D and zstd release the GIL).
+odometry localizer at the true pose of the first frame. Reading stays in the localizer's
+thread: a reader thread running ahead was measured slower (the GIL hand-overs between it and
+the localizer's many short OpenCV calls cost more than the overlap gained; the MCAP reader
+already decompresses the next chunk in a worker thread).
 """
 
 from __future__ import annotations
 
-import queue
-import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TypeVar
 
 import numpy as np
 
@@ -29,60 +27,8 @@ __all__ = [
     "first_frame_stamp",
     "ground_truth_near",
     "pose_at",
-    "prefetched",
     "run_localizer",
 ]
-
-_T = TypeVar("_T")
-_DONE = object()
-
-
-def prefetched(items: Iterable[_T], depth: int = 4) -> Iterator[_T]:
-    """``items`` in the same order, produced by a worker thread up to ``depth`` items ahead.
-
-    An exception in the producer is raised here, at the item where it happened. Leaving the
-    loop early (``break``, an exception, ``close()``) stops the producer and closes its
-    iterator in its own thread before this generator returns.
-    """
-    hand: queue.Queue[object] = queue.Queue(maxsize=max(1, depth))
-    stop = threading.Event()
-
-    def offer(item: object) -> bool:
-        while not stop.is_set():
-            try:
-                hand.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce() -> None:
-        source = iter(items)
-        try:
-            for item in source:
-                if not offer((item,)):
-                    return
-            offer(_DONE)
-        except BaseException as exc:  # handed to the consumer, raised there
-            offer(exc)
-        finally:
-            close = getattr(source, "close", None)
-            if close is not None:
-                close()
-
-    worker = threading.Thread(target=produce, name="vico-prefetch", daemon=True)
-    worker.start()
-    try:
-        while True:
-            got = hand.get()
-            if got is _DONE:
-                return
-            if isinstance(got, BaseException):
-                raise got
-            yield got[0]  # type: ignore[index]
-    finally:
-        stop.set()
-        worker.join()
 
 
 @dataclass(slots=True)
@@ -181,7 +127,7 @@ def run_localizer(
         imu=Need.IMU in needs,
         ground_truth=ground_truth,
     )
-    for event in prefetched(events):
+    for event in events:
         if isinstance(event, ImuSample):
             t0 = clock()
             localizer.update_imu(event)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +18,6 @@ from vico.replay.pipeline import (
     first_frame_stamp,
     ground_truth_near,
     pose_at,
-    prefetched,
     run_localizer,
 )
 
@@ -62,35 +59,6 @@ def test_pose_at_interpolates_and_refuses_gaps() -> None:
         pose_at(traj, 200_000_000)
     with pytest.raises(EvaluationError, match="0.100 s gap"):
         pose_at(traj, 50_000_000, max_gap_s=0.05)
-
-
-def test_prefetched_keeps_order_raises_where_the_source_fails_and_closes_it_early() -> None:
-    threads: list[str] = []
-    closed: list[str] = []
-
-    def source(n: int, fail_at: int | None = None) -> Iterator[int]:
-        try:
-            for i in range(n):
-                threads.append(threading.current_thread().name)
-                if i == fail_at:
-                    raise ValueError(f"bad item {i}")
-                yield i
-        finally:
-            closed.append(threading.current_thread().name)
-
-    assert list(prefetched(source(50), depth=3)) == list(range(50))
-    assert set(threads) == {"vico-prefetch"} and closed == ["vico-prefetch"]
-    failing = prefetched(source(20, fail_at=7), depth=2)
-    got = [next(failing) for _ in range(7)]
-    with pytest.raises(ValueError, match="bad item 7"):
-        next(failing)
-    assert got == list(range(7))
-    closed.clear()
-    early = prefetched(source(10_000), depth=2)
-    assert [next(early) for _ in range(3)] == [0, 1, 2]
-    early.close()  # the consumer leaves: the producer stops and closes its source
-    assert closed == ["vico-prefetch"] and len(threads) < 2 * 50 + 20 + 10
-    assert not any(t.name == "vico-prefetch" for t in threading.enumerate())
 
 
 def test_ground_truth_near_is_the_full_ground_truth_around_the_stamp(tmp_path: Path) -> None:
