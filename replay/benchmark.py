@@ -197,6 +197,19 @@ def run_cell(cell: Cell, out_root: str) -> dict[str, Any]:
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def _share_cores(threads: int) -> None:
+    """A worker process's share of the cores: OpenCV's thread pool sized to ``cores / workers``.
+
+    OpenCV parallelizes ArUco detection over every core by default; with one such pool in each
+    of N worker processes the cells oversubscribe the machine and the grid gains little from
+    its workers (measured 1.08x with 2 workers on 2 cores). Open3D and KISS-ICP run on the
+    threads their configs give (1 by default).
+    """
+    import cv2
+
+    cv2.setNumThreads(threads)
+
+
 def _cached_row(cell: Cell, out_root: Path) -> dict[str, Any] | None:
     record_path = out_root / cell.name / cell.localizer / CELL_FILE
     try:
@@ -294,8 +307,12 @@ def run_benchmark(
                     if progress is not None:
                         progress(rows[i], False)
             else:
+                cores = os.cpu_count() or 1
                 with ProcessPoolExecutor(
-                    max_workers=workers, mp_context=get_context("spawn")
+                    max_workers=workers,
+                    mp_context=get_context("spawn"),
+                    initializer=_share_cores,
+                    initargs=(max(1, cores // workers),),
                 ) as pool:
                     pending = {pool.submit(run_cell, cells[i], str(out)): i for i in todo}
                     for future in as_completed(pending):
