@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from vico.datasets.calibration import check_rigid
 from vico.datasets.errors import DataError, LocalizerError
 from vico.datasets.geometry import invert_pose, skew, so3_exp, so3_log
-from vico.datasets.types import CameraIntrinsics, PoseEstimate, Status
+from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, Status
 
 from .base import LocalizerContext
 
@@ -391,3 +391,18 @@ class OdometryFrame:
         if velocity is not None:
             velocity = (R0 @ velocity[0], R0 @ velocity[1])
         return PoseEstimate(stamp_ns, T, cov, Status.TRACKING, velocity)
+
+
+class OdometryBase:
+    """What the odometry localizers share: poses reported through an :class:`OdometryFrame`,
+    and no use for IMU samples."""
+
+    odometry_frame: OdometryFrame
+
+    @property
+    def in_world(self) -> bool:
+        """Whether the poses are in the world frame (``reset`` got an initial pose)."""
+        return self.odometry_frame.in_world
+
+    def update_imu(self, sample: ImuSample) -> None:
+        """IMU samples are not used."""

@@ -27,11 +27,12 @@ from numpy.typing import NDArray
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import so3_log
-from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame
+from vico.datasets.types import PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
+    OdometryBase,
     OdometryFrame,
     ProjectorCache,
     cloud_with_normals,
@@ -168,7 +169,7 @@ def point_to_plane_information(
     return (J.T @ J) / sigma2, math.sqrt(sigma2)
 
 
-class P2PlaneLocalizer:
+class P2PlaneLocalizer(OdometryBase):
     """Point-to-plane ICP odometry against a local keyframe map (Open3D)."""
 
     name: ClassVar[str] = "p2plane"
@@ -194,14 +195,6 @@ class P2PlaneLocalizer:
         self._motion = Motion()
         self._lost_since_accept = False
         self.last_registration: Registration | None = None
-
-    @property
-    def in_world(self) -> bool:
-        """Whether the poses are in the world frame (``reset`` got an initial pose)."""
-        return self.odometry_frame.in_world
-
-    def update_imu(self, sample: ImuSample) -> None:
-        """IMU samples are not used."""
 
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         with open3d_threads(self.config.threads):

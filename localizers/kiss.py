@@ -29,11 +29,12 @@ from numpy.typing import NDArray
 
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
-from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame
+from vico.datasets.types import PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
+    OdometryBase,
     OdometryFrame,
     ProjectorCache,
     covariance_from_information,
@@ -247,7 +248,7 @@ class _Reference:
     normals: F64
 
 
-class KissIcpLocalizer:
+class KissIcpLocalizer(OdometryBase):
     """KISS-ICP odometry on the depth clouds, reported in the camera optical frame."""
 
     name: ClassVar[str] = "kiss-icp"
@@ -275,14 +276,6 @@ class KissIcpLocalizer:
         self._motion = Motion()
         self._no_stamps = np.zeros(0)
         self.last_check: Check | None = None
-
-    @property
-    def in_world(self) -> bool:
-        """Whether the poses are in the world frame (``reset`` got an initial pose)."""
-        return self.odometry_frame.in_world
-
-    def update_imu(self, sample: ImuSample) -> None:
-        """IMU samples are not used."""
 
     def points(self, frame: RGBDFrame) -> F64:
         """The frame's optical-frame cloud [m] as given to KISS-ICP (before its frame change)."""

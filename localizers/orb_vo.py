@@ -27,11 +27,12 @@ from numpy.typing import NDArray
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import invert_pose, so3_log
-from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, RGBDFrame
+from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
+    OdometryBase,
     OdometryFrame,
     covariance_from_information,
     normalized_rays,
@@ -185,7 +186,7 @@ def reprojection_information(
     return (J.T @ J) / sigma2, math.sqrt(sigma2)
 
 
-class OrbVoLocalizer:
+class OrbVoLocalizer(OdometryBase):
     """ORB + depth visual odometry with a keyframe map and PTAM-style re-localization."""
 
     name: ClassVar[str] = "orb-vo"
@@ -217,14 +218,6 @@ class OrbVoLocalizer:
         self._motion = Motion()
         self._lost = False
         self.last_track: Track | None = None
-
-    @property
-    def in_world(self) -> bool:
-        """Whether the poses are in the world frame (``reset`` got an initial pose)."""
-        return self.odometry_frame.in_world
-
-    def update_imu(self, sample: ImuSample) -> None:
-        """IMU samples are not used."""
 
     # -- features
     def _features(self, frame: RGBDFrame) -> tuple[_Features, NDArray[np.float32]]:

@@ -28,11 +28,12 @@ from numpy.typing import NDArray
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import invert_pose, so3_log
-from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, RGBDFrame
+from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, ReportFrame, check_config
 from .clouds import (
     Motion,
+    OdometryBase,
     OdometryFrame,
     covariance_from_information,
     open3d_threads,
@@ -327,7 +328,7 @@ def _normal_map(vertex: F64, max_jump_ratio: float = 0.05) -> F64:
     return out
 
 
-class RgbdOdometryLocalizer:
+class RgbdOdometryLocalizer(OdometryBase):
     """Keyframe-based RGB-D odometry with Open3D's tensor multi-scale odometry."""
 
     name: ClassVar[str] = "rgbd-odometry"
@@ -350,14 +351,6 @@ class RgbdOdometryLocalizer:
         self._keyframe: _Keyframe | None = None
         self._motion = Motion()
         self.last_check: Check | None = None
-
-    @property
-    def in_world(self) -> bool:
-        """Whether the poses are in the world frame (``reset`` got an initial pose)."""
-        return self.odometry_frame.in_world
-
-    def update_imu(self, sample: ImuSample) -> None:
-        """IMU samples are not used."""
 
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         with open3d_threads(self.config.threads):
