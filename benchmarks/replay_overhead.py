@@ -19,7 +19,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -101,9 +103,6 @@ def bare_read(log_path: Path) -> float:
 
 def grid(logs: list[Path], names: list[str], jobs: int, one_core: bool = False) -> float:
     """Wall seconds of ``vico benchmark LOGS --localizers NAMES --jobs JOBS`` in a fresh process."""
-    import os
-    import subprocess
-
     vico = Path(sys.executable).with_name("vico")
     with tempfile.TemporaryDirectory() as tmp:
         command = [str(vico), "benchmark", *map(str, logs), "--localizers", ",".join(names)]

@@ -318,7 +318,7 @@ class RosLog(Log):
             if msgtype in COMPRESSED_TYPES:
                 return compressed_image_from_msg(msg)
             return image_from_msg(msg)
-        except (LogError, AttributeError, TypeError, ValueError) as exc:
+        except LogError as exc:  # the converters report malformed messages as LogError
             raise self._error(f"{topic}: malformed image message ({exc})") from None
 
     def _items(
@@ -352,7 +352,7 @@ class RosLog(Log):
             if kind is StreamKind.IMU:
                 try:
                     payload = imu_to_sample(msg)
-                except (LogError, AttributeError, TypeError, ValueError) as exc:
+                except LogError as exc:  # the converters report malformed messages as LogError
                     raise self._error(f"{topic}: malformed IMU message ({exc})") from None
                 stamp = payload.stamp_ns
                 if stamp == 0:
