@@ -196,6 +196,10 @@ class McapLogWriter:
 
     def write_cdr(self, topic: str, msgtype: str, data: bytes, log_time_ns: int) -> None:
         """Write one message already serialized as ROS 2 CDR (see the encoders of ``rosmsg``)."""
+        self.write_cdr_on(self.cdr_channel(topic, msgtype), data, log_time_ns)
+
+    def cdr_channel(self, topic: str, msgtype: str) -> int:
+        """The id of ``topic``'s CDR channel of type ``msgtype`` (registered on first use)."""
         if self._closed:
             msg = f"{self.path}: writer is closed"
             raise LogError(msg)
@@ -208,9 +212,16 @@ class McapLogWriter:
             channels[topic] = self._writer._writer.register_channel(
                 topic=topic, message_encoding="cdr", schema_id=schema.id
             )
+        return int(channels[topic])
+
+    def write_cdr_on(self, channel: int, data: bytes, log_time_ns: int) -> None:
+        """Write one CDR message on a channel from :meth:`cdr_channel` (for long series)."""
+        if self._closed:
+            msg = f"{self.path}: writer is closed"
+            raise LogError(msg)
         t = int(log_time_ns)
         self._writer._writer.add_message(
-            channel_id=channels[topic], log_time=t, data=data, publish_time=t, sequence=0
+            channel_id=channel, log_time=t, data=data, publish_time=t, sequence=0
         )
         self.message_count += 1
 

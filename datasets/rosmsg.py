@@ -26,11 +26,18 @@ __all__ = [
     "ImageMsg",
     "PoseRecord",
     "camera_info_to_intrinsics",
+    "cdr_series",
     "compressed_image_from_msg",
     "encode_joint_state",
+    "encode_joint_state_series",
     "encode_point_stamped",
+    "encode_point_stamped_series",
     "encode_pose_stamped",
+    "encode_pose_stamped_series",
+    "encode_pose_with_covariance_stamped",
+    "encode_pose_with_covariance_stamped_series",
     "encode_tf_message",
+    "encode_tf_series",
     "image_from_msg",
     "imu_to_sample",
     "parse_cdr_compressed_image",
@@ -401,12 +408,15 @@ class CdrWriter:
 
     Byte-identical to ``mcap-ros2-support``'s generic encoder (a test checks it), several
     times faster per message; alignment is relative to the payload after the 4-byte header.
+    ``marks`` records where each header stamp and each float block starts, so a series of
+    messages of one layout can be filled in from arrays (:func:`cdr_series`).
     """
 
-    __slots__ = ("buf",)
+    __slots__ = ("buf", "marks")
 
     def __init__(self) -> None:
         self.buf = bytearray(b"\x00\x01\x00\x00")
+        self.marks: list[tuple[str, int, int]] = []  # (kind, offset, number of values)
 
     def _align(self, n: int) -> None:
         pad = (-(len(self.buf) - 4)) % n
@@ -428,16 +438,54 @@ class CdrWriter:
 
     def f64s(self, values: Any) -> None:
         self._align(8)
-        self.buf += np.ascontiguousarray(values, dtype="<f8").tobytes()
+        array = np.ascontiguousarray(values, dtype="<f8").reshape(-1)
+        self.marks.append(("f64", len(self.buf), array.shape[0]))
+        self.buf += array.tobytes()
 
     def header(self, stamp_ns: int, frame_id: str) -> None:
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        self._align(4)
+        self.marks.append(("stamp", len(self.buf), 2))
         self.i32(sec)
         self.u32(nanosec)
         self.string(frame_id)
 
     def data(self) -> bytes:
         return bytes(self.buf)
+
+
+def cdr_series(first: CdrWriter, stamps_ns: Any, blocks: Any) -> list[bytes]:
+    """One message per stamp, laid out like ``first`` (a message written with any stamp).
+
+    Every header stamp ``first`` wrote is set to the message's stamp and its float blocks, in
+    order, to the rows of ``blocks`` (one array of shape ``(n, size)`` per block); the rest
+    (frame ids, names, counts) is copied. Byte-identical to encoding each message on its own.
+    """
+    stamps = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+    n = stamps.shape[0]
+    if n == 0:
+        return []
+    template = np.frombuffer(bytes(first.buf), dtype=np.uint8)
+    length = template.shape[0]
+    out = np.empty((n, length), dtype=np.uint8)
+    out[:] = template
+    sec, nanosec = np.divmod(stamps, 1_000_000_000)
+    if sec.min() < -(2**31) or sec.max() >= 2**31:
+        msg = "stamps beyond the int32 seconds of ROS 2 time"
+        raise ValueError(msg)
+    floats = [m for m in first.marks if m[0] == "f64"]
+    if len(floats) != len(blocks):
+        msg = f"the layout has {len(floats)} float blocks, {len(blocks)} given"
+        raise ValueError(msg)
+    for kind, offset, _ in first.marks:
+        if kind == "stamp":
+            out[:, offset : offset + 4] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+            out[:, offset + 4 : offset + 8] = nanosec.astype("<u4").view(np.uint8).reshape(n, 4)
+    for (_, offset, size), block in zip(floats, blocks, strict=True):
+        values = np.ascontiguousarray(np.asarray(block, dtype=float).reshape(n, size), dtype="<f8")
+        out[:, offset : offset + 8 * size] = values.view(np.uint8).reshape(n, 8 * size)
+    blob = out.tobytes()
+    return [blob[i * length : (i + 1) * length] for i in range(n)]
 
 
 def encode_pose_stamped(stamp_ns: int, frame_id: str, position: Any, quat_xyzw: Any) -> bytes:
@@ -490,3 +538,96 @@ def encode_tf_message(transforms: Any) -> bytes:
             )
         )
     return w.data()
+
+
+def _rows(values: Any, size: int) -> NDArray[np.float64]:
+    return np.asarray(values, dtype=float).reshape(-1, size)
+
+
+def encode_pose_stamped_series(
+    stamps_ns: Any, frame_id: str, positions: Any, quats_xyzw: Any
+) -> list[bytes]:
+    """:func:`encode_pose_stamped` for ``n`` stamps, positions ``(n, 3)`` and quaternions ``(n, 4)``."""
+    poses = np.hstack([_rows(positions, 3), _rows(quats_xyzw, 4)])
+    if poses.shape[0] == 0:
+        return []
+    w = CdrWriter()
+    w.header(0, frame_id)
+    w.f64s(poses[0])
+    return cdr_series(w, stamps_ns, [poses])
+
+
+def encode_pose_with_covariance_stamped(
+    stamp_ns: int, frame_id: str, position: Any, quat_xyzw: Any, covariance: Any
+) -> bytes:
+    """CDR of ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6, row-major)."""
+    w = CdrWriter()
+    w.header(stamp_ns, frame_id)
+    w.f64s(
+        np.concatenate(
+            [
+                np.asarray(position, float).reshape(3),
+                np.asarray(quat_xyzw, float).reshape(4),
+                np.asarray(covariance, float).reshape(36),
+            ]
+        )
+    )
+    return w.data()
+
+
+def encode_pose_with_covariance_stamped_series(
+    stamps_ns: Any, frame_id: str, positions: Any, quats_xyzw: Any, covariances: Any
+) -> list[bytes]:
+    """:func:`encode_pose_with_covariance_stamped` for ``n`` stamps (covariances ``(n, 6, 6)``)."""
+    values = np.hstack([_rows(positions, 3), _rows(quats_xyzw, 4), _rows(covariances, 36)])
+    if values.shape[0] == 0:
+        return []
+    w = CdrWriter()
+    w.header(0, frame_id)
+    w.f64s(values[0])
+    return cdr_series(w, stamps_ns, [values])
+
+
+def encode_point_stamped_series(stamps_ns: Any, frame_id: str, points: Any) -> list[bytes]:
+    """:func:`encode_point_stamped` for ``n`` stamps and points ``(n, 3)``."""
+    rows = _rows(points, 3)
+    if rows.shape[0] == 0:
+        return []
+    w = CdrWriter()
+    w.header(0, frame_id)
+    w.f64s(rows[0])
+    return cdr_series(w, stamps_ns, [rows])
+
+
+def encode_joint_state_series(
+    stamps_ns: Any, frame_id: str, names: Any, positions: Any, velocities: Any
+) -> list[bytes]:
+    """:func:`encode_joint_state` for ``n`` stamps, positions and velocities ``(n, joints)``."""
+    q, q_dot = _rows(positions, len(names)), _rows(velocities, len(names))
+    if q.shape[0] == 0:
+        return []
+    w = CdrWriter()
+    w.header(0, frame_id)
+    w.u32(len(names))
+    for name in names:
+        w.string(name)
+    for values in (q[0], q_dot[0]):
+        w.u32(values.shape[0])
+        w.f64s(values)
+    w.u32(0)
+    return cdr_series(w, stamps_ns, [q, q_dot])
+
+
+def encode_tf_series(
+    stamps_ns: Any, parent: str, child: str, translations: Any, quats_xyzw: Any
+) -> list[bytes]:
+    """:func:`encode_tf_message` of one transform ``parent -> child`` for each of ``n`` stamps."""
+    poses = np.hstack([_rows(translations, 3), _rows(quats_xyzw, 4)])
+    if poses.shape[0] == 0:
+        return []
+    w = CdrWriter()
+    w.u32(1)
+    w.header(0, parent)
+    w.string(child)
+    w.f64s(poses[0])
+    return cdr_series(w, stamps_ns, [poses])

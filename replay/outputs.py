@@ -28,10 +28,11 @@ from numpy.typing import NDArray
 from vico.datasets.geometry import poses_to_pq
 from vico.datasets.mcap_writer import METADATA_INFO, McapLogWriter
 from vico.datasets.rosmsg import (
-    encode_joint_state,
-    encode_point_stamped,
-    encode_pose_stamped,
-    encode_tf_message,
+    encode_joint_state_series,
+    encode_point_stamped_series,
+    encode_pose_stamped_series,
+    encode_pose_with_covariance_stamped_series,
+    encode_tf_series,
 )
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
@@ -67,52 +68,73 @@ def write_poses_mcap(
     control: Any | None = None,
     info: dict[str, str] | None = None,
 ) -> None:
-    """Write ``poses.mcap`` (atomically). ``control`` is a ``TrackingResult`` or ``None``."""
+    """Write ``poses.mcap`` (atomically). ``control`` is a ``TrackingResult`` or ``None``.
+
+    Each stream is serialized in one vectorized pass (:func:`~vico.datasets.rosmsg.cdr_series`);
+    the messages are written in the same order as one at a time: per estimate its pose, its
+    covariance when it has one and its ``tf``; then the reference; then per control step.
+    """
     pose_type, tf_type = "geometry_msgs/msg/PoseStamped", "tf2_msgs/msg/TFMessage"
+    cov_type = "geometry_msgs/msg/PoseWithCovarianceStamped"
     usable = [e for e in estimates if e.status is not Status.LOST]
     with McapLogWriter(path) as w:
         if info:
             w.add_metadata(METADATA_INFO, info)
         if usable:
+            stamps = np.array([e.stamp_ns for e in usable], dtype=np.int64)
             positions, quats = poses_to_pq(np.stack([e.T_world_cam for e in usable]))
-            for e, p, q in zip(usable, positions, quats, strict=True):
-                t = e.stamp_ns
-                w.write_cdr(
-                    OUTPUT_TOPICS["estimate"], pose_type, encode_pose_stamped(t, "world", p, q), t
+            poses = encode_pose_stamped_series(stamps, "world", positions, quats)
+            tfs = encode_tf_series(stamps, "world", "camera_est", positions, quats)
+            with_cov = [i for i, e in enumerate(usable) if e.covariance is not None]
+            covs: dict[int, bytes] = {}
+            if with_cov:
+                ros_cov = np.stack(
+                    [
+                        ros_pose_covariance(usable[i].T_world_cam, usable[i].covariance)  # type: ignore[arg-type]
+                        for i in with_cov
+                    ]
                 )
-                if e.covariance is not None:
-                    cov = ros_pose_covariance(e.T_world_cam, e.covariance)
-                    w.write_pose_with_covariance(
-                        OUTPUT_TOPICS["estimate_cov"], t, e.T_world_cam, cov, frame_id="world"
-                    )
-                w.write_cdr(
-                    "/tf", tf_type, encode_tf_message([(t, "world", "camera_est", p, q)]), t
+                encoded = encode_pose_with_covariance_stamped_series(
+                    stamps[with_cov], "world", positions[with_cov], quats[with_cov], ros_cov
                 )
-        if reference is not None:
-            for stamp, p, q in zip(
-                reference.stamps_ns, reference.positions, reference.quats_xyzw, strict=True
-            ):
-                t = int(stamp)
-                w.write_cdr(
-                    OUTPUT_TOPICS["ground_truth"],
-                    pose_type,
-                    encode_pose_stamped(t, "world", p, q),
-                    t,
-                )
-                w.write_cdr("/tf", tf_type, encode_tf_message([(t, "world", "camera_gt", p, q)]), t)
+                covs = dict(zip(with_cov, encoded, strict=True))
+            pose_ch = w.cdr_channel(OUTPUT_TOPICS["estimate"], pose_type)
+            cov_ch = w.cdr_channel(OUTPUT_TOPICS["estimate_cov"], cov_type) if covs else -1
+            tf_ch = w.cdr_channel("/tf", tf_type)
+            for i, t in enumerate(stamps.tolist()):
+                w.write_cdr_on(pose_ch, poses[i], t)
+                if i in covs:
+                    w.write_cdr_on(cov_ch, covs[i], t)
+                w.write_cdr_on(tf_ch, tfs[i], t)
+        if reference is not None and len(reference) > 0:
+            stamps = np.asarray(reference.stamps_ns, dtype=np.int64)
+            poses = encode_pose_stamped_series(
+                stamps, "world", reference.positions, reference.quats_xyzw
+            )
+            tfs = encode_tf_series(
+                stamps, "world", "camera_gt", reference.positions, reference.quats_xyzw
+            )
+            gt_ch = w.cdr_channel(OUTPUT_TOPICS["ground_truth"], pose_type)
+            tf_ch = w.cdr_channel("/tf", tf_type)
+            for i, t in enumerate(stamps.tolist()):
+                w.write_cdr_on(gt_ch, poses[i], t)
+                w.write_cdr_on(tf_ch, tfs[i], t)
         if control is not None:
             _write_control(w, control)
 
 
 def _write_control(w: McapLogWriter, result: Any) -> None:
     point, joints = "geometry_msgs/msg/PointStamped", "sensor_msgs/msg/JointState"
-    for k, stamp in enumerate(np.asarray(result.stamps_ns, dtype=np.int64)):
-        t = int(stamp)
-        w.write_cdr(OUTPUT_TOPICS["x_d"], point, encode_point_stamped(t, "world", result.x_d[k]), t)
-        w.write_cdr(OUTPUT_TOPICS["tool"], point, encode_point_stamped(t, "world", result.x[k]), t)
-        w.write_cdr(
-            OUTPUT_TOPICS["joints"],
-            joints,
-            encode_joint_state(t, "lwr_base", JOINT_NAMES, result.q[k], result.q_dot[k]),
-            t,
-        )
+    stamps = np.asarray(result.stamps_ns, dtype=np.int64)
+    if stamps.shape[0] == 0:
+        return
+    x_d = encode_point_stamped_series(stamps, "world", result.x_d)
+    tool = encode_point_stamped_series(stamps, "world", result.x)
+    state = encode_joint_state_series(stamps, "lwr_base", JOINT_NAMES, result.q, result.q_dot)
+    x_d_ch = w.cdr_channel(OUTPUT_TOPICS["x_d"], point)
+    tool_ch = w.cdr_channel(OUTPUT_TOPICS["tool"], point)
+    joints_ch = w.cdr_channel(OUTPUT_TOPICS["joints"], joints)
+    for k, t in enumerate(stamps.tolist()):
+        w.write_cdr_on(x_d_ch, x_d[k], t)
+        w.write_cdr_on(tool_ch, tool[k], t)
+        w.write_cdr_on(joints_ch, state[k], t)

@@ -157,3 +157,84 @@ def test_cdr_encoders_are_byte_identical_to_mcap_ros2(frame_id: str) -> None:
     }
     ours = encode_tf_message([(stamp, frame_id, child, p, q) for child in ("camera_est", "c")])
     assert ours == _generic_encode("tf2_msgs/msg/TFMessage", tf)
+
+
+@pytest.mark.parametrize("frame_id", ["", "w", "world", "lwr_base_x"])
+def test_pose_with_covariance_encoder_is_byte_identical_to_mcap_ros2(frame_id: str) -> None:
+    from vico.datasets.rosmsg import encode_pose_with_covariance_stamped
+
+    stamp = 1_700_000_001_234_567_891
+    p, q = [0.1, -2.5, 3.25], [0.1, 0.2, 0.3, 0.927]
+    cov = np.arange(36, dtype=float).reshape(6, 6) * 1e-3
+    message = {
+        "header": _hdr(stamp, frame_id),
+        "pose": {
+            "pose": {
+                "position": dict(zip("xyz", p, strict=True)),
+                "orientation": dict(zip("xyzw", q, strict=True)),
+            },
+            "covariance": cov.reshape(36).tolist(),
+        },
+    }
+    assert encode_pose_with_covariance_stamped(stamp, frame_id, p, q, cov) == _generic_encode(
+        "geometry_msgs/msg/PoseWithCovarianceStamped", message
+    )
+
+
+@pytest.mark.parametrize("frame_id", ["", "w", "world", "lwr_base_x"])
+def test_series_encoders_equal_one_message_at_a_time(frame_id: str) -> None:
+    from vico.datasets import rosmsg as rm
+
+    rng = np.random.default_rng(3)
+    n = 9
+    # stamps across second boundaries, one exactly on a second, one before 1970
+    stamps = np.array(
+        [-1_500_000_000, 0, 999_999_999, 1_000_000_000]
+        + [1_700_000_000_000_000_000 + int(x) for x in rng.integers(0, 3 * 10**9, n - 4)],
+        dtype=np.int64,
+    )
+    p, q = rng.normal(size=(n, 3)), rng.normal(size=(n, 4))
+    cov = rng.normal(size=(n, 6, 6))
+    names = ["a", "joint_two", "j3"]
+    j, jd = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    cases = [
+        (
+            rm.encode_pose_stamped_series(stamps, frame_id, p, q),
+            [rm.encode_pose_stamped(int(t), frame_id, p[i], q[i]) for i, t in enumerate(stamps)],
+        ),
+        (
+            rm.encode_pose_with_covariance_stamped_series(stamps, frame_id, p, q, cov),
+            [
+                rm.encode_pose_with_covariance_stamped(int(t), frame_id, p[i], q[i], cov[i])
+                for i, t in enumerate(stamps)
+            ],
+        ),
+        (
+            rm.encode_point_stamped_series(stamps, frame_id, p),
+            [rm.encode_point_stamped(int(t), frame_id, p[i]) for i, t in enumerate(stamps)],
+        ),
+        (
+            rm.encode_joint_state_series(stamps, frame_id, names, j, jd),
+            [
+                rm.encode_joint_state(int(t), frame_id, names, j[i], jd[i])
+                for i, t in enumerate(stamps)
+            ],
+        ),
+        (
+            rm.encode_tf_series(stamps, frame_id, "camera_gt", p, q),
+            [
+                rm.encode_tf_message([(int(t), frame_id, "camera_gt", p[i], q[i])])
+                for i, t in enumerate(stamps)
+            ],
+        ),
+    ]
+    for series, single in cases:
+        assert series == single
+    assert rm.encode_point_stamped_series(stamps[:0], frame_id, p[:0]) == []
+
+
+def test_series_encoder_rejects_stamps_beyond_ros_time() -> None:
+    from vico.datasets.rosmsg import encode_point_stamped_series
+
+    with pytest.raises(ValueError, match="int32"):
+        encode_point_stamped_series(np.array([2**31 * 10**9]), "world", np.zeros((1, 3)))
