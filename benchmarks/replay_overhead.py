@@ -4,14 +4,16 @@
    those frames (its ``update_imu``/``update_frame`` calls only). Then ``vico replay`` runs end
    to end on the same log (reading, localizer, evaluation, the TA controller on the estimates
    and on the ground truth, every output file and the HTML report). Target (issue 8): the
-   pipeline adds at most 15 % to the localizer's time. Beside it, the floor no pipeline can go
-   under: a bare ``mcap`` iteration of the same file's messages (decompression only, nothing
-   decoded), as a fraction of the localizer's time.
+   pipeline adds at most 15 % to the localizer's time. CPU seconds (every thread) are measured
+   beside the wall time: the localizer alone keeps more than one core busy (OpenCV's pool), and
+   the replay adds decompression (the reader's thread), control and writing, so on N cores the
+   replay cannot end before its CPU seconds / N; that bound, as an overhead, is reported too.
 2. Grid: the ``vico benchmark`` command (a fresh process each time, as users run it) on 2 logs
    x every localizer with ``--jobs 1`` and ``--jobs 2``. Target: at least 1.7x with 2 workers on
    this 2-core machine. One worker lets OpenCV use every core (ArUco and ORB detection run in
    its thread pool); two workers get one core each. So the speed-up is also given against one
-   worker held to one core (``OPENCV_FOR_THREADS_NUM=1``): how well the workers themselves scale.
+   worker held to one core (``OPENCV_FOR_THREADS_NUM=1``): how well the workers themselves scale,
+   and with the ceiling N x (one worker's wall time) / (two workers' CPU seconds).
 
     .venv/bin/python benchmarks/replay_overhead.py [--seconds 20] [--localizers marker-ekf,p2plane]
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -47,8 +50,9 @@ def cached_log(scenario: str, seconds: float, size: tuple[int, int]) -> Path:
     return path
 
 
-def localizer_alone(log_path: Path, name: str) -> tuple[float, int]:
-    """Seconds inside the localizer's calls on frames decoded beforehand, and the frame count."""
+def localizer_alone(log_path: Path, name: str) -> tuple[float, float, int]:
+    """Wall and CPU seconds (every thread) of the localizer's calls on frames decoded beforehand,
+    and the frame count."""
     from vico.datasets.logs import open_log
     from vico.datasets.memory import retained_heap
     from vico.datasets.types import ImuSample
@@ -71,49 +75,56 @@ def localizer_alone(log_path: Path, name: str) -> tuple[float, int]:
     localizer.reset(initial)
     frames = 0
     with retained_heap():  # the allocator setting the pipeline's reading loop runs under
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for event in events:
             if isinstance(event, ImuSample):
                 localizer.update_imu(event)
             else:
                 localizer.update_frame(event)
                 frames += 1
-        return time.perf_counter() - t0, frames
+        return time.perf_counter() - t0, time.process_time() - c0, frames
 
 
-def pipeline(log_path: Path, name: str) -> tuple[float, dict[str, float]]:
+def pipeline(log_path: Path, name: str) -> tuple[float, float, dict[str, float]]:
+    """Wall and CPU seconds (every thread) of one ``replay`` with the TA controller, and its stages."""
     from vico.replay.run import ReplayOptions, replay
 
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         result = replay(log_path, tmp, ReplayOptions(localizer=name, controller="ta"))
-        return time.perf_counter() - t0, result.seconds
+        return time.perf_counter() - t0, time.process_time() - c0, result.seconds
 
 
 def bare_read(log_path: Path) -> float:
-    """Seconds of a bare ``mcap`` iteration over every message of the file (nothing decoded)."""
+    """CPU seconds of a bare ``mcap`` iteration over every message of the file (nothing decoded)."""
     from mcap.reader import make_reader
 
-    t0 = time.perf_counter()
+    c0 = time.process_time()
     with log_path.open("rb") as handle:
         for _ in make_reader(handle).iter_messages():
             pass
-    return time.perf_counter() - t0
+    return time.process_time() - c0
 
 
-def grid(logs: list[Path], names: list[str], jobs: int, one_core: bool = False) -> float:
-    """Wall seconds of ``vico benchmark LOGS --localizers NAMES --jobs JOBS`` in a fresh process."""
+def grid(
+    logs: list[Path], names: list[str], jobs: int, one_core: bool = False
+) -> tuple[float, float]:
+    """Wall and CPU seconds (the command and its workers) of ``vico benchmark LOGS --localizers
+    NAMES --jobs JOBS`` in a fresh process."""
     vico = Path(sys.executable).with_name("vico")
     with tempfile.TemporaryDirectory() as tmp:
         command = [str(vico), "benchmark", *map(str, logs), "--localizers", ",".join(names)]
         command += ["--jobs", str(jobs), "--out", str(Path(tmp) / "b"), "--quiet"]
-        t0 = time.perf_counter()
         env = dict(os.environ, OPENCV_FOR_THREADS_NUM="1") if one_core else None
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
         done = subprocess.run(command, capture_output=True, text=True, check=False, env=env)
         elapsed = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if done.returncode != 0:
             print(f"  vico benchmark --jobs {jobs} failed: {done.stderr.strip()}", file=sys.stderr)
-        return elapsed
+        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return elapsed, cpu
 
 
 def main() -> None:
@@ -133,18 +144,23 @@ def main() -> None:
         "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
     )
     args = parser.parse_args()
+    cores = (
+        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    )
     log = cached_log("handheld", args.seconds, (640, 480))
     rows = []
-    floor = min(bare_read(log) for _ in range(3))
+    decompress = min(bare_read(log) for _ in range(3))
     for name in [n.strip() for n in args.localizers.split(",") if n.strip()]:
-        alone, frames = localizer_alone(log, name)
-        total, stages = pipeline(log, name)
+        alone, alone_cpu, frames = localizer_alone(log, name)
+        total, total_cpu, stages = pipeline(log, name)
         overhead = total / alone - 1.0
-        rows.append((name, frames, alone, total, overhead, stages))
+        bound = max(alone, total_cpu / cores) / alone - 1.0
+        rows.append((name, frames, alone, alone_cpu, total, total_cpu, overhead, bound, stages))
         stage_text = ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if k != "total")
         print(
-            f"{name:15s} {frames} frames  alone {alone:6.2f} s  replay {total:6.2f} s  overhead {overhead * 100:5.1f} %"
-            f"  (bare mcap read {floor / alone * 100:.0f} % of alone; {stage_text})",
+            f"{name:15s} {frames} frames  alone {alone:6.2f} s ({alone_cpu / alone:.2f} cores)"
+            f"  replay {total:6.2f} s (CPU {total_cpu:.2f} s)  overhead {overhead * 100:5.1f} %"
+            f"  least its CPU allows on {cores} cores {bound * 100:5.1f} %  ({stage_text})",
             flush=True,
         )
     grid_logs = [
@@ -153,13 +169,15 @@ def main() -> None:
     from vico.localizers import available
 
     grid_names = sorted(available())
-    one = grid(grid_logs, grid_names, 1)
-    single = grid(grid_logs, grid_names, 1, one_core=True)
-    two = grid(grid_logs, grid_names, 2)
+    one, one_cpu = grid(grid_logs, grid_names, 1)
+    single, _ = grid(grid_logs, grid_names, 1, one_core=True)
+    two, two_cpu = grid(grid_logs, grid_names, 2)
+    ceiling = cores * one / two_cpu
     print(
-        f"grid 2 logs x {len(grid_names)} localizers: --jobs 1 {one:.1f} s "
-        f"(one core per cell: {single:.1f} s), --jobs 2 {two:.1f} s, "
-        f"speed-up {one / two:.2f}x ({single / two:.2f}x against one core)",
+        f"grid 2 logs x {len(grid_names)} localizers: --jobs 1 {one:.1f} s (CPU {one_cpu:.1f} s, "
+        f"{one_cpu / one:.2f} cores; one core per cell: {single:.1f} s), --jobs 2 {two:.1f} s "
+        f"(CPU {two_cpu:.1f} s), speed-up {one / two:.2f}x ({single / two:.2f}x against one core; "
+        f"at most {ceiling:.2f}x with this CPU on {cores} cores)",
         flush=True,
     )
     if not args.no_write:
@@ -170,23 +188,29 @@ def main() -> None:
             "",
             "`vico replay` end to end (reading, localizer, evaluation, TA controller on the estimates and on the",
             "ground truth, every output file, the HTML report) against the localizer alone on the same frames,",
-            f"decoded beforehand; `handheld`, 640x480, {args.seconds:g} s. Target: at most +15 %. The floor: a bare",
-            f"`mcap` iteration of the file's messages (decompression only, nothing decoded) takes {floor:.2f} s.",
+            f"decoded beforehand; `handheld`, 640x480, {args.seconds:g} s. Target: at most +15 %. CPU seconds count every",
+            "thread: OpenCV runs ArUco detection on both cores and the MCAP reader decompresses in its own thread, so the",
+            f"localizer alone already keeps more than one core busy. On {cores} cores no schedule of the replay's CPU work",
+            "can end before (replay CPU) / cores: the last column is the overhead that bound leaves. Decompression alone",
+            f"(a bare `mcap` iteration of the file) takes {decompress:.2f} s of CPU.",
             "",
-            "| localizer | frames | localizer alone [s] | vico replay [s] | overhead | bare mcap read / alone | stages [s] |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | --- |",
+            "| localizer | frames | alone [s] | alone cores | replay [s] | replay CPU [s] | overhead | least overhead the CPU allows | stages [s] |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
         ]
-        for name, frames, alone, total, overhead, stages in rows:
+        for name, frames, alone, alone_cpu, total, total_cpu, overhead, bound, stages in rows:
             stage_text = ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if k != "total")
             lines.append(
-                f"| {name} | {frames} | {alone:.2f} | {total:.2f} | {overhead * 100:+.1f} % | {floor / alone * 100:.0f} % | {stage_text} |"
+                f"| {name} | {frames} | {alone:.2f} | {alone_cpu / alone:.2f} | {total:.2f} | {total_cpu:.2f} "
+                f"| {overhead * 100:+.1f} % | {bound * 100:+.1f} % | {stage_text} |"
             )
         lines += [
             "",
             f"`vico benchmark` (the command, a fresh process each) on 2 logs ({args.grid_seconds:g} s, 640x480) x {', '.join(grid_names)}:",
-            f"`--jobs 1` {one:.1f} s, `--jobs 2` {two:.1f} s, speed-up **{one / two:.2f}x** (target >= 1.7x). One worker lets OpenCV's",
-            f"thread pool use both cores (ArUco, ORB); held to one core (`OPENCV_FOR_THREADS_NUM=1`) `--jobs 1` takes {single:.1f} s,",
-            f"so the two workers scale **{single / two:.2f}x** over one.",
+            f"`--jobs 1` {one:.1f} s (CPU {one_cpu:.1f} s: {one_cpu / one:.2f} cores busy on average), `--jobs 2` {two:.1f} s "
+            f"(CPU {two_cpu:.1f} s), speed-up **{one / two:.2f}x** (target >= 1.7x).",
+            f"Two workers cannot beat {cores} x (`--jobs 1` wall) / (`--jobs 2` CPU) = **{ceiling:.2f}x** on {cores} cores, because",
+            "one worker already uses the second core (OpenCV's pool, the reader's decompression thread). Held to one",
+            f"OpenCV thread (`OPENCV_FOR_THREADS_NUM=1`) `--jobs 1` takes {single:.1f} s, and two workers scale **{single / two:.2f}x** over it.",
         ]
         update_section("replay_overhead", "\n".join(lines))
     shutil.rmtree(CACHE / "tmp", ignore_errors=True)
