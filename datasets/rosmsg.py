@@ -544,17 +544,24 @@ def _rows(values: Any, size: int) -> NDArray[np.float64]:
     return np.asarray(values, dtype=float).reshape(-1, size)
 
 
+def _stamped_floats_series(
+    stamps_ns: Any, frame_id: str, values: NDArray[np.float64]
+) -> list[bytes]:
+    """Messages of a header and one float block (``values``: one row per message)."""
+    if values.shape[0] == 0:
+        return []
+    w = CdrWriter()
+    w.header(0, frame_id)
+    w.f64s(values[0])
+    return cdr_series(w, stamps_ns, [values])
+
+
 def encode_pose_stamped_series(
     stamps_ns: Any, frame_id: str, positions: Any, quats_xyzw: Any
 ) -> list[bytes]:
     """:func:`encode_pose_stamped` for ``n`` stamps, positions ``(n, 3)`` and quaternions ``(n, 4)``."""
     poses = np.hstack([_rows(positions, 3), _rows(quats_xyzw, 4)])
-    if poses.shape[0] == 0:
-        return []
-    w = CdrWriter()
-    w.header(0, frame_id)
-    w.f64s(poses[0])
-    return cdr_series(w, stamps_ns, [poses])
+    return _stamped_floats_series(stamps_ns, frame_id, poses)
 
 
 def encode_pose_with_covariance_stamped(
@@ -580,23 +587,12 @@ def encode_pose_with_covariance_stamped_series(
 ) -> list[bytes]:
     """:func:`encode_pose_with_covariance_stamped` for ``n`` stamps (covariances ``(n, 6, 6)``)."""
     values = np.hstack([_rows(positions, 3), _rows(quats_xyzw, 4), _rows(covariances, 36)])
-    if values.shape[0] == 0:
-        return []
-    w = CdrWriter()
-    w.header(0, frame_id)
-    w.f64s(values[0])
-    return cdr_series(w, stamps_ns, [values])
+    return _stamped_floats_series(stamps_ns, frame_id, values)
 
 
 def encode_point_stamped_series(stamps_ns: Any, frame_id: str, points: Any) -> list[bytes]:
     """:func:`encode_point_stamped` for ``n`` stamps and points ``(n, 3)``."""
-    rows = _rows(points, 3)
-    if rows.shape[0] == 0:
-        return []
-    w = CdrWriter()
-    w.header(0, frame_id)
-    w.f64s(rows[0])
-    return cdr_series(w, stamps_ns, [rows])
+    return _stamped_floats_series(stamps_ns, frame_id, _rows(points, 3))
 
 
 def encode_joint_state_series(
