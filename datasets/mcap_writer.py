@@ -82,14 +82,6 @@ def _header(stamp_ns: int, frame_id: str) -> dict[str, Any]:
     return {"stamp": _stamp(stamp_ns), "frame_id": frame_id}
 
 
-def _pose(T: ArrayLike) -> dict[str, Any]:
-    p, q = pose_to_pq(np.asarray(T, dtype=float))
-    return {
-        "position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
-        "orientation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
-    }
-
-
 def _vector3(v: ArrayLike) -> dict[str, float]:
     x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
     return {"x": x, "y": y, "z": z}
@@ -389,28 +381,6 @@ class McapLogWriter:
             topic,
             "geometry_msgs/msg/PoseStamped",
             encode_pose_stamped(stamp_ns, frame_id, p, q),
-            stamp_ns if log_time_ns is None else log_time_ns,
-        )
-
-    def write_pose_with_covariance(
-        self,
-        topic: str,
-        stamp_ns: int,
-        T_world_body: ArrayLike,
-        covariance: ArrayLike,
-        *,
-        frame_id: str = "world",
-        log_time_ns: int | None = None,
-    ) -> None:
-        """A ``geometry_msgs/msg/PoseWithCovarianceStamped`` (6x6 over position, rotation)."""
-        cov = np.asarray(covariance, dtype=float).reshape(36)
-        self.write(
-            topic,
-            "geometry_msgs/msg/PoseWithCovarianceStamped",
-            {
-                "header": _header(stamp_ns, frame_id),
-                "pose": {"pose": _pose(T_world_body), "covariance": cov.tolist()},
-            },
             stamp_ns if log_time_ns is None else log_time_ns,
         )
 

@@ -488,30 +488,17 @@ def cdr_series(first: CdrWriter, stamps_ns: Any, blocks: Any) -> list[bytes]:
     return [blob[i * length : (i + 1) * length] for i in range(n)]
 
 
-def encode_pose_stamped(stamp_ns: int, frame_id: str, position: Any, quat_xyzw: Any) -> bytes:
-    """CDR of ``geometry_msgs/msg/PoseStamped``."""
+def _stamped_floats(stamp_ns: int, frame_id: str, *parts: Any) -> CdrWriter:
+    """A header, then one float block of ``parts`` (PoseStamped, PointStamped, ...WithCovariance)."""
     w = CdrWriter()
     w.header(stamp_ns, frame_id)
-    w.f64s(
-        np.concatenate(
-            [np.asarray(position, float).reshape(3), np.asarray(quat_xyzw, float).reshape(4)]
-        )
-    )
-    return w.data()
+    w.f64s(np.concatenate([np.asarray(part, float).reshape(-1) for part in parts]))
+    return w
 
 
-def encode_point_stamped(stamp_ns: int, frame_id: str, point: Any) -> bytes:
-    """CDR of ``geometry_msgs/msg/PointStamped``."""
-    w = CdrWriter()
-    w.header(stamp_ns, frame_id)
-    w.f64s(np.asarray(point, float).reshape(3))
-    return w.data()
-
-
-def encode_joint_state(
+def _joint_state(
     stamp_ns: int, frame_id: str, names: Any, position: Any, velocity: Any
-) -> bytes:
-    """CDR of ``sensor_msgs/msg/JointState`` (no efforts)."""
+) -> CdrWriter:
     w = CdrWriter()
     w.header(stamp_ns, frame_id)
     w.u32(len(names))
@@ -522,11 +509,10 @@ def encode_joint_state(
         w.u32(array.shape[0])
         w.f64s(array)
     w.u32(0)
-    return w.data()
+    return w
 
 
-def encode_tf_message(transforms: Any) -> bytes:
-    """CDR of ``tf2_msgs/msg/TFMessage`` from ``(stamp_ns, parent, child, translation, quat_xyzw)``."""
+def _tf_message(transforms: Any) -> CdrWriter:
     w = CdrWriter()
     w.u32(len(transforms))
     for stamp_ns, parent, child, translation, quat in transforms:
@@ -537,7 +523,47 @@ def encode_tf_message(transforms: Any) -> bytes:
                 [np.asarray(translation, float).reshape(3), np.asarray(quat, float).reshape(4)]
             )
         )
-    return w.data()
+    return w
+
+
+def encode_pose_stamped(stamp_ns: int, frame_id: str, position: Any, quat_xyzw: Any) -> bytes:
+    """CDR of ``geometry_msgs/msg/PoseStamped``."""
+    return _stamped_floats(
+        stamp_ns, frame_id, np.reshape(position, 3), np.reshape(quat_xyzw, 4)
+    ).data()
+
+
+def encode_point_stamped(stamp_ns: int, frame_id: str, point: Any) -> bytes:
+    """CDR of ``geometry_msgs/msg/PointStamped``."""
+    return _stamped_floats(stamp_ns, frame_id, np.reshape(point, 3)).data()
+
+
+def encode_pose_with_covariance_stamped(
+    stamp_ns: int, frame_id: str, position: Any, quat_xyzw: Any, covariance: Any
+) -> bytes:
+    """CDR of ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6, row-major)."""
+    return _stamped_floats(
+        stamp_ns,
+        frame_id,
+        np.reshape(position, 3),
+        np.reshape(quat_xyzw, 4),
+        np.reshape(covariance, 36),
+    ).data()
+
+
+def encode_joint_state(
+    stamp_ns: int, frame_id: str, names: Any, position: Any, velocity: Any
+) -> bytes:
+    """CDR of ``sensor_msgs/msg/JointState`` (no efforts)."""
+    return _joint_state(stamp_ns, frame_id, names, position, velocity).data()
+
+
+def encode_tf_message(transforms: Any) -> bytes:
+    """CDR of ``tf2_msgs/msg/TFMessage`` from ``(stamp_ns, parent, child, translation, quat_xyzw)``."""
+    return _tf_message(transforms).data()
+
+
+# -- series: many messages of one layout at once (the layout from the one-message writers above)
 
 
 def _rows(values: Any, size: int) -> NDArray[np.float64]:
@@ -547,13 +573,9 @@ def _rows(values: Any, size: int) -> NDArray[np.float64]:
 def _stamped_floats_series(
     stamps_ns: Any, frame_id: str, values: NDArray[np.float64]
 ) -> list[bytes]:
-    """Messages of a header and one float block (``values``: one row per message)."""
     if values.shape[0] == 0:
         return []
-    w = CdrWriter()
-    w.header(0, frame_id)
-    w.f64s(values[0])
-    return cdr_series(w, stamps_ns, [values])
+    return cdr_series(_stamped_floats(0, frame_id, values[0]), stamps_ns, [values])
 
 
 def encode_pose_stamped_series(
@@ -562,24 +584,6 @@ def encode_pose_stamped_series(
     """:func:`encode_pose_stamped` for ``n`` stamps, positions ``(n, 3)`` and quaternions ``(n, 4)``."""
     poses = np.hstack([_rows(positions, 3), _rows(quats_xyzw, 4)])
     return _stamped_floats_series(stamps_ns, frame_id, poses)
-
-
-def encode_pose_with_covariance_stamped(
-    stamp_ns: int, frame_id: str, position: Any, quat_xyzw: Any, covariance: Any
-) -> bytes:
-    """CDR of ``geometry_msgs/msg/PoseWithCovarianceStamped`` (covariance 6x6, row-major)."""
-    w = CdrWriter()
-    w.header(stamp_ns, frame_id)
-    w.f64s(
-        np.concatenate(
-            [
-                np.asarray(position, float).reshape(3),
-                np.asarray(quat_xyzw, float).reshape(4),
-                np.asarray(covariance, float).reshape(36),
-            ]
-        )
-    )
-    return w.data()
 
 
 def encode_pose_with_covariance_stamped_series(
@@ -602,16 +606,7 @@ def encode_joint_state_series(
     q, q_dot = _rows(positions, len(names)), _rows(velocities, len(names))
     if q.shape[0] == 0:
         return []
-    w = CdrWriter()
-    w.header(0, frame_id)
-    w.u32(len(names))
-    for name in names:
-        w.string(name)
-    for values in (q[0], q_dot[0]):
-        w.u32(values.shape[0])
-        w.f64s(values)
-    w.u32(0)
-    return cdr_series(w, stamps_ns, [q, q_dot])
+    return cdr_series(_joint_state(0, frame_id, names, q[0], q_dot[0]), stamps_ns, [q, q_dot])
 
 
 def encode_tf_series(
@@ -621,9 +616,5 @@ def encode_tf_series(
     poses = np.hstack([_rows(translations, 3), _rows(quats_xyzw, 4)])
     if poses.shape[0] == 0:
         return []
-    w = CdrWriter()
-    w.u32(1)
-    w.header(0, parent)
-    w.string(child)
-    w.f64s(poses[0])
-    return cdr_series(w, stamps_ns, [poses])
+    template = _tf_message([(0, parent, child, poses[0, :3], poses[0, 3:])])
+    return cdr_series(template, stamps_ns, [poses])

@@ -85,17 +85,20 @@ def write_poses_mcap(
             positions, quats = poses_to_pq(np.stack([e.T_world_cam for e in usable]))
             poses = encode_pose_stamped_series(stamps, "world", positions, quats)
             tfs = encode_tf_series(stamps, "world", "camera_est", positions, quats)
-            with_cov = [i for i, e in enumerate(usable) if e.covariance is not None]
+            ros_cov = {
+                i: ros_pose_covariance(e.T_world_cam, e.covariance)
+                for i, e in enumerate(usable)
+                if e.covariance is not None
+            }
             covs: dict[int, bytes] = {}
-            if with_cov:
-                ros_cov = np.stack(
-                    [
-                        ros_pose_covariance(usable[i].T_world_cam, usable[i].covariance)  # type: ignore[arg-type]
-                        for i in with_cov
-                    ]
-                )
+            if ros_cov:
+                with_cov = list(ros_cov)
                 encoded = encode_pose_with_covariance_stamped_series(
-                    stamps[with_cov], "world", positions[with_cov], quats[with_cov], ros_cov
+                    stamps[with_cov],
+                    "world",
+                    positions[with_cov],
+                    quats[with_cov],
+                    np.stack(list(ros_cov.values())),
                 )
                 covs = dict(zip(with_cov, encoded, strict=True))
             pose_ch = w.cdr_channel(OUTPUT_TOPICS["estimate"], pose_type)
