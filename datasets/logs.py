@@ -58,6 +58,12 @@ class LogOptions:
     the ``tf`` pair ``(parent, child)`` that is ground truth; ``ground_truth_file`` is an
     external TUM file; ``depth_scale_m`` is the metres per unit of integer depth images
     (default 0.001 for ROS, 1/5000 for TUM folders).
+
+    ``intrinsics`` overrides what the log says about its camera (camera_info, a TUM folder's
+    preset or ``calibration.txt``); ``intrinsics_source`` says where they came from (shown as
+    ``given (<source>)``), and ``scale_intrinsics`` scales them to the log's image size
+    (presets) instead of requiring that size (calibration files). :meth:`with_intrinsics`
+    sets all three from a preset name or a YAML file.
     """
 
     rgb_topic: str | None = None
@@ -71,6 +77,8 @@ class LogOptions:
     reorder_window_s: float = 0.5
     depth_scale_m: float | None = None
     intrinsics: CameraIntrinsics | None = None
+    intrinsics_source: str | None = None
+    scale_intrinsics: bool = False
 
     def __post_init__(self) -> None:
         if not (self.pair_tolerance_s >= 0 and math.isfinite(self.pair_tolerance_s)):
@@ -82,6 +90,22 @@ class LogOptions:
         if self.depth_scale_m is not None and not (self.depth_scale_m > 0):
             msg = f"depth scale must be positive, got {self.depth_scale_m}"
             raise DataError(msg)
+
+    def with_intrinsics(self, spec: str | Path | None) -> LogOptions:
+        """These options with the intrinsics ``spec`` names: a preset (``freiburg1``, ``freiburg2``,
+        ``freiburg3``; scaled to the log's image size) or a camera_info / flat YAML file (for
+        the log's image size); ``None`` leaves them as they are. A bad spec raises :class:`LogError`."""
+        if spec is None:
+            return self
+        from .calibration import is_intrinsics_preset, load_intrinsics
+
+        preset = is_intrinsics_preset(spec)
+        return dataclasses.replace(
+            self,
+            intrinsics=load_intrinsics(spec),
+            intrinsics_source=f"--intrinsics {str(spec).strip().lower()}" if preset else str(spec),
+            scale_intrinsics=preset,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,6 +220,33 @@ class Log(abc.ABC):
     @abc.abstractmethod
     def intrinsics(self) -> CameraIntrinsics | None:
         """The colour camera's intrinsics (the depth camera's for a depth-only log)."""
+
+    def intrinsics_source(self) -> str:
+        """Where :meth:`intrinsics` come from: ``given (...)`` when :attr:`LogOptions.intrinsics`
+        is set, else the log's own (``camera_info`` here; readers say more)."""
+        if self.options.intrinsics is not None:
+            source = self.options.intrinsics_source
+            return f"given ({source})" if source else "given"
+        return "camera_info"
+
+    def _given_intrinsics(self, image_size: tuple[int, int] | None) -> CameraIntrinsics:
+        """:attr:`LogOptions.intrinsics` for the log's images of ``image_size`` (``None``: not
+        known): scaled to it when :attr:`LogOptions.scale_intrinsics`, else it must match."""
+        from .calibration import fit_intrinsics
+
+        given = self.options.intrinsics
+        assert given is not None
+        if image_size is None:
+            return given
+        try:
+            return fit_intrinsics(
+                given,
+                image_size,
+                scale=self.options.scale_intrinsics,
+                source=self.options.intrinsics_source or "the given intrinsics",
+            )
+        except LogError as exc:
+            raise self._error(str(exc)) from None
 
     @abc.abstractmethod
     def _items(
@@ -481,6 +532,7 @@ class Log(abc.ABC):
             "detected": {k.value: v for k, v in streams.items()},
             "images": images,
             "intrinsics": intr,
+            "intrinsics_source": self.intrinsics_source(),
             "ground_truth": streams.get(StreamKind.GROUND_TRUTH),
             "marker_map": None
             if marker_map is None

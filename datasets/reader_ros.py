@@ -268,7 +268,7 @@ class RosLog(Log):
     @cached_property
     def _intrinsics(self) -> CameraIntrinsics | None:
         if self.options.intrinsics is not None:
-            return self.options.intrinsics
+            return self._given_intrinsics(self._image_size)
         topic = self._detected[StreamKind.CAMERA_INFO]
         if topic is None:
             return None
@@ -282,6 +282,25 @@ class RosLog(Log):
     def intrinsics(self) -> CameraIntrinsics | None:
         self._check_open()
         return self._intrinsics
+
+    def intrinsics_source(self) -> str:
+        if self.options.intrinsics is None and self._detected[StreamKind.CAMERA_INFO] is None:
+            return "none (no camera_info stream)"
+        return super().intrinsics_source()
+
+    @cached_property
+    def _image_size(self) -> tuple[int, int] | None:
+        """``(width, height)`` of the first colour image (depth for a depth-only log), or ``None``."""
+        for kind in (StreamKind.RGB, StreamKind.DEPTH):
+            msg = self._first_images.get(kind)
+            if msg is None:
+                continue
+            if isinstance(msg, ImageMsg):
+                return int(msg.width), int(msg.height)
+            item = Item(kind, msg.stamp_ns, msg, self._detected[kind] or kind.value)
+            image = self._decode_rgb(item) if kind is StreamKind.RGB else self._decode_depth(item)
+            return int(image.shape[1]), int(image.shape[0])
+        return None
 
     @cached_property
     def _first_images(self) -> dict[StreamKind, ImageMsg | CompressedImageMsg]:

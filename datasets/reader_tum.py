@@ -1,9 +1,14 @@
 """Reading TUM RGB-D benchmark folders: ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``, ``accelerometer.txt``.
 
 Depth PNGs hold ``depth_factor`` units per metre (5000 by default, ``LogOptions.depth_scale_m``
-overrides). Intrinsics come from the freiburg1/2/3 preset named in the folder, else the ROS
-default 525/525/319.5/239.5; a ``calibration.txt`` (ETH3D style ``fx fy cx cy [k1 k2 p1 p2 k3]``)
-overrides both. The Kinect accelerometer has no gyroscope, so its samples carry NaN rates.
+overrides). The Kinect accelerometer has no gyroscope, so its samples carry NaN rates.
+
+Intrinsics, the first that applies: ``LogOptions.intrinsics`` (``--intrinsics``); a
+``calibration.txt`` (ETH3D style ``fx fy cx cy [k1 k2 p1 p2 k3]``); the freiburg1/2/3 preset
+named in the folder's name (the name as given, else, when that names none, the name of the
+folder it resolves to through symlinks, so every command reading the same folder picks the
+same preset); else the ROS default 525/525/319.5/239.5. Presets and the ROS default are for
+640x480 images and are scaled to the folder's image size.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import codecs
+from .calibration import INTRINSICS_PRESETS, ROS_DEFAULT_INTRINSICS, fit_intrinsics
 from .errors import DataError, LogError
 from .fileio import read_text
 from .logs import Item, Log, LogOptions, StreamKind, TopicInfo
@@ -30,14 +36,8 @@ __all__ = ["TUM_DEPTH_FACTOR", "TUM_INTRINSICS", "TumLog"]
 #: Depth PNG units per metre in the TUM RGB-D benchmark.
 TUM_DEPTH_FACTOR = 5000.0
 
-#: Colour-camera calibrations published with the benchmark (fx, fy, cx, cy, d0..d4).
-TUM_INTRINSICS: dict[str, tuple[float, float, float, float, tuple[float, ...]]] = {
-    "freiburg1": (517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
-    "freiburg2": (520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)),
-    "freiburg3": (535.4, 539.2, 320.1, 247.6, ()),
-}
-#: The ROS default the benchmark recommends when the camera is unknown.
-ROS_DEFAULT_INTRINSICS = (525.0, 525.0, 319.5, 239.5, ())
+#: Colour-camera calibrations published with the benchmark, for 640x480 images.
+TUM_INTRINSICS = INTRINSICS_PRESETS
 
 _SEP = re.compile(r"[\s,]+")
 
@@ -121,7 +121,7 @@ class TumLog(Log):
         return {
             StreamKind.RGB: "rgb.txt" if self._rgb else None,
             StreamKind.DEPTH: "depth.txt" if self._depth else None,
-            StreamKind.CAMERA_INFO: self._intrinsics_source,
+            StreamKind.CAMERA_INFO: self.intrinsics_source(),
             StreamKind.IMU: "accelerometer.txt" if self._accel else None,
             StreamKind.GROUND_TRUTH: gt,
         }
@@ -140,46 +140,67 @@ class TumLog(Log):
         return int(image.shape[1]), int(image.shape[0])
 
     @cached_property
+    def _preset(self) -> tuple[str, str] | None:
+        """``(preset, why)`` by folder name: the name as given, else the resolved folder's name.
+
+        The one rule for every command: a symlink ``mylog -> rgbd_dataset_freiburg1_xyz`` gives
+        freiburg1 whether a command opens the link or its target, and a link whose own name
+        says ``freiburg2`` gives freiburg2 either way.
+        """
+        given = self.path.name
+        for name in TUM_INTRINSICS:
+            if name in given.lower():
+                return name, "folder name"
+        try:
+            resolved = self.path.resolve().name
+        except (OSError, RuntimeError):  # a symlink loop, an unreadable parent
+            return None
+        if resolved != given:
+            for name in TUM_INTRINSICS:
+                if name in resolved.lower():
+                    return name, f"name of the resolved folder {resolved}"
+        return None
+
+    @cached_property
     def _intrinsics_source(self) -> str:
-        if self.options.intrinsics is not None:
-            return "given"
         if (self.path / "calibration.txt").is_file():
             return "calibration.txt"
-        for name in TUM_INTRINSICS:
-            if name in self.path.name.lower():
-                return f"{name} preset"
-        return "ROS default 525/525/319.5/239.5"
+        if self._preset is not None:
+            name, why = self._preset
+            return f"{name} preset ({why})"
+        return "ROS default 525/525/319.5/239.5 (no freiburg1/2/3 in the folder name)"
+
+    def intrinsics_source(self) -> str:
+        if self.options.intrinsics is not None:
+            return super().intrinsics_source()
+        return self._intrinsics_source
 
     @cached_property
     def _intrinsics(self) -> CameraIntrinsics:
         if self.options.intrinsics is not None:
-            return self.options.intrinsics
+            return self._given_intrinsics(self._image_size)
         width, height = self._image_size
         calib = self.path / "calibration.txt"
-        if calib.is_file():
-            fields = _SEP.split(calib.read_text(encoding="utf-8", errors="replace").strip())
-            try:
-                values = [float(v) for v in fields if v]
-            except ValueError:
-                raise self._error(
-                    "calibration.txt: expected numbers 'fx fy cx cy [distortion...]'"
-                ) from None
-            if len(values) < 4:
-                raise self._error(
-                    f"calibration.txt: expected at least fx fy cx cy, found {len(values)} numbers"
-                )
-            fx, fy, cx, cy = values[:4]
-            dist: tuple[float, ...] = tuple(values[4:])
-        else:
-            preset = next(
-                (v for k, v in TUM_INTRINSICS.items() if k in self.path.name.lower()),
-                ROS_DEFAULT_INTRINSICS,
-            )
-            fx, fy, cx, cy, dist = preset
+        if not calib.is_file():
+            preset = self._preset
+            base = TUM_INTRINSICS[preset[0]] if preset is not None else ROS_DEFAULT_INTRINSICS
+            return fit_intrinsics(base, (width, height), scale=True, source=self._intrinsics_source)
+        fields = _SEP.split(calib.read_text(encoding="utf-8", errors="replace").strip())
         try:
-            return CameraIntrinsics(width, height, fx, fy, cx, cy, "plumb_bob", dist)
+            values = [float(v) for v in fields if v]
+        except ValueError:
+            raise self._error(
+                "calibration.txt: expected numbers 'fx fy cx cy [distortion...]'"
+            ) from None
+        if len(values) < 4:
+            raise self._error(
+                f"calibration.txt: expected at least fx fy cx cy, found {len(values)} numbers"
+            )
+        fx, fy, cx, cy = values[:4]
+        try:
+            return CameraIntrinsics(width, height, fx, fy, cx, cy, "plumb_bob", tuple(values[4:]))
         except DataError as exc:
-            raise self._error(f"{self._intrinsics_source}: {exc}") from None
+            raise self._error(f"calibration.txt: {exc}") from None
 
     def intrinsics(self) -> CameraIntrinsics | None:
         self._check_open()

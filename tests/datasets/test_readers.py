@@ -27,6 +27,7 @@ from rosfixtures import (
 )
 
 from vico.datasets import codecs
+from vico.datasets.calibration import INTRINSICS_PRESETS, ROS_DEFAULT_INTRINSICS
 from vico.datasets.errors import LogError
 from vico.datasets.logs import LogOptions, StreamKind, open_log
 from vico.datasets.mcap_writer import McapLogWriter
@@ -539,7 +540,8 @@ def test_tum_folder_reads_images_depth_factor_gt_and_accelerometer(tmp_path: Pat
         events = list(log.events())
         gt = log.ground_truth()
     assert intr is not None
-    assert (intr.fx, intr.fy, intr.cx, intr.cy) == (517.3, 516.5, 318.6, 255.3)
+    assert intr == INTRINSICS_PRESETS["freiburg1"].scaled(W, H)  # published for 640x480
+    assert intr.fx == pytest.approx(517.3 * W / 640)
     assert intr.distortion[0] == 0.2624
     assert (intr.width, intr.height) == (W, H)
     frames = [e for e in events if isinstance(e, RGBDFrame)]
@@ -561,8 +563,8 @@ def test_tum_folder_reads_images_depth_factor_gt_and_accelerometer(tmp_path: Pat
 def test_tum_folder_defaults_calibration_and_partial_folders(tmp_path: Path) -> None:
     with open_log(tum_folder(tmp_path, "my_scene")) as log:
         intr = log.intrinsics()
-        assert intr is not None
-        assert (intr.fx, intr.cx) == (525.0, 319.5)
+        assert intr == ROS_DEFAULT_INTRINSICS.scaled(W, H)
+        assert log.intrinsics_source().startswith("ROS default 525/525/319.5/239.5")
     with open_log(
         tum_folder(tmp_path, "calibrated", calibration="500 501 16 12 0.1 0.01 0 0\n")
     ) as log:
@@ -575,6 +577,7 @@ def test_tum_folder_defaults_calibration_and_partial_folders(tmp_path: Path) -> 
             12.0,
         )
         assert intr.distortion == (0.1, 0.01, 0.0, 0.0)
+        assert log.intrinsics_source() == "calibration.txt"
     only_rgb = tum_folder(tmp_path, "only_rgb", depth=False)
     assert all(f.depth_m is None for f in frames_of(only_rgb))
     only_depth = tum_folder(tmp_path, "only_depth", rgb=False)
@@ -582,6 +585,124 @@ def test_tum_folder_defaults_calibration_and_partial_folders(tmp_path: Path) -> 
     assert all(f.rgb is None for f in depth_frames)
     _, mm = rng_images()
     np.testing.assert_allclose(depth_frames[0].depth_m[mm > 0], mm[mm > 0] * 5 / 1000.0, rtol=1e-6)
+
+
+def test_tum_preset_by_the_name_as_given_then_the_resolved_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    target = tum_folder(tmp_path, "rgbd_dataset_freiburg1_x")
+    plain = tmp_path / "mylog"
+    plain.symlink_to(target, target_is_directory=True)
+    named = tmp_path / "scene_freiburg2"
+    named.symlink_to(target, target_is_directory=True)
+    freiburg1 = INTRINSICS_PRESETS["freiburg1"].scaled(W, H)
+    with open_log(target) as log:
+        assert log.intrinsics() == freiburg1
+        assert log.intrinsics_source() == "freiburg1 preset (folder name)"
+        assert log.streams()[StreamKind.CAMERA_INFO] == "freiburg1 preset (folder name)"
+    with open_log(plain) as log:  # no freiburgN in "mylog": the folder it resolves to decides
+        assert log.intrinsics() == freiburg1
+        assert log.intrinsics_source() == (
+            "freiburg1 preset (name of the resolved folder rgbd_dataset_freiburg1_x)"
+        )
+    with open_log(named) as log:  # the name as given wins
+        assert log.intrinsics() == INTRINSICS_PRESETS["freiburg2"].scaled(W, H)
+        assert log.intrinsics_source() == "freiburg2 preset (folder name)"
+    monkeypatch.chdir(plain)
+    with open_log(".") as log:  # "." has no name of its own
+        assert log.intrinsics() == freiburg1
+
+
+def test_tum_given_intrinsics_override_the_folder(tmp_path: Path) -> None:
+    folder = tum_folder(tmp_path, "rgbd_dataset_freiburg1_x", calibration="500 501 16 12\n")
+    options = LogOptions().with_intrinsics("freiburg3")
+    with open_log(folder, options) as log:
+        assert log.intrinsics() == INTRINSICS_PRESETS["freiburg3"].scaled(W, H)
+        assert log.intrinsics_source() == "given (--intrinsics freiburg3)"
+        frames = [e for e in log.events() if isinstance(e, RGBDFrame)]
+        assert frames[0].intrinsics == INTRINSICS_PRESETS["freiburg3"].scaled(W, H)
+        assert log.summary()["intrinsics_source"] == "given (--intrinsics freiburg3)"
+    yaml_file = tmp_path / "cam.yaml"
+    yaml_file.write_text(f"width: {W}\nheight: {H}\nfx: 40\nfy: 41\ncx: 15\ncy: 11\n")
+    with open_log(folder, LogOptions().with_intrinsics(yaml_file)) as log:
+        assert log.intrinsics() == CameraIntrinsics(W, H, 40, 41, 15, 11)
+        assert log.intrinsics_source() == f"given ({yaml_file})"
+    yaml_file.write_text("width: 640\nheight: 480\nfx: 500\nfy: 500\ncx: 320\ncy: 240\n")
+    with (
+        open_log(folder, LogOptions().with_intrinsics(yaml_file)) as log,
+        pytest.raises(
+            LogError,
+            match=rf"rgbd_dataset_freiburg1_x: {yaml_file}: intrinsics for 640x480 images, "
+            rf"but the log's images are {W}x{H}",
+        ),
+    ):
+        log.intrinsics()
+
+
+@pytest.mark.parametrize("container", ["mcap-ros2", "bag1"])
+def test_ros_log_given_intrinsics_override_camera_info(tmp_path: Path, container: str) -> None:
+    b, _, _ = sensor_log(container)
+    path = b.write(log_path(tmp_path, container))
+    with open_log(path) as log:
+        intr = log.intrinsics()
+        assert intr is not None and (intr.fx, intr.cx) == (K.fx, K.cx)
+        assert log.intrinsics_source() == "camera_info"
+    given = tmp_path / "cam.yaml"
+    given.write_text(
+        f"image_width: {W}\nimage_height: {H}\ncamera_matrix: {{rows: 3, cols: 3, "
+        "data: [40, 0, 16, 0, 41, 12, 0, 0, 1]}\ndistortion_model: plumb_bob\n"
+        "distortion_coefficients: {rows: 1, cols: 5, data: [0.1, 0, 0, 0, 0]}\n"
+    )
+    expected = CameraIntrinsics(W, H, 40, 41, 16, 12, "plumb_bob", (0.1, 0, 0, 0, 0))
+    with open_log(path, LogOptions().with_intrinsics(given)) as log:
+        assert log.intrinsics() == expected
+        assert log.intrinsics_source() == f"given ({given})"
+        frames = [e for e in log.events() if isinstance(e, RGBDFrame)]
+        assert frames and all(f.intrinsics == expected for f in frames)
+    with open_log(path, LogOptions().with_intrinsics("freiburg2")) as log:
+        assert log.intrinsics() == INTRINSICS_PRESETS["freiburg2"].scaled(W, H)
+    given.write_text("width: 640\nheight: 480\nfx: 500\nfy: 500\ncx: 320\ncy: 240\n")
+    with (
+        open_log(path, LogOptions().with_intrinsics(given)) as log,
+        pytest.raises(
+            LogError,
+            match=r"cam\.yaml: intrinsics for 640x480 images, but the log's images are 32x24",
+        ),
+    ):
+        list(log.events())
+
+
+def test_compressed_images_give_the_size_for_given_intrinsics(tmp_path: Path) -> None:
+    rgb, mm = rng_images()
+    ok, buf = cv2.imencode(".png", rgb[:, :, ::-1])
+    assert ok
+    path = tmp_path / "cc.mcap"
+    with McapLogWriter(path) as w:
+        w.write_compressed_image("/camera/color/image_raw/compressed", T0, "png", buf.tobytes())
+    with open_log(path, LogOptions().with_intrinsics("freiburg1")) as log:
+        assert log.intrinsics() == INTRINSICS_PRESETS["freiburg1"].scaled(W, H)
+    metres = np.where(mm == 0, np.nan, mm / 1000.0).astype(np.float32)
+    fmt, data = codecs.encode_compressed_depth(metres, encoding="16UC1", method="png")
+    path = tmp_path / "cd.mcap"
+    with McapLogWriter(path) as w:
+        w.write_compressed_image("/camera/depth/image_rect_raw/compressedDepth", T0, fmt, data)
+    with open_log(path, LogOptions().with_intrinsics("freiburg2")) as log:
+        assert log.intrinsics() == INTRINSICS_PRESETS["freiburg2"].scaled(W, H)
+
+
+def test_ros_log_without_camera_info_says_so(tmp_path: Path) -> None:
+    b = LogBuilder("mcap-ros2")
+    rgb, _ = rng_images()
+    b.add(
+        "/camera/color/image_raw", "sensor_msgs/msg/Image", T0, image_msg(b.store, T0, rgb, "rgb8")
+    )
+    path = b.write(tmp_path / "noinfo.mcap")
+    with open_log(path) as log:
+        assert log.intrinsics() is None
+        assert log.intrinsics_source() == "none (no camera_info stream)"
+    with open_log(path, LogOptions().with_intrinsics("freiburg1")) as log:
+        assert log.intrinsics() == INTRINSICS_PRESETS["freiburg1"].scaled(W, H)
+        assert len([e for e in log.events() if isinstance(e, RGBDFrame)]) == 1
 
 
 # ----------------------------------------------------------------------------- bad input
@@ -676,6 +797,25 @@ def test_missing_camera_info_and_size_mismatch(tmp_path: Path) -> None:
         list(log.events())
     with (
         open_log(path, intrinsics=CameraIntrinsics(64, 48, 50, 50, 32, 24)) as log,
+        pytest.raises(
+            LogError,
+            match=r"noinfo\.mcap: the given intrinsics: intrinsics for 64x48 images, but the log's images are 32x24",
+        ),
+    ):
+        list(log.events())
+    b = LogBuilder("mcap-ros2")
+    b.add(
+        "/camera/color/camera_info",
+        "sensor_msgs/msg/CameraInfo",
+        T0,
+        camera_info_msg(b.store, T0, 64, 48, 50, 50, 32, 24),
+    )
+    b.add(
+        "/camera/color/image_raw", "sensor_msgs/msg/Image", T0, image_msg(b.store, T0, rgb, "rgb8")
+    )
+    path = b.write(tmp_path / "bigger.mcap")
+    with (
+        open_log(path) as log,
         pytest.raises(LogError, match="colour image is 32x24 but the camera_info says 64x48"),
     ):
         list(log.events())
