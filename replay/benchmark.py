@@ -78,7 +78,7 @@ _METRIC_OF_COLUMN = {
 class Cell:
     """One (log, localizer) pair of a benchmark with its cache key."""
 
-    log: str  # absolute path
+    log: str  # absolute path as given (symlinks kept)
     name: str  # the log's folder name in OUT
     localizer: str
     options: ReplayOptions
@@ -127,8 +127,14 @@ def _options_json(options: ReplayOptions) -> str:
 def plan_cells(
     logs: Sequence[str | Path], localizers: Sequence[str], options: ReplayOptions
 ) -> list[Cell]:
-    """The cells of a benchmark in log-major order; logs that share a name get their parent's too."""
-    paths = [Path(p).resolve() for p in logs]
+    """The cells of a benchmark in log-major order; logs that share a name get their parent's too.
+
+    A cell opens its log by the absolute path as given, symlinks kept (as ``vico replay`` and
+    ``vico inspect`` do, so the TUM reader sees the same folder name); results are named after
+    the resolved path.
+    """
+    given = [Path(p).absolute() for p in logs]
+    paths = [p.resolve() for p in given]
     for p in paths:
         if not p.exists():
             msg = f"{p}: no such file or folder"
@@ -143,14 +149,16 @@ def plan_cells(
         msg = f"logs with the same name: {', '.join(sorted({n for n in names if names.count(n) > 1}))}"
         raise ReportError(msg)
     cells = []
-    for path, name in zip(paths, names, strict=True):
+    for opened, path, name in zip(given, paths, names, strict=True):
         digest = _file_digest(path)
+        if opened.name != path.name:  # a symlink's own name can choose a TUM folder's preset
+            digest += f"|{opened.name}"
         for localizer in localizers:
             cell_options = dataclasses.replace(options, localizer=localizer)
             key = hashlib.blake2b(
                 f"{digest}|{localizer}|{_options_json(cell_options)}".encode(), digest_size=16
             ).hexdigest()
-            cells.append(Cell(str(path), name, localizer, cell_options, key))
+            cells.append(Cell(str(opened), name, localizer, cell_options, key))
     return cells
 
 

@@ -18,6 +18,7 @@ __all__ = [
     "GtFrames",
     "GtTopic",
     "ImuTopic",
+    "Intrinsics",
     "PairTolerance",
     "RgbTopic",
     "make_log_options",
@@ -56,6 +57,21 @@ DepthScale = Annotated[
     ),
 ]
 
+Intrinsics = Annotated[
+    str | None,
+    typer.Option(
+        "--intrinsics",
+        help=(
+            "Camera intrinsics, overriding the log's (camera_info, calibration.txt, the folder-name "
+            "preset): freiburg1, freiburg2 or freiburg3 (the TUM RGB-D calibrations for 640x480, "
+            "scaled to the log's image size), or a YAML file (a ROS camera_info YAML as "
+            "camera_calibration writes it, or width, height, fx, fy, cx, cy[, distortion_model, "
+            "distortion]) for the log's image size."
+        ),
+        metavar="freiburg1|freiburg2|freiburg3|FILE.yaml",
+    ),
+]
+
 
 def make_log_options(
     rgb_topic: str | None = None,
@@ -67,8 +83,10 @@ def make_log_options(
     ground_truth: Path | None = None,
     pair_tolerance: float = 0.02,
     depth_scale: float | None = None,
+    intrinsics: str | None = None,
 ) -> LogOptions:
-    """:class:`LogOptions` from the shared command-line options (bad values raise ``LogError``)."""
+    """:class:`LogOptions` from the shared command-line options (bad values raise ``LogError``;
+    ``intrinsics`` is read here, so a bad preset or file fails before any work)."""
     from vico.datasets.errors import DataError, LogError
     from vico.datasets.logs import LogOptions
 
@@ -84,6 +102,7 @@ def make_log_options(
         "depth_scale_m": depth_scale,
     }
     try:
-        return LogOptions(**kwargs)
+        options = LogOptions(**kwargs)
     except DataError as exc:
         raise LogError(str(exc)) from None
+    return options.with_intrinsics(intrinsics)

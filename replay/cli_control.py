@@ -9,8 +9,11 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from .cli_common import Intrinsics
+
 if TYPE_CHECKING:
     from vico.control.simulate import TrackingResult
+    from vico.datasets.logs import LogOptions
     from vico.datasets.types import Trajectory
 
 __all__ = ["read_pose_file", "register", "write_control_outputs"]
@@ -32,9 +35,11 @@ def _log_opener() -> Any:
     return None
 
 
-def read_pose_file(path: Path, topic: str | None = None) -> Trajectory:
+def read_pose_file(
+    path: Path, topic: str | None = None, log_options: LogOptions | None = None
+) -> Trajectory:
     """Camera poses from a TUM text file, or from a log vico reads (its ground truth, or the
-    pose topic ``topic``). Problems raise a ``VicoError`` naming the file."""
+    pose topic ``topic``; opened with ``log_options``). Problems raise a ``VicoError`` naming the file."""
     from vico.datasets.errors import ControlError
     from vico.datasets.types import Trajectory
 
@@ -46,7 +51,7 @@ def read_pose_file(path: Path, topic: str | None = None) -> Trajectory:
         if open_log is None:
             msg = f"{path}: reading poses from a log needs the log readers (vico.datasets.open_log), which this installation lacks; give a TUM file"
             raise ControlError(msg)
-        with open_log(path) as log:
+        with open_log(path, log_options) as log:
             trajectory = log.ground_truth() if topic is None else log.trajectory(topic)
         if trajectory is None:
             msg = f"{path}: the log has no ground-truth poses; name a pose topic with --topic"
@@ -209,8 +214,12 @@ def control(
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the control.* metrics as JSON.")
     ] = False,
+    intrinsics: Intrinsics = None,
 ) -> int:
-    """Track a camera pose stream with the KUKA LWR IV visual-coordination controller."""
+    """Track a camera pose stream with the KUKA LWR IV visual-coordination controller.
+
+    --intrinsics is accepted as by every command that opens a log (a --poses log is opened
+    with it); poses do not depend on it."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from vico.control.config import control_config, gains_from
@@ -220,6 +229,7 @@ def control(
     from vico.datasets.paths import CameraPath
 
     from .cli import err_console, out_console
+    from .cli_common import make_log_options
 
     if (poses is None) == (scenario is None):
         msg = "give exactly one of --poses FILE and --scenario NAME"
@@ -241,6 +251,7 @@ def control(
     if "feed_forward" not in setting_values:
         setting_values["feed_forward"] = feed_forward
     config = control_config(setting_values, gains_from(gain_values), source="--set")
+    log_options = make_log_options(intrinsics=intrinsics)
 
     source: Any
     if scenario is not None:
@@ -248,7 +259,7 @@ def control(
         label = scenario
     else:
         assert poses is not None
-        source = read_pose_file(poses, topic)
+        source = read_pose_file(poses, topic, log_options)
         label = str(poses)
 
     with Progress(

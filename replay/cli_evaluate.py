@@ -10,6 +10,8 @@ from typing import Annotated, Any
 
 import typer
 
+from .cli_common import Intrinsics
+
 __all__ = ["register"]
 
 _RELATIONS_HELP = (
@@ -159,14 +161,20 @@ def evaluate_command(
     ] = 0.1,
     out: Annotated[Path | None, typer.Option("--out", help="Write metrics.json here.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
+    intrinsics: Intrinsics = None,
 ) -> int:
-    """Score EST against REF: APE, RPE, alignment, availability, jumps, NEES."""
+    """Score EST against REF: APE, RPE, alignment, availability, jumps, NEES.
+
+    --intrinsics is accepted as by every command that opens a log (a REF or EST log is opened
+    with it); poses do not depend on it."""
     from vico.datasets.config import build_config
     from vico.datasets.errors import ConfigError
     from vico.replay.cli import err_console
     from vico.reports.evaluation import EvalOptions, evaluate
     from vico.reports.results import metrics_to_json, write_metrics_json
     from vico.reports.sources import load_pair
+
+    from .cli_common import make_log_options
 
     fields: dict[str, Any] = {
         "association": association,
@@ -183,6 +191,7 @@ def evaluate_command(
     if relation:
         fields["relations"] = [r.strip() for item in relation for r in item.split(",") if r.strip()]
     options = build_config(EvalOptions, fields, error=ConfigError, source="vico evaluate")
+    log_options = make_log_options(intrinsics=intrinsics)
     with err_console.status("reading the trajectories"):
         ref, est = load_pair(
             reference,
@@ -191,6 +200,7 @@ def evaluate_command(
             est_topic=est_topic,
             ref_frames=ref_frames,
             est_frames=est_frames,
+            log_options=log_options,
         )
     result = evaluate(
         ref.trajectory, est.estimates if est.estimates is not None else est.trajectory, options

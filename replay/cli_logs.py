@@ -16,6 +16,7 @@ from .cli_common import (
     GtFrames,
     GtTopic,
     ImuTopic,
+    Intrinsics,
     PairTolerance,
     RgbTopic,
     make_log_options,
@@ -61,10 +62,14 @@ def print_summary(summary: dict[str, Any]) -> None:
         text = ", ".join(f"{k} {v}" for k, v in details.items())
         detected.add_row(f"{kind} image", Text(text))
     k = summary["intrinsics"]
+    source = summary.get("intrinsics_source")
     if k and "error" not in k:
         detected.add_row(
             "intrinsics",
-            f"{k['width']}x{k['height']} fx {k['fx']:.2f} fy {k['fy']:.2f} cx {k['cx']:.2f} cy {k['cy']:.2f}",
+            Text(
+                f"{k['width']}x{k['height']} fx {k['fx']:.2f} fy {k['fy']:.2f} cx {k['cx']:.2f} cy {k['cy']:.2f}"
+                + (f", from {source}" if source else "")
+            ),
         )
     elif k:
         detected.add_row("intrinsics", Text(k["error"]))
@@ -95,8 +100,10 @@ def inspect(
     ground_truth: GroundTruthFile = None,
     pair_tolerance: PairTolerance = 0.02,
     depth_scale: DepthScale = None,
+    intrinsics: Intrinsics = None,
 ) -> int:
-    """Streams, message counts, rates, duration, resolution, encodings, what was detected, metadata."""
+    """Streams, message counts, rates, duration, resolution, encodings, what was detected
+    (and where the intrinsics came from), metadata."""
     from vico.datasets.logs import open_log
 
     from .cli import out_console
@@ -111,8 +118,11 @@ def inspect(
         ground_truth,
         pair_tolerance,
         depth_scale,
+        intrinsics,
     )
     with open_log(log, options) as opened:
+        if options.intrinsics is not None:
+            opened.intrinsics()  # given intrinsics that do not fit the log are bad input
         summary = opened.summary()
     if as_json:
         out_console.print_json(json.dumps(summary), highlight=False)

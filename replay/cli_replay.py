@@ -16,6 +16,7 @@ from .cli_common import (
     GtFrames,
     GtTopic,
     ImuTopic,
+    Intrinsics,
     PairTolerance,
     RgbTopic,
     make_log_options,
@@ -214,6 +215,7 @@ def replay_command(
     ground_truth: GroundTruthFile = None,
     pair_tolerance: PairTolerance = 0.02,
     depth_scale: DepthScale = None,
+    intrinsics: Intrinsics = None,
 ) -> int:
     """Replay LOG through a localizer, score it, drive the controller, write the results and report."""
     from rich.progress import (
@@ -241,6 +243,7 @@ def replay_command(
         ground_truth,
         pair_tolerance,
         depth_scale,
+        intrinsics,
     )
     options = _replay_options(
         localizer,
@@ -260,6 +263,8 @@ def replay_command(
     )
     total = None
     with open_log(log, log_options) as opened:
+        if log_options.intrinsics is not None:
+            opened.intrinsics()  # given intrinsics that do not fit the log fail before any work
         streams = opened.sensor_streams()
         counts = {t.name: t.count for t in opened.topics()}
         for kind in ("rgb", "depth"):
@@ -329,13 +334,13 @@ def benchmark_command(
     start: Start = None,
     end: End = None,
     no_mcap: NoMcap = False,
+    intrinsics: Intrinsics = None,
 ) -> int:
     """Run every localizer on every log; write benchmark.csv, benchmark.json and index.html."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.text import Text
 
     from vico.datasets.errors import ReportError
-    from vico.datasets.logs import LogOptions
     from vico.localizers import available
 
     from .benchmark import run_benchmark
@@ -362,7 +367,7 @@ def benchmark_command(
         start,
         end,
         no_mcap,
-        LogOptions(),
+        make_log_options(intrinsics=intrinsics),
     )
     progress = Progress(
         TextColumn("[bold]benchmark"),

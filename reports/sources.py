@@ -10,9 +10,13 @@ import enum
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from vico.datasets.errors import EvaluationError, LogError
 from vico.datasets.types import Trajectory
+
+if TYPE_CHECKING:
+    from vico.datasets.logs import LogOptions
 
 from .estimates import EstimateTable, read_estimates_parquet
 
@@ -79,10 +83,15 @@ def detect_kind(path: str | Path) -> SourceKind:
     raise LogError(msg)
 
 
-def _read_log(path: Path, topic: str | None, frames: tuple[str, str] | None) -> Trajectory:
+def _read_log(
+    path: Path,
+    topic: str | None,
+    frames: tuple[str, str] | None,
+    log_options: LogOptions | None = None,
+) -> Trajectory:
     from vico.datasets.logs import open_log
 
-    with open_log(path) as log:
+    with open_log(path, log_options) as log:
         if topic:
             return log.trajectory(topic, frames) if frames else log.trajectory(topic)
         truth = log.ground_truth()
@@ -93,9 +102,13 @@ def _read_log(path: Path, topic: str | None, frames: tuple[str, str] | None) -> 
 
 
 def load_source(
-    path: str | Path, topic: str | None = None, frames: tuple[str, str] | None = None
+    path: str | Path,
+    topic: str | None = None,
+    frames: tuple[str, str] | None = None,
+    log_options: LogOptions | None = None,
 ) -> Source:
-    """Read one side; ``topic`` (and ``frames = (parent, child)`` for ``tf``) selects a log's pose stream."""
+    """Read one side; ``topic`` (and ``frames = (parent, child)`` for ``tf``) selects a log's
+    pose stream, and a log is opened with ``log_options``."""
     p = Path(path)
     if not p.exists():
         msg = f"{p}: no such file or folder"
@@ -111,7 +124,7 @@ def load_source(
     if kind is SourceKind.ESTIMATES:
         table = EstimateTable.from_dataframe(read_estimates_parquet(p), str(p))
         return Source(p, kind, table.trajectory(), table)
-    return Source(p, kind, _read_log(p, topic, frames), topic=topic)
+    return Source(p, kind, _read_log(p, topic, frames, log_options), topic=topic)
 
 
 def _restamped(kitti: Source, other: Source) -> Source:
@@ -136,10 +149,12 @@ def load_pair(
     est_topic: str | None = None,
     ref_frames: tuple[str, str] | None = None,
     est_frames: tuple[str, str] | None = None,
+    log_options: LogOptions | None = None,
 ) -> tuple[Source, Source]:
-    """Read the reference and the estimate; a KITTI side takes the other side's stamps."""
-    ref = load_source(reference, ref_topic, ref_frames)
-    est = load_source(estimate, est_topic, est_frames)
+    """Read the reference and the estimate (a log side opened with ``log_options``); a KITTI
+    side takes the other side's stamps."""
+    ref = load_source(reference, ref_topic, ref_frames, log_options)
+    est = load_source(estimate, est_topic, est_frames, log_options)
     if ref.kind is SourceKind.KITTI and est.kind is not SourceKind.KITTI:
         ref = _restamped(ref, est)
     elif est.kind is SourceKind.KITTI and ref.kind is not SourceKind.KITTI:
