@@ -18,7 +18,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-NOT_BENCHMARKS = {"run_all.py", "results_md.py"}
+NOT_BENCHMARKS = {"run_all.py", "results_md.py", "peers.py"}
+#: Arguments a script needs to write its own section.
+ARGS = {"real_logs.py": ["--write-results"]}
 
 
 def scripts() -> list[Path]:
@@ -41,7 +43,7 @@ def main() -> int:
         t0 = time.perf_counter()
         writes_own = "update_section" in script.read_text(encoding="utf-8")
         run = subprocess.run(
-            [sys.executable, str(script)],
+            [sys.executable, str(script), *ARGS.get(script.name, [])],
             cwd=HERE.parent,
             stdout=subprocess.PIPE,
             text=True,
