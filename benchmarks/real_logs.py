@@ -112,15 +112,21 @@ def shares(estimates: list[Any]) -> tuple[float, float]:
 
 
 def score(reference: Any, estimates: list[Any]) -> tuple[float, float, int]:
-    """``(ATE, RPE [m], RPE pairs)`` after an SE(3) alignment, NaN when there is too little to score."""
+    """``(ATE, RPE [m], RPE pairs)`` after an SE(3) alignment; NaN for what cannot be scored
+    (the ATE alone when the poses span less than the RPE delta)."""
     from vico.datasets.errors import VicoError
     from vico.reports import EvalOptions, evaluate
 
-    options = EvalOptions(align="se3", delta=RPE_DELTA_S, delta_unit="s")
     try:
-        m = evaluate(reference, estimates, options).to_metrics()
+        m = evaluate(
+            reference, estimates, EvalOptions(align="se3", delta=RPE_DELTA_S, delta_unit="s")
+        ).to_metrics()
     except VicoError:
-        return math.nan, math.nan, 0
+        try:  # no pair 1 s apart: the ATE with evaluate's default RPE (consecutive poses)
+            m = evaluate(reference, estimates, EvalOptions(align="se3")).to_metrics()
+        except VicoError:  # fewer than the poses an SE(3) alignment needs
+            return math.nan, math.nan, 0
+        return float(m["ape"]["trans_part"]["rmse"]), math.nan, 0
     ate = float(m["ape"]["trans_part"]["rmse"])
     rpe = m.get("rpe", {})
     return ate, float(rpe.get("trans_part", {}).get("rmse", math.nan)), int(rpe.get("n_pairs", 0))
