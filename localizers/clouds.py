@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from vico.datasets.calibration import check_rigid
 from vico.datasets.errors import DataError, LocalizerError
 from vico.datasets.geometry import invert_pose, skew, so3_exp, so3_log
-from vico.datasets.types import CameraIntrinsics, ImuSample, PoseEstimate, Status
+from vico.datasets.types import CameraIntrinsics, PoseEstimate, Status
 
 from .base import LocalizerContext
 
@@ -233,17 +233,6 @@ class Motion:
         """Seconds from the last accepted pose to ``stamp_ns`` (0 before the first)."""
         return 0.0 if self.last is None else (stamp_ns - self.last_stamp_ns) * 1e-9
 
-    def lost_for_good(self, stamp_ns: int, max_lost_s: float) -> str | None:
-        """Why the odometry cannot resume at ``stamp_ns`` (more than ``max_lost_s`` unobserved), or ``None``."""
-        gap = self.unobserved_s(stamp_ns)
-        if gap > max_lost_s:
-            return f"lost for {gap:.2f} s (more than max_lost_s): the camera moved unseen, no pose to resume from"
-        return None
-
-    def forget_velocity(self) -> None:
-        self.delta = None
-        self.step_ns = 0
-
     def velocity(self) -> tuple[F64, F64] | None:
         """``(v [m/s], omega [rad/s])`` in the world frame over the last step, or ``None``."""
         if self.last is None or self.delta is None or self.step_ns <= 0:
@@ -364,8 +353,9 @@ class OdometryFrame:
         T_odom_cam: F64,
         covariance: F64 | None,
         velocity: tuple[F64, F64] | None = None,
+        status: Status = Status.TRACKING,
     ) -> PoseEstimate:
-        """The ``TRACKING`` estimate of ``T_odom_cam`` (covariance and velocity in the odometry frame) in the report frame.
+        """The estimate (``TRACKING`` unless ``status`` says otherwise) of ``T_odom_cam`` (covariance and velocity in the odometry frame) in the report frame.
 
         With ``T = T0 T_od``: a position error ``dp_od`` becomes ``R0 dp_od`` and the body
         rotation error is unchanged; the initial pose's errors ``(dp0, dtheta0)`` add
@@ -390,19 +380,4 @@ class OdometryFrame:
             cov = 0.5 * (cov + cov.T)
         if velocity is not None:
             velocity = (R0 @ velocity[0], R0 @ velocity[1])
-        return PoseEstimate(stamp_ns, T, cov, Status.TRACKING, velocity)
-
-
-class OdometryBase:
-    """What the odometry localizers share: poses reported through an :class:`OdometryFrame`,
-    and no use for IMU samples."""
-
-    odometry_frame: OdometryFrame
-
-    @property
-    def in_world(self) -> bool:
-        """Whether the poses are in the world frame (``reset`` got an initial pose)."""
-        return self.odometry_frame.in_world
-
-    def update_imu(self, sample: ImuSample) -> None:
-        """IMU samples are not used."""
+        return PoseEstimate(stamp_ns, T, cov, status, velocity)

@@ -3,16 +3,15 @@
 Each frame's depth is subsampled to about ``cloud_width_px`` columns, back-projected, thinned
 evenly to ``max_points`` and registered by Open3D's ``registration_icp`` (point-to-plane, Tukey
 kernel) to the merged clouds of the last ``keyframes`` keyframes (voxel-filtered, normals
-fitted to each point's neighbours), starting from a constant-velocity prediction. The fitness,
-the inlier count, the point-to-plane RMSE of the inliers and the conditioning of their
-point-to-plane information matrix decide ``TRACKING`` or ``LOST``; the covariance is the inverse
-of that information matrix (residual variance included). The map lives in the odometry frame
-(the first camera frame); :class:`~vico.localizers.clouds.OdometryFrame` reports in the world.
-
-After a ``LOST`` frame the map is kept and frozen: the next frames are registered from the last
-accepted pose with zero velocity (and twice the correspondence distance) until one is accepted;
-after ``max_lost_s`` without an accepted frame the camera may be anywhere, and the pose stays
-``LOST`` until ``reset``.
+fitted to each point's neighbours), starting from a constant-velocity prediction, coarse to
+fine: the correspondence distance starts at ``coarse_factor`` times ``max_correspondence_m``
+and halves each stage down to it (a hand-held camera turning at 1 rad/s moves a surface 2 m
+away by 7 cm between two 30 Hz frames, more when frames are dropped). The fraction of frame
+points with a match, the point-to-plane residuals against the depth noise of the sensor and
+the conditioning of their point-to-plane information decide the frame (the shared gates of
+:mod:`.odometry`); the covariance is the inverse of that information matrix (residual
+variance included). The map lives in the odometry frame (the first camera frame);
+:class:`~vico.localizers.clouds.OdometryFrame` reports in the world.
 """
 
 from __future__ import annotations
@@ -27,28 +26,32 @@ from numpy.typing import NDArray
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import so3_log
-from vico.datasets.types import PoseEstimate, RGBDFrame
+from vico.datasets.types import RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame, check_config
+from .base import Need, check_config
 from .clouds import (
-    Motion,
-    OdometryBase,
-    OdometryFrame,
     ProjectorCache,
     cloud_with_normals,
     covariance_from_information,
     open3d_threads,
-    require_intrinsics,
     rigid,
 )
+from .depth_noise import DepthNoise, noise_ratio
+from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 
-__all__ = ["P2PlaneConfig", "P2PlaneLocalizer", "Registration", "point_to_plane_information"]
+__all__ = [
+    "P2PlaneConfig",
+    "P2PlaneLocalizer",
+    "point_to_plane_fit",
+    "point_to_plane_information",
+    "point_to_plane_residuals",
+]
 
 F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class P2PlaneConfig:
+class P2PlaneConfig(RecoveryConfig):
     """Settings of :class:`P2PlaneLocalizer` (lengths in metres, angles in degrees)."""
 
     cloud_width_px: int = doc(
@@ -66,31 +69,25 @@ class P2PlaneConfig:
     )
     map_voxel_m: float = doc("voxel of the merged keyframe map [m]", default=0.02)
     max_correspondence_m: float = doc(
-        "largest point-to-point distance of an ICP correspondence [m]", default=0.05
+        "largest point-to-point distance of an ICP correspondence at the finest stage [m]",
+        default=0.05,
+    )
+    coarse_factor: float = doc(
+        "the first ICP stage searches this many times farther (halving each stage; 1: one stage)",
+        default=4.0,
     )
     normal_radius_m: float = doc(
         "radius of the neighbourhood a normal is fitted to [m]", default=0.08
     )
     tukey_k_m: float = doc("Tukey kernel width of the point-to-plane residual [m]", default=0.03)
-    max_iterations: int = doc("ICP iterations per frame", default=15)
+    max_iterations: int = doc("ICP iterations at the finest stage", default=15)
     keyframes: int = doc("keyframes in the local map", default=5)
     keyframe_distance_m: float = doc("camera travel that makes a new keyframe [m]", default=0.10)
     keyframe_angle_deg: float = doc("camera rotation that makes a new keyframe [deg]", default=10.0)
     keyframe_fitness: float = doc("a fitness below this makes a new keyframe", default=0.85)
-    max_lost_s: float = doc(
-        "after this long without an accepted frame the pose is lost for good (until reset) [s]",
-        default=0.25,
-    )
     min_points: int = doc("fewest valid depth points a frame must have", default=500)
     min_fitness: float = doc("smallest accepted fraction of frame points with a match", default=0.5)
-    max_rmse_m: float = doc("largest accepted point-to-plane RMSE of the inliers [m]", default=0.02)
     min_inliers: int = doc("fewest accepted correspondences", default=200)
-    max_position_std_m: float = doc(
-        "largest accepted position standard deviation (degenerate geometry) [m]", default=0.02
-    )
-    max_rotation_std_deg: float = doc(
-        "largest accepted rotation standard deviation (degenerate geometry) [deg]", default=2.0
-    )
     threads: int = doc(
         "Open3D CPU threads (1: bit-identical results run to run; 0: Open3D's choice)", default=1
     )
@@ -110,15 +107,15 @@ class P2PlaneConfig:
                 "keyframe_distance_m",
                 "keyframe_angle_deg",
                 "min_points",
-                "max_lost_s",
-                "max_rmse_m",
                 "min_inliers",
-                "max_position_std_m",
-                "max_rotation_std_deg",
             ),
             fractions=("min_fitness", "keyframe_fitness"),
             depth_range=True,
         )
+        check_recovery_config(self)
+        if not self.coarse_factor >= 1.0:
+            msg = f"coarse_factor must be at least 1, got {self.coarse_factor}"
+            raise LocalizerError(msg)
         if not self.voxel_m >= 0:
             msg = f"voxel_m must be 0 (no voxel filter) or positive, got {self.voxel_m}"
             raise LocalizerError(msg)
@@ -126,19 +123,13 @@ class P2PlaneConfig:
             msg = f"threads must be 0 (Open3D's choice) or positive, got {self.threads}"
             raise LocalizerError(msg)
 
-
-@dataclass(frozen=True, slots=True)
-class Registration:
-    """What the last frame's registration measured."""
-
-    accepted: bool
-    reason: str  # why it was rejected ("" when accepted)
-    points: int = 0  # frame points after voxel filtering
-    fitness: float = 0.0
-    inlier_rmse_m: float = math.nan  # point-to-plane residual RMSE of the correspondences
-    inliers: int = 0
-    keyframes: int = 0
-    new_keyframe: bool = False
+    def stages(self, widen: float) -> list[float]:
+        """Correspondence distances of the ICP stages, coarse to fine [m]."""
+        fine = self.max_correspondence_m * widen
+        out = [fine]
+        while out[-1] * 2.0 <= fine * self.coarse_factor * (1 + 1e-9):
+            out.append(out[-1] * 2.0)
+        return out[::-1]
 
 
 @dataclass(slots=True)
@@ -169,7 +160,53 @@ def point_to_plane_information(
     return (J.T @ J) / sigma2, math.sqrt(sigma2)
 
 
-class P2PlaneLocalizer(OdometryBase):
+def point_to_plane_residuals(
+    source_cam: F64, target_world: F64, normals_world: F64, T_world_cam: F64
+) -> F64:
+    """``r_i = n_i . (R p_i + t - q_i)`` [m] of frame points ``p_i`` matched to ``q_i``, ``n_i``."""
+    R = T_world_cam[:3, :3]
+    t = T_world_cam[:3, 3]
+    return np.einsum("ij,ij->i", normals_world, source_cam @ R.T + t - target_world)
+
+
+def point_to_plane_fit(
+    source_cam: F64,
+    target_world: F64,
+    normals_world: F64,
+    T_world_cam: F64,
+    fitness: float,
+    noise: DepthNoise,
+    **details: Any,
+) -> Fit:
+    """The :class:`Fit` of a point-to-plane registration from its correspondences.
+
+    The covariance is the inverse of :func:`point_to_plane_information`; the residuals are
+    judged against the depth noise at the frame points' depth (both points of a pair are taken
+    at that depth: the same surface, seen from nearby viewpoints).
+    """
+    information, sigma = point_to_plane_information(
+        source_cam, target_world, normals_world, T_world_cam
+    )
+    r = point_to_plane_residuals(source_cam, target_world, normals_world, T_world_cam)
+    z = source_cam[:, 2]
+    ratio = noise_ratio(r, z, z, noise)
+    return Fit(
+        T_world_cam,
+        covariance_from_information(information),
+        fitness,
+        ratio,
+        {**details, "inlier_rmse_m": sigma, "inliers": int(r.shape[0])},
+    )
+
+
+@dataclass(slots=True)
+class _Frame:
+    organized: F64  # (h, w, 3) optical-frame points on the grid, NaN invalid
+    source: Any  # open3d.geometry.PointCloud of the thinned frame points
+    points: int
+
+
+class P2PlaneLocalizer(OdometryLocalizer[_Frame]):
     """Point-to-plane ICP odometry against a local keyframe map (Open3D)."""
 
     name: ClassVar[str] = "p2plane"
@@ -178,61 +215,32 @@ class P2PlaneLocalizer(OdometryBase):
     )
     Config: ClassVar[type[P2PlaneConfig]] = P2PlaneConfig
     needs: ClassVar[frozenset[Need]] = frozenset({Need.DEPTH})
-    reports_in: ClassVar[ReportFrame] = ReportFrame.ODOMETRY
+    config: P2PlaneConfig
 
-    def __init__(self, config: P2PlaneConfig, context: LocalizerContext) -> None:
-        self.config = config
-        self.context = context
-        require_intrinsics(context, self.name)
+    def __init__(self, config: P2PlaneConfig, context: Any) -> None:
         self._projectors = ProjectorCache(config.cloud_width_px)
-        self.reset()
+        super().__init__(config, context)
 
-    # -- Localizer protocol
-    def reset(self, initial: PoseEstimate | None = None) -> None:
-        self.odometry_frame = OdometryFrame.from_initial(initial)
+    def reset_reference(self) -> None:
         self._keyframes: list[_Keyframe] = []
         self._map: Any = None  # open3d.geometry.PointCloud with normals, odometry frame
-        self._motion = Motion()
-        self._lost_since_accept = False
-        self.last_registration: Registration | None = None
 
-    def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
-        with open3d_threads(self.config.threads):
-            return self._update(frame)
+    def threads(self) -> Any:
+        return open3d_threads(self.config.threads)
 
-    # -- internals
-    def _reject(self, stamp_ns: int, reason: str, **values: Any) -> PoseEstimate:
-        self.last_registration = Registration(
-            False, reason, keyframes=len(self._keyframes), **values
-        )
-        self._motion.forget_velocity()
-        self._lost_since_accept = True
-        return PoseEstimate.lost(stamp_ns)
-
-    def _update(self, frame: RGBDFrame) -> PoseEstimate:
+    def prepare(self, frame: RGBDFrame) -> _Frame | Miss:
         import open3d as o3d
 
         cfg = self.config
-        gone = self._motion.lost_for_good(frame.stamp_ns, cfg.max_lost_s)
-        if gone is not None:
-            return self._reject(frame.stamp_ns, gone)
         if frame.depth_m is None:
-            return self._reject(frame.stamp_ns, "no depth image")
+            return Miss("no depth image")
         organized = self._projectors.get(frame.intrinsics).organized(
             frame.depth_m, cfg.min_depth_m, cfg.max_depth_m
         )
         valid = np.isfinite(organized[..., 2])
-        if int(valid.sum()) < cfg.min_points:
-            return self._reject(frame.stamp_ns, f"{int(valid.sum())} valid depth points")
-        if self._map is None:
-            T = np.eye(4)  # the odometry frame is the first camera frame
-            self._insert_keyframe(organized, T)
-            self._motion.accept(T, frame.stamp_ns)
-            self.last_registration = Registration(
-                True, "", int(valid.sum()), 1.0, 0.0, 0, len(self._keyframes), True
-            )
-            return self.odometry_frame.estimate(frame.stamp_ns, T, None)
-
+        n_valid = int(valid.sum())
+        if n_valid < cfg.min_points:
+            return Miss(f"{n_valid} valid depth points", {"points": n_valid})
         source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(organized[valid]))
         if cfg.voxel_m > 0:
             source = source.voxel_down_sample(cfg.voxel_m)
@@ -243,63 +251,62 @@ class P2PlaneLocalizer(OdometryBase):
                 np.floor(np.arange(cfg.max_points) * step).astype(np.int64).tolist()
             )
             n_source = len(source.points)
-        guess = self._motion.predict(frame.stamp_ns)
-        max_corr = cfg.max_correspondence_m * (2.0 if self._lost_since_accept else 1.0)
+        return _Frame(organized, source, n_source)
+
+    def start(self, prepared: _Frame) -> None:
+        self._insert_keyframe(prepared.organized, np.eye(4))
+
+    def register(self, prepared: _Frame, guess: F64, widen: float) -> Fit | Miss:
+        import open3d as o3d
+
+        cfg = self.config
         reg = o3d.pipelines.registration
-        result = reg.registration_icp(
-            source,
-            self._map,
-            max_corr,
-            guess,
-            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=cfg.tukey_k_m)),
-            reg.ICPConvergenceCriteria(
-                relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations
-            ),
-        )
-        T = rigid(result.transformation)
+        T = guess
+        stages = cfg.stages(widen)
+        result = None
+        for i, distance in enumerate(stages):
+            last = i == len(stages) - 1
+            # the kernel widens with the search, or the coarse stages could not pull
+            k = cfg.tukey_k_m * distance / stages[-1]
+            estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=k))
+            result = reg.registration_icp(
+                prepared.source,
+                self._map,
+                distance,
+                T,
+                estimation,
+                reg.ICPConvergenceCriteria(
+                    relative_fitness=1e-6,
+                    relative_rmse=1e-6,
+                    max_iteration=cfg.max_iterations if last else max(5, cfg.max_iterations // 2),
+                ),
+            )
+            T = result.transformation
+        assert result is not None
+        T = rigid(T)
         corr = np.asarray(result.correspondence_set, dtype=np.int64).reshape(-1, 2)
-        values: dict[str, Any] = {
-            "points": n_source,
-            "fitness": float(result.fitness),
-            "inliers": int(corr.shape[0]),
-        }
+        details: dict[str, Any] = {"points": prepared.points, "inliers": int(corr.shape[0])}
         if corr.shape[0] < cfg.min_inliers:
-            return self._reject(frame.stamp_ns, f"{corr.shape[0]} correspondences", **values)
-        if result.fitness < cfg.min_fitness:
-            return self._reject(frame.stamp_ns, f"fitness {result.fitness:.2f}", **values)
-        src = np.asarray(source.points)[corr[:, 0]]
+            return Miss(f"{corr.shape[0]} correspondences", details)
+        src = np.asarray(prepared.source.points)[corr[:, 0]]
         tgt = np.asarray(self._map.points)[corr[:, 1]]
         nrm = np.asarray(self._map.normals)[corr[:, 1]]
-        information, sigma = point_to_plane_information(src, tgt, nrm, T)
-        values["inlier_rmse_m"] = sigma
-        if sigma > cfg.max_rmse_m:
-            return self._reject(
-                frame.stamp_ns, f"point-to-plane RMSE {sigma * 1e3:.1f} mm", **values
-            )
-        cov = covariance_from_information(information)
-        if cov is None:
-            return self._reject(frame.stamp_ns, "degenerate geometry", **values)
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        if std[:3].max() > cfg.max_position_std_m or math.degrees(std[3:].max()) > (
-            cfg.max_rotation_std_deg
-        ):
-            return self._reject(frame.stamp_ns, "degenerate geometry", **values)
+        return point_to_plane_fit(
+            src, tgt, nrm, T, float(result.fitness), self.noise, points=prepared.points
+        )
 
-        self._motion.accept(T, frame.stamp_ns)
-        self._lost_since_accept = False
-        last_kf = self._keyframes[-1].T_world_cam
-        rel = np.linalg.solve(last_kf, T)
+    def commit(self, prepared: _Frame, fit: Fit) -> bool:
+        cfg = self.config
+        T = fit.T_odom_cam
+        rel = np.linalg.solve(self._keyframes[-1].T_world_cam, T)
         new_kf = (
             float(np.linalg.norm(rel[:3, 3])) > cfg.keyframe_distance_m
             or math.degrees(float(np.linalg.norm(so3_log(rel[:3, :3])))) > cfg.keyframe_angle_deg
-            or result.fitness < cfg.keyframe_fitness
+            or fit.fitness < cfg.keyframe_fitness
         )
         if new_kf:
-            self._insert_keyframe(organized, T)
-        self.last_registration = Registration(
-            True, "", keyframes=len(self._keyframes), new_keyframe=new_kf, **values
-        )
-        return self.odometry_frame.estimate(frame.stamp_ns, T, cov, self._motion.velocity())
+            self._insert_keyframe(prepared.organized, T)
+        return new_kf
 
     def _insert_keyframe(self, organized: F64, T_world_cam: F64) -> None:
         import open3d as o3d

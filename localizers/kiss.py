@@ -3,16 +3,18 @@
 The optical-frame cloud (z forward, x right, y down) is turned into KISS-ICP's sensor
 convention (x forward, y left, z up) before ``register_frame`` and its poses are turned back, so
 the output is ``T_world_cam`` of the camera optical frame. KISS-ICP reports no fit quality, so
-vico checks each registration against the previous frame's registered points: the fraction of
+vico checks each registration against the last accepted frame's points: the fraction of
 points within KISS-ICP's own correspondence distance (3 sigma of its adaptive threshold) and
-their RMSE decide ``TRACKING`` or ``LOST``, and the point-to-plane information of those matches
+their point-to-plane residuals against the depth noise decide the frame, and the point-to-plane
+information of those matches
 (normals from their neighbours) gives the covariance and rejects degenerate geometry (a plane
 leaves in-plane motion unobserved, which point-to-point matching would hide).
 
-KISS-ICP keeps its own map and constant-velocity model: a frame without enough valid depth is
-not given to it (its state stays at the last frame), and a rejected frame is still part of its
-map, as in KISS-ICP itself; vico only reports that frame ``LOST``. After ``max_lost_s`` without
-an accepted frame the pose stays ``LOST`` until ``reset``. The default range is 0.3-3 m: depth
+KISS-ICP's pipeline is run in two halves around the shared gates of :mod:`.odometry`: its
+preprocessing, voxel filters and registration to its local map, then (accepted frames only)
+its threshold, map and motion updates, so a rejected frame never enters its map. The guess is
+vico's constant-velocity prediction (KISS-ICP's own at a constant frame rate, scaled by the
+time elapsed when frames are dropped). The default range is 0.3-3 m: depth
 noise grows with the square of the range (over 1.5 cm beyond 3 m for a Kinect-like sensor), and
 with depth to 5 m its point-to-point registration drifted about nine times faster on the
 synthetic slow-static log.
@@ -20,7 +22,6 @@ synthetic slow-static log.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -29,19 +30,13 @@ from numpy.typing import NDArray
 
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
-from vico.datasets.types import PoseEstimate, RGBDFrame
+from vico.datasets.types import RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame, check_config
-from .clouds import (
-    Motion,
-    OdometryBase,
-    OdometryFrame,
-    ProjectorCache,
-    covariance_from_information,
-    require_intrinsics,
-    rigid,
-)
-from .icp import point_to_plane_information
+from .base import LocalizerContext, Need, check_config
+from .clouds import ProjectorCache, rigid
+from .depth_noise import noise_ratio
+from .icp import point_to_plane_fit, point_to_plane_residuals
+from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 
 __all__ = [
     "R_OPTICAL_KISS",
@@ -74,7 +69,7 @@ def kiss_to_optical(T_kiss0_kiss: F64) -> F64:
 
 
 @dataclass(frozen=True)
-class KissIcpConfig:
+class KissIcpConfig(RecoveryConfig):
     """Settings of :class:`KissIcpLocalizer` and of the ``KISSConfig`` it builds."""
 
     cloud_width_px: int = doc(
@@ -107,22 +102,9 @@ class KissIcpConfig:
         "KISS-ICP registration.max_num_threads (1: bit-identical results run to run; 0: automatic)",
         default=1,
     )
-    max_lost_s: float = doc(
-        "after this long without an accepted frame the pose is lost for good (until reset) [s]",
-        default=0.25,
-    )
     min_points: int = doc("fewest valid depth points a frame must have", default=500)
     min_fitness: float = doc(
         "smallest accepted fraction of registered points near the previous frame's", default=0.5
-    )
-    max_rmse_m: float = doc(
-        "largest accepted RMSE of those point-to-point distances [m]", default=0.03
-    )
-    max_position_std_m: float = doc(
-        "largest accepted position standard deviation (degenerate geometry) [m]", default=0.02
-    )
-    max_rotation_std_deg: float = doc(
-        "largest accepted rotation standard deviation (degenerate geometry) [deg]", default=2.0
     )
 
     def __post_init__(self) -> None:
@@ -136,14 +118,11 @@ class KissIcpConfig:
                 "max_iterations",
                 "convergence",
                 "min_points",
-                "max_lost_s",
-                "max_rmse_m",
-                "max_position_std_m",
-                "max_rotation_std_deg",
             ),
             fractions=("min_fitness",),
             depth_range=True,
         )
+        check_recovery_config(self)
         if self.min_motion_m < 0:
             msg = f"min_motion_m must be non-negative, got {self.min_motion_m}"
             raise LocalizerError(msg)
@@ -176,18 +155,6 @@ def kiss_config(config: KissIcpConfig) -> Any:
             initial_threshold=config.initial_threshold_m, min_motion_th=config.min_motion_m
         ),
     )
-
-
-@dataclass(frozen=True, slots=True)
-class Check:
-    """vico's check of the last frame's KISS-ICP registration."""
-
-    accepted: bool
-    reason: str
-    points: int = 0  # KISS-ICP's registered (source) points
-    fitness: float = 0.0
-    rmse_m: float = math.nan
-    sigma_m: float = math.nan  # KISS-ICP's adaptive threshold
 
 
 def smallest_eigenvectors(S: F64) -> F64:
@@ -241,15 +208,38 @@ def knn_normals(points: F64, tree: Any, k: int = 8) -> F64:
 
 @dataclass(slots=True)
 class _Reference:
-    """The previous frame's registered points (world frame), their k-d tree and normals."""
+    """The last accepted frame's points (odometry frame, KISS-ICP's 0.5-voxel filter), their
+    k-d tree, normals and depth in that frame's camera."""
 
     points: F64
     tree: Any
     normals: F64
+    depth_m: F64
 
 
-class KissIcpLocalizer(OdometryBase):
-    """KISS-ICP odometry on the depth clouds, reported in the camera optical frame."""
+@dataclass(slots=True)
+class _Frame:
+    frame_kiss: F64  # KISS-ICP's 0.5-voxel cloud of the frame (its map update), sensor frame
+    source_kiss: F64  # its 1.5-voxel cloud (registered)
+
+
+_NO_STAMPS = np.zeros(0)  # no per-point stamps: no deskew
+
+
+def _pose_kiss(T_odom_cam: F64) -> F64:
+    """``T_odom_cam`` of the optical frame as a KISS-ICP pose (the inverse of :func:`kiss_to_optical`)."""
+    C = np.eye(4)
+    C[:3, :3] = R_OPTICAL_KISS
+    return C.T @ T_odom_cam @ C
+
+
+class KissIcpLocalizer(OdometryLocalizer[_Frame]):
+    """KISS-ICP odometry on the depth clouds, reported in the camera optical frame.
+
+    KISS-ICP's own pipeline (``KissICP.register_frame``: voxelize, align to the local map,
+    then update the adaptive threshold, the map and the motion) is run in two halves around
+    vico's gates: a frame enters KISS-ICP's map and moves its threshold only once accepted.
+    """
 
     name: ClassVar[str] = "kiss-icp"
     description: ClassVar[str] = (
@@ -257,25 +247,18 @@ class KissIcpLocalizer(OdometryBase):
     )
     Config: ClassVar[type[KissIcpConfig]] = KissIcpConfig
     needs: ClassVar[frozenset[Need]] = frozenset({Need.DEPTH})
-    reports_in: ClassVar[ReportFrame] = ReportFrame.ODOMETRY
+    config: KissIcpConfig
 
     def __init__(self, config: KissIcpConfig, context: LocalizerContext) -> None:
-        self.config = config
-        self.context = context
-        require_intrinsics(context, self.name)
         self._kiss_config = kiss_config(config)
         self._projectors = ProjectorCache(config.cloud_width_px)
-        self.reset()
+        super().__init__(config, context)
 
-    def reset(self, initial: PoseEstimate | None = None) -> None:
+    def reset_reference(self) -> None:
         from kiss_icp.kiss_icp import KissICP
 
-        self.odometry_frame = OdometryFrame.from_initial(initial)
         self.kiss = KissICP(self._kiss_config)
-        self._previous: _Reference | None = None
-        self._motion = Motion()
-        self._no_stamps = np.zeros(0)
-        self.last_check: Check | None = None
+        self._reference: _Reference | None = None
 
     def points(self, frame: RGBDFrame) -> F64:
         """The frame's optical-frame cloud [m] as given to KISS-ICP (before its frame change)."""
@@ -285,74 +268,83 @@ class KissIcpLocalizer(OdometryBase):
             frame.depth_m, self.config.min_depth_m, self.config.max_depth_m
         )
 
-    def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
-        cfg = self.config
-        gone = self._motion.lost_for_good(frame.stamp_ns, cfg.max_lost_s)
-        if gone is not None:
-            return self._lost(frame.stamp_ns, Check(False, gone))
+    def prepare(self, frame: RGBDFrame) -> _Frame | Miss:
         if frame.depth_m is None:
-            return self._lost(frame.stamp_ns, Check(False, "no depth image"))
+            return Miss("no depth image")
         points = self.points(frame)
-        if points.shape[0] < cfg.min_points:
-            return self._lost(frame.stamp_ns, Check(False, f"{points.shape[0]} valid depth points"))
-        first = self._previous is None
-        sigma = float(self.kiss.adaptive_threshold.get_threshold())
-        _, source_kiss = self.kiss.register_frame(optical_to_kiss(points), self._no_stamps)
-        T = rigid(kiss_to_optical(self.kiss.last_pose))  # T_odom_cam
-        source = np.asarray(source_kiss) @ R_OPTICAL_KISS.T  # optical frame
-        R, t = T[:3, :3], T[:3, 3]
-        world = source @ R.T + t
+        if points.shape[0] < self.config.min_points:
+            return Miss(f"{points.shape[0]} valid depth points", {"points": points.shape[0]})
+        # KISS-ICP's own preprocessing (its range crop on the point norm), then its two voxel filters
+        cloud = self.kiss.preprocessor.preprocess(optical_to_kiss(points), _NO_STAMPS, np.eye(4))
+        source_kiss, frame_kiss = self.kiss.voxelize(cloud)
+        return _Frame(np.asarray(frame_kiss), np.asarray(source_kiss))
+
+    def _set_reference(self, prepared: _Frame, T_odom_cam: F64) -> None:
         from scipy.spatial import cKDTree
 
+        cam = prepared.frame_kiss @ R_OPTICAL_KISS.T  # optical frame
+        world = cam @ T_odom_cam[:3, :3].T + T_odom_cam[:3, 3]
         tree = cKDTree(world)
-        previous, self._previous = self._previous, _Reference(world, tree, knn_normals(world, tree))
-        if first:
-            T = np.eye(4)  # KISS-ICP's first pose is the identity: the odometry frame, exactly
-            self._motion.accept(T, frame.stamp_ns)
-            self.last_check = Check(True, "", source.shape[0], 1.0, 0.0, sigma)
-            return self.odometry_frame.estimate(frame.stamp_ns, T, None)
-        assert previous is not None
-        return self._checked(frame.stamp_ns, T, source, world, previous, sigma)
+        self._reference = _Reference(world, tree, knn_normals(world, tree), cam[:, 2].copy())
 
-    def _checked(
-        self, stamp_ns: int, T: F64, source: F64, world: F64, previous: _Reference, sigma: float
-    ) -> PoseEstimate:
-        cfg = self.config
-        max_distance = 3.0 * sigma  # KISS-ICP's correspondence distance
-        distance, index = previous.tree.query(world, distance_upper_bound=max_distance)
+    def start(self, prepared: _Frame) -> None:
+        self.kiss.local_map.update(prepared.frame_kiss, np.eye(4))
+        self.kiss.last_pose = np.eye(4)
+        self.kiss.last_delta = np.eye(4)
+        self._set_reference(prepared, np.eye(4))
+
+    def register(self, prepared: _Frame, guess: F64, widen: float) -> Fit | Miss:
+        kiss = self.kiss
+        sigma = float(kiss.adaptive_threshold.get_threshold()) * widen
+        guess_kiss = _pose_kiss(guess)
+        pose_kiss = kiss.registration.align_points_to_map(
+            points=prepared.source_kiss,
+            voxel_map=kiss.local_map,
+            initial_guess=guess_kiss,
+            max_correspondance_distance=3.0 * sigma,
+            kernel=sigma,
+        )
+        T = rigid(kiss_to_optical(pose_kiss))
+        source = prepared.source_kiss @ R_OPTICAL_KISS.T  # optical frame
+        reference = self._reference
+        assert reference is not None
+        world = source @ T[:3, :3].T + T[:3, 3]
+        distance, index = reference.tree.query(world, distance_upper_bound=3.0 * sigma)
         inlier = np.isfinite(distance)
         n_in = int(inlier.sum())
-        fitness = n_in / max(1, world.shape[0])
-        rmse = float(np.sqrt(np.mean(distance[inlier] ** 2))) if n_in else math.inf
-        values = {"points": int(world.shape[0]), "fitness": fitness, "rmse_m": rmse}
-        if fitness < cfg.min_fitness or n_in < 6:
-            return self._lost(
-                stamp_ns, Check(False, f"fitness {fitness:.2f}", sigma_m=sigma, **values)
-            )
-        if rmse > cfg.max_rmse_m:
-            return self._lost(
-                stamp_ns, Check(False, f"RMSE {rmse * 1e3:.1f} mm", sigma_m=sigma, **values)
-            )
+        details: dict[str, Any] = {
+            "points": int(world.shape[0]),
+            "sigma_m": sigma,
+            "pose_kiss": pose_kiss,
+            "guess_kiss": guess_kiss,
+        }
+        if n_in < 6:
+            return Miss(f"{n_in} points near the last accepted frame", details)
         matched = index[inlier]
-        information, _ = point_to_plane_information(
-            source[inlier], previous.points[matched], previous.normals[matched], T
+        fit = point_to_plane_fit(
+            source[inlier],
+            reference.points[matched],
+            reference.normals[matched],
+            T,
+            n_in / max(1, world.shape[0]),
+            self.noise,
+            **details,
         )
-        cov = covariance_from_information(information)
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None)) if cov is not None else None
-        if (
-            cov is None
-            or std is None
-            or std[:3].max() > cfg.max_position_std_m
-            or math.degrees(std[3:].max()) > cfg.max_rotation_std_deg
-        ):
-            return self._lost(
-                stamp_ns, Check(False, "degenerate geometry", sigma_m=sigma, **values)
-            )
-        self._motion.accept(T, stamp_ns)
-        self.last_check = Check(True, "", sigma_m=sigma, **values)
-        return self.odometry_frame.estimate(stamp_ns, T, cov, self._motion.velocity())
+        r = point_to_plane_residuals(
+            source[inlier], reference.points[matched], reference.normals[matched], T
+        )
+        ratio = noise_ratio(r, source[inlier][:, 2], reference.depth_m[matched], self.noise)
+        return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details)
 
-    def _lost(self, stamp_ns: int, check: Check) -> PoseEstimate:
-        self.last_check = check
-        self._motion.forget_velocity()
-        return PoseEstimate.lost(stamp_ns)
+    def commit(self, prepared: _Frame, fit: Fit) -> bool:
+        # the second half of KissICP.register_frame, for accepted frames only
+        kiss = self.kiss
+        pose_kiss = fit.details["pose_kiss"]
+        kiss.adaptive_threshold.update_model_deviation(
+            np.linalg.inv(fit.details["guess_kiss"]) @ pose_kiss
+        )
+        kiss.local_map.update(prepared.frame_kiss, pose_kiss)
+        kiss.last_delta = np.linalg.inv(kiss.last_pose) @ pose_kiss
+        kiss.last_pose = pose_kiss
+        self._set_reference(prepared, fit.T_odom_cam)
+        return True

@@ -8,9 +8,11 @@ parallax to the last keyframe (travel over the median scene depth, or rotation) 
 when it overlaps little with it (few of its features matched); its features with valid
 depth, back-projected with the estimated pose, become new map points.
 
-After a ``LOST`` frame the localizer re-localizes: like PTAM, it ranks all stored keyframes by
-the difference of small blurred thumbnails to the current image and tries PnP against the best
-few, and resumes tracking when one gives enough inliers. With ``extend_map`` false only the first
+After a rejected frame (``PREDICTED``, then ``LOST``: the shared skeleton of :mod:`.odometry`)
+the next frames are tried against the recent keyframes from the motion model's guess and, if
+that fails, re-localized: like PTAM, all stored keyframes are ranked by the difference of small
+blurred thumbnails to the current image and PnP is tried against the best few; tracking resumes
+when one gives enough inliers. With ``extend_map`` false only the first
 view is mapped, the failure mode of PTAM in the paper (Fig. 4): the camera is lost once it
 leaves that view and found again when it comes back.
 """
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,16 +31,9 @@ from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import invert_pose, so3_log
 from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame, check_config
-from .clouds import (
-    Motion,
-    OdometryBase,
-    OdometryFrame,
-    covariance_from_information,
-    normalized_rays,
-    require_intrinsics,
-    rigid,
-)
+from .base import LocalizerContext, Need, check_config
+from .clouds import covariance_from_information, normalized_rays, rigid
+from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 
 __all__ = ["OrbVoConfig", "OrbVoLocalizer", "reprojection_information"]
 
@@ -49,7 +44,7 @@ _THUMB = (40, 30)  # PTAM's small blurry image [px]
 
 
 @dataclass(frozen=True)
-class OrbVoConfig:
+class OrbVoConfig(RecoveryConfig):
     """Settings of :class:`OrbVoLocalizer` (pixels of the full image, metres, degrees)."""
 
     features: int = doc("ORB features per frame", default=1000)
@@ -66,8 +61,8 @@ class OrbVoConfig:
     reprojection_px: float = doc("PnP RANSAC inlier threshold [px]", default=3.0)
     min_features: int = doc("fewest ORB features a frame must have", default=50)
     min_inliers: int = doc("fewest PnP inliers of an accepted pose", default=30)
-    min_inlier_ratio: float = doc(
-        "smallest accepted fraction of matches that are inliers", default=0.3
+    min_fitness: float = doc(
+        "smallest accepted fraction of matches that are PnP inliers", default=0.3
     )
     keyframe_parallax: float = doc(
         "camera travel over the median scene depth that makes a new keyframe", default=0.08
@@ -84,10 +79,10 @@ class OrbVoConfig:
     relocalization_candidates: int = doc(
         "keyframes tried when re-localizing (best thumbnails first)", default=3
     )
+    seed: int = doc("seed of OpenCV's random generator for RANSAC", default=0)
     max_position_std_m: float = doc(
         "largest accepted position standard deviation (degenerate geometry) [m]", default=0.05
     )
-    seed: int = doc("seed of OpenCV's random generator for RANSAC", default=0)
 
     def __post_init__(self) -> None:
         check_config(
@@ -106,14 +101,13 @@ class OrbVoConfig:
                 "keyframe_parallax",
                 "keyframe_angle_deg",
                 "relocalization_candidates",
-                "max_position_std_m",
             ),
             depth_range=True,
         )
         if not self.scale_factor > 1.0:
             msg = f"scale_factor must exceed 1, got {self.scale_factor}"
             raise LocalizerError(msg)
-        for name in ("ratio", "min_inlier_ratio", "keyframe_overlap"):
+        for name in ("ratio", "min_fitness", "keyframe_overlap"):
             if not 0.0 < getattr(self, name) <= 1.0:
                 msg = f"{name} must be in (0, 1], got {getattr(self, name)}"
                 raise LocalizerError(msg)
@@ -123,21 +117,7 @@ class OrbVoConfig:
         if self.seed < 0:
             msg = f"seed must be non-negative, got {self.seed}"
             raise LocalizerError(msg)
-
-
-@dataclass(frozen=True, slots=True)
-class Track:
-    """What the last frame's tracking measured."""
-
-    accepted: bool
-    reason: str
-    features: int = 0
-    matches: int = 0
-    inliers: int = 0
-    rmse_px: float = math.nan
-    relocalized: bool = False
-    new_keyframe: bool = False
-    keyframes: int = 0
+        check_recovery_config(self)
 
 
 @dataclass(slots=True)
@@ -186,7 +166,14 @@ def reprojection_information(
     return (J.T @ J) / sigma2, math.sqrt(sigma2)
 
 
-class OrbVoLocalizer(OdometryBase):
+@dataclass(slots=True)
+class _Prepared:
+    features: _Features
+    thumb: NDArray[np.float32]
+    K: CameraIntrinsics
+
+
+class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
     """ORB + depth visual odometry with a keyframe map and PTAM-style re-localization."""
 
     name: ClassVar[str] = "orb-vo"
@@ -195,14 +182,11 @@ class OrbVoLocalizer(OdometryBase):
     )
     Config: ClassVar[type[OrbVoConfig]] = OrbVoConfig
     needs: ClassVar[frozenset[Need]] = frozenset({Need.RGB, Need.DEPTH})
-    reports_in: ClassVar[ReportFrame] = ReportFrame.ODOMETRY
+    config: OrbVoConfig
 
     def __init__(self, config: OrbVoConfig, context: LocalizerContext) -> None:
         import cv2
 
-        self.config = config
-        self.context = context
-        require_intrinsics(context, self.name)
         self._orb = cv2.ORB.create(
             nfeatures=config.features,
             scaleFactor=config.scale_factor,
@@ -210,14 +194,11 @@ class OrbVoLocalizer(OdometryBase):
             fastThreshold=config.fast_threshold,
         )
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-        self.reset()
+        self._tried_relocalization = False
+        super().__init__(config, context)
 
-    def reset(self, initial: PoseEstimate | None = None) -> None:
-        self.odometry_frame = OdometryFrame.from_initial(initial)
+    def reset_reference(self) -> None:
         self._keyframes: list[_Keyframe] = []
-        self._motion = Motion()
-        self._lost = False
-        self.last_track: Track | None = None
 
     # -- features
     def _features(self, frame: RGBDFrame) -> tuple[_Features, NDArray[np.float32]]:
@@ -277,8 +258,9 @@ class OrbVoLocalizer(OdometryBase):
         keyframes: list[_Keyframe],
         guess: F64 | None,
         K: CameraIntrinsics,
-    ) -> tuple[F64, int, int, float, F64] | str:
-        """``(T_world_cam, matches, inliers, rmse_px, covariance)`` or why no pose was found."""
+        relocalized: bool = False,
+    ) -> Fit | Miss:
+        """The PnP pose of ``features`` against the map points of ``keyframes``, or why there is none."""
         import cv2
 
         cfg = self.config
@@ -290,8 +272,13 @@ class OrbVoLocalizer(OdometryBase):
         X = np.vstack(object_points) if object_points else np.zeros((0, 3))
         uv = np.vstack(image_points) if image_points else np.zeros((0, 2))
         n = X.shape[0]
+        details: dict[str, Any] = {
+            "features": features.uv.shape[0],
+            "matches": n,
+            "relocalized": relocalized,
+        }
         if n < cfg.min_inliers:
-            return f"{n} matches"
+            return Miss(f"{n} matches", details)
         dist = K.distortion_coefficients
         if guess is not None:
             T_cw = invert_pose(guess)
@@ -314,10 +301,10 @@ class OrbVoLocalizer(OdometryBase):
             flags=cv2.SOLVEPNP_EPNP,
         )
         if not ok or inliers is None or len(inliers) < cfg.min_inliers:
-            return f"{0 if inliers is None else len(inliers)} PnP inliers of {n} matches"
+            found = 0 if inliers is None else len(inliers)
+            return Miss(f"{found} PnP inliers of {n} matches", details)
         idx = inliers.reshape(-1)
-        if idx.size < cfg.min_inlier_ratio * n:
-            return f"{idx.size} PnP inliers of {n} matches"
+        details["inliers"] = int(idx.size)
         rvec, tvec = cv2.solvePnPRefineLM(X[idx], uv[idx], K.K, dist, rvec, tvec)
         T_cw = np.eye(4)
         T_cw[:3, :3] = cv2.Rodrigues(rvec)[0]
@@ -328,94 +315,62 @@ class OrbVoLocalizer(OdometryBase):
         # the inlier set after refinement: points behind the camera cannot be inliers
         depth_ok = ((X[idx] - T[:3, 3]) @ T[:3, :3])[:, 2] > 0
         if int(depth_ok.sum()) < cfg.min_inliers:
-            return "PnP pose puts the map behind the camera"
+            return Miss("PnP pose puts the map behind the camera", details)
         information, sigma = reprojection_information(X[idx][depth_ok], T, K, residuals[depth_ok])
-        cov = covariance_from_information(information)
-        if cov is None or float(np.sqrt(np.diag(cov)[:3].max())) > cfg.max_position_std_m:
-            return "degenerate point geometry"
-        return T, n, int(idx.size), sigma, cov
+        details["rmse_px"] = sigma
+        # reprojection residuals are not depths: the RANSAC threshold judged them
+        return Fit(T, covariance_from_information(information), idx.size / n, math.nan, details)
 
     def _relocalize(
         self, features: _Features, thumb: NDArray[np.float32], K: CameraIntrinsics
-    ) -> tuple[F64, int, int, float, F64] | str:
+    ) -> Fit | Miss:
         scores = np.array([float(((kf.thumbnail - thumb) ** 2).sum()) for kf in self._keyframes])
         order = np.argsort(scores, kind="stable")[: self.config.relocalization_candidates]
-        reason = "no keyframe"
+        miss = Miss("no keyframe")
         for i in order:
             kf = self._keyframes[int(i)]
-            found = self._pnp(features, [kf], kf.T_world_cam, K)
-            if not isinstance(found, str):
+            found = self._pnp(features, [kf], kf.T_world_cam, K, relocalized=True)
+            if isinstance(found, Fit):
                 return found
-            reason = found
-        return f"re-localization failed ({reason})"
+            miss = found
+        return Miss(f"re-localization failed ({miss.reason})", miss.details)
 
-    # -- Localizer protocol
-    def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
+    # -- the odometry skeleton
+    def prepare(self, frame: RGBDFrame) -> _Prepared | Miss:
         cfg = self.config
         if frame.rgb is None:
-            return self._reject(frame.stamp_ns, Track(False, "no colour image"))
+            return Miss("no colour image")
         features, thumb = self._features(frame)
         n_features = features.uv.shape[0]
         if n_features < cfg.min_features:
-            return self._reject(frame.stamp_ns, Track(False, f"{n_features} ORB features"))
-        K = frame.intrinsics
+            return Miss(f"{n_features} ORB features", {"features": n_features})
         if not self._keyframes:
             with_depth = int(np.isfinite(features.points_cam[:, 2]).sum())
             if with_depth < cfg.min_inliers:
-                return self._reject(
-                    frame.stamp_ns,
-                    Track(False, f"{with_depth} features with depth", features=n_features),
-                )
-            T = np.eye(4)  # the odometry frame is the first camera frame
-            self._add_keyframe(features, thumb, T)
-            self._motion.accept(T, frame.stamp_ns)
-            self.last_track = Track(
-                True, "", n_features, new_keyframe=True, keyframes=len(self._keyframes)
-            )
-            return self.odometry_frame.estimate(frame.stamp_ns, T, None)
-        relocalized = False
-        if self._lost:
-            found = self._relocalize(features, thumb, K)
-            relocalized = True
-        else:
-            local = self._keyframes[-cfg.local_keyframes :]
-            found = self._pnp(features, local, self._motion.predict(frame.stamp_ns), K)
-        if isinstance(found, str):
-            return self._reject(
-                frame.stamp_ns,
-                Track(
-                    False,
-                    found,
-                    n_features,
-                    relocalized=relocalized,
-                    keyframes=len(self._keyframes),
-                ),
-            )
-        T, n_matches, n_inliers, sigma, cov = found
-        self._lost = False
-        self._motion.accept(T, frame.stamp_ns)
-        new_kf = self.config.extend_map and self._wants_keyframe(features, T)
-        if new_kf:
-            self._add_keyframe(features, thumb, T)
-        self.last_track = Track(
-            True,
-            "",
-            n_features,
-            n_matches,
-            n_inliers,
-            sigma,
-            relocalized,
-            new_kf,
-            len(self._keyframes),
-        )
-        return self.odometry_frame.estimate(frame.stamp_ns, T, cov, self._motion.velocity())
+                return Miss(f"{with_depth} features with depth", {"features": n_features})
+        return _Prepared(features, thumb, frame.intrinsics)
 
-    def _reject(self, stamp_ns: int, track: Track) -> PoseEstimate:
-        self.last_track = track
-        if self._keyframes:
-            self._lost = True
-        self._motion.forget_velocity()
-        return PoseEstimate.lost(stamp_ns)
+    def start(self, prepared: _Prepared) -> None:
+        self._add_keyframe(prepared.features, prepared.thumb, np.eye(4))
+
+    def register(self, prepared: _Prepared, guess: F64, widen: float) -> Fit | Miss:
+        local = self._keyframes[-self.config.local_keyframes :]
+        found = self._pnp(prepared.features, local, guess, prepared.K)
+        if isinstance(found, Fit) or widen <= 1.0 or self._tried_relocalization:
+            return found
+        # recovering: like PTAM, also look for the best-matching stored keyframes (once per frame)
+        self._tried_relocalization = True
+        return self._relocalize(prepared.features, prepared.thumb, prepared.K)
+
+    def commit(self, prepared: _Prepared, fit: Fit) -> bool:
+        new_kf = self.config.extend_map and self._wants_keyframe(prepared.features, fit.T_odom_cam)
+        if new_kf:
+            self._add_keyframe(prepared.features, prepared.thumb, fit.T_odom_cam)
+        return new_kf
+
+    def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
+        self._tried_relocalization = False
+        return super().update_frame(frame)
 
     def _wants_keyframe(self, features: _Features, T: F64) -> bool:
         cfg = self.config

@@ -5,15 +5,19 @@ edge-aware 2x2 block means) and registered to the keyframe with
 ``open3d.t.pipelines.odometry.rgbd_odometry_multi_scale`` (point-to-plane or hybrid, as
 configured), from a constant-velocity prediction. vico then checks the result geometrically
 on the keyframe's vertex and normal maps (projective association, as the odometry itself):
-the fraction of frame pixels with a match, their point-to-plane RMSE and the conditioning of
-the point-to-plane information decide ``TRACKING`` or ``LOST``, and that information gives the
-covariance. A frame that moved far enough from its keyframe, or matched too little of it,
+the fraction of frame pixels with a match, their point-to-plane residuals against the depth
+noise of both measurements and the conditioning of the point-to-plane information decide the
+frame (the shared gates), and that information gives the covariance. A frame that moved far enough from its keyframe, or matched too little of it,
 becomes the next keyframe.
 
-After a ``LOST`` frame the keyframe is kept and the next frames are registered to it from the
-last accepted pose with zero velocity, until one is accepted; after ``max_lost_s`` without an
-accepted frame the pose stays ``LOST`` until ``reset``. Colour is decoded for every method (the
+Frames and recovery follow the shared skeleton (:mod:`.odometry`): a rejected frame is
+``PREDICTED``, and while recovering the frame is registered with the geometric
+(point-to-plane) loss first and a wider outlier limit, then refined with the configured loss
+(the photometric term's basin is narrow: hybrid alone converged 5 cm off after a 0.7 s gap on
+a synthetic log, point-to-plane first within 0.3 mm). Colour is decoded for every method (the
 class declares what the default, hybrid, needs); the point-to-plane method ignores it.
+The default pyramid has three levels (320, 160 and 80 columns at 640x480): a camera turning at
+1 rad/s moves the image by about 17 px per 30 Hz frame at 320 columns, beyond the reach of two.
 """
 
 from __future__ import annotations
@@ -28,20 +32,13 @@ from numpy.typing import NDArray
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import invert_pose, so3_log
-from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
+from vico.datasets.types import CameraIntrinsics, RGBDFrame
 
-from .base import LocalizerContext, Need, ReportFrame, check_config
-from .clouds import (
-    Motion,
-    OdometryBase,
-    OdometryFrame,
-    covariance_from_information,
-    open3d_threads,
-    require_intrinsics,
-    rigid,
-    stride_for_width,
-)
-from .icp import point_to_plane_information
+from .base import LocalizerContext, Need, check_config
+from .clouds import open3d_threads, rigid, stride_for_width
+from .depth_noise import noise_ratio
+from .icp import point_to_plane_fit, point_to_plane_residuals
+from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 
 __all__ = [
     "RgbdOdometryConfig",
@@ -57,7 +54,7 @@ _METHODS = {"point-to-plane": "PointToPlane", "hybrid": "Hybrid", "intensity": "
 
 
 @dataclass(frozen=True)
-class RgbdOdometryConfig:
+class RgbdOdometryConfig(RecoveryConfig):
     """Settings of :class:`RgbdOdometryLocalizer` (lengths in metres, angles in degrees)."""
 
     method: Literal["point-to-plane", "hybrid", "intensity"] = doc(
@@ -68,10 +65,10 @@ class RgbdOdometryConfig:
         "images are downsampled to about this many columns (by 2 at 640x480)", default=320
     )
     iterations: tuple[int, ...] = doc(
-        "Gauss-Newton iterations per pyramid level, coarse to fine", default=(5, 10)
+        "Gauss-Newton iterations per pyramid level, coarse to fine", default=(10, 10, 10)
     )
     min_level_width_px: int = doc(
-        "pyramid levels narrower than this are skipped (their iterations dropped)", default=160
+        "pyramid levels narrower than this are skipped (their iterations dropped)", default=40
     )
     min_depth_m: float = doc("nearest depth used [m]", default=0.3)
     max_depth_m: float = doc("farthest depth used [m]", default=5.0)
@@ -83,20 +80,9 @@ class RgbdOdometryConfig:
     keyframe_distance_m: float = doc("camera travel that makes a new keyframe [m]", default=0.10)
     keyframe_angle_deg: float = doc("camera rotation that makes a new keyframe [deg]", default=10.0)
     keyframe_fitness: float = doc("a fitness below this makes a new keyframe", default=0.7)
-    max_lost_s: float = doc(
-        "after this long without an accepted frame the pose is lost for good (until reset) [s]",
-        default=0.25,
-    )
     min_points: int = doc("fewest valid depth pixels a frame must have (downsampled)", default=500)
     min_fitness: float = doc(
         "smallest accepted fraction of valid frame pixels matched in the keyframe", default=0.4
-    )
-    max_rmse_m: float = doc("largest accepted point-to-plane RMSE of the matches [m]", default=0.02)
-    max_position_std_m: float = doc(
-        "largest accepted position standard deviation (degenerate geometry) [m]", default=0.02
-    )
-    max_rotation_std_deg: float = doc(
-        "largest accepted rotation standard deviation (degenerate geometry) [deg]", default=2.0
     )
     check_stride: int = doc("every n-th pixel (per axis) enters vico's check", default=4)
     threads: int = doc(
@@ -123,15 +109,12 @@ class RgbdOdometryConfig:
                 "keyframe_distance_m",
                 "keyframe_angle_deg",
                 "min_points",
-                "max_lost_s",
-                "max_rmse_m",
-                "max_position_std_m",
-                "max_rotation_std_deg",
                 "check_stride",
             ),
             fractions=("min_fitness", "keyframe_fitness"),
             depth_range=True,
         )
+        check_recovery_config(self)
         if self.threads < 0:
             msg = f"threads must be 0 (Open3D's choice) or positive, got {self.threads}"
             raise LocalizerError(msg)
@@ -193,19 +176,6 @@ def projective_matches(
     with np.errstate(invalid="ignore"):
         ok = np.isfinite(tn[:, 0]) & (np.einsum("ij,ij->i", d, d) <= max_distance_m**2)
     return idx[ok], tv[ok], tn[ok]
-
-
-@dataclass(frozen=True, slots=True)
-class Check:
-    """vico's geometric check of the last frame's odometry."""
-
-    accepted: bool
-    reason: str
-    points: int = 0
-    fitness: float = 0.0
-    rmse_m: float = math.nan
-    open3d_fitness: float = math.nan
-    new_keyframe: bool = False
 
 
 @dataclass(slots=True)
@@ -328,7 +298,15 @@ def _normal_map(vertex: F64, max_jump_ratio: float = 0.05) -> F64:
     return out
 
 
-class RgbdOdometryLocalizer(OdometryBase):
+@dataclass(slots=True)
+class _Frame:
+    image: Any  # open3d.t.geometry.RGBDImage of the downsampled frame
+    vertex: F64  # (h, w, 3) camera frame, NaN invalid
+    camera: _Camera
+    points: int  # valid depth pixels
+
+
+class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
     """Keyframe-based RGB-D odometry with Open3D's tensor multi-scale odometry."""
 
     name: ClassVar[str] = "rgbd-odometry"
@@ -337,24 +315,17 @@ class RgbdOdometryLocalizer(OdometryBase):
     )
     Config: ClassVar[type[RgbdOdometryConfig]] = RgbdOdometryConfig
     needs: ClassVar[frozenset[Need]] = frozenset({Need.DEPTH, Need.RGB})
-    reports_in: ClassVar[ReportFrame] = ReportFrame.ODOMETRY
+    config: RgbdOdometryConfig
 
     def __init__(self, config: RgbdOdometryConfig, context: LocalizerContext) -> None:
-        self.config = config
-        self.context = context
-        require_intrinsics(context, self.name)
         self._cameras: dict[CameraIntrinsics, _Camera] = {}
-        self.reset()
+        super().__init__(config, context)
 
-    def reset(self, initial: PoseEstimate | None = None) -> None:
-        self.odometry_frame = OdometryFrame.from_initial(initial)
+    def reset_reference(self) -> None:
         self._keyframe: _Keyframe | None = None
-        self._motion = Motion()
-        self.last_check: Check | None = None
 
-    def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
-        with open3d_threads(self.config.threads):
-            return self._update(frame)
+    def threads(self) -> Any:
+        return open3d_threads(self.config.threads)
 
     def _camera(self, intrinsics: CameraIntrinsics) -> _Camera:
         camera = self._cameras.get(intrinsics)
@@ -367,11 +338,6 @@ class RgbdOdometryLocalizer(OdometryBase):
             )
             self._cameras[intrinsics] = camera
         return camera
-
-    def _lost(self, stamp_ns: int, check: Check) -> PoseEstimate:
-        self.last_check = check
-        self._motion.forget_velocity()
-        return PoseEstimate.lost(stamp_ns)
 
     def _rgbd(self, rgb: NDArray[np.uint8] | None, depth: F32) -> Any:
         import open3d as o3d
@@ -386,99 +352,112 @@ class RgbdOdometryLocalizer(OdometryBase):
             o3d.t.geometry.Image(_tensor(d)),
         )
 
-    def _update(self, frame: RGBDFrame) -> PoseEstimate:
-        import open3d as o3d
-
+    def prepare(self, frame: RGBDFrame) -> _Frame | Miss:
         cfg = self.config
-        gone = self._motion.lost_for_good(frame.stamp_ns, cfg.max_lost_s)
-        if gone is not None:
-            return self._lost(frame.stamp_ns, Check(False, gone))
         if frame.depth_m is None:
-            return self._lost(frame.stamp_ns, Check(False, "no depth image"))
+            return Miss("no depth image")
         if cfg.method != "point-to-plane" and frame.rgb is None:
-            return self._lost(frame.stamp_ns, Check(False, "no colour image"))
+            return Miss("no colour image")
         camera = self._camera(frame.intrinsics)
         rgb, depth = camera.images(frame, cfg.depth_outlier_m)
         with np.errstate(invalid="ignore"):
             depth[~((depth >= cfg.min_depth_m) & (depth <= cfg.max_depth_m))] = np.nan
-        valid = np.isfinite(depth)
-        n_valid = int(valid.sum())
+        n_valid = int(np.isfinite(depth).sum())
         if n_valid < cfg.min_points:
-            return self._lost(frame.stamp_ns, Check(False, f"{n_valid} valid depth pixels"))
-        vertex = camera.vertex(depth)
-        image = self._rgbd(rgb, depth)
-        kf = self._keyframe
-        if kf is None:
-            T = np.eye(4)  # the odometry frame is the first camera frame
-            self._keyframe = _Keyframe(image, T.copy(), vertex, _normal_map(vertex))
-            self._motion.accept(T, frame.stamp_ns)
-            self.last_check = Check(True, "", n_valid, 1.0, 0.0, new_keyframe=True)
-            return self.odometry_frame.estimate(frame.stamp_ns, T, None)
+            return Miss(f"{n_valid} valid depth pixels", {"points": n_valid})
+        return _Frame(self._rgbd(rgb, depth), camera.vertex(depth), camera, n_valid)
 
-        odo = o3d.t.pipelines.odometry
-        guess = invert_pose(kf.T_world_cam) @ self._motion.predict(frame.stamp_ns)
-        try:
-            result = odo.rgbd_odometry_multi_scale(
-                image,
-                kf.image,
-                _tensor(camera.K.K),
-                _tensor(guess),
-                1.0,
-                float(cfg.max_depth_m),
-                [odo.OdometryConvergenceCriteria(int(n)) for n in camera.iterations],
-                getattr(odo.Method, _METHODS[cfg.method]),
-                odo.OdometryLossParams(cfg.depth_outlier_m, cfg.depth_huber_m, cfg.intensity_huber),
-            )
-        except RuntimeError as exc:
-            # Open3D gives up on a singular system: "Singular 6x6 linear system detected"
-            reason = "Open3D odometry failed" + (
-                " (singular system)" if "Singular" in str(exc) else ""
-            )
-            return self._lost(frame.stamp_ns, Check(False, reason))
+    def start(self, prepared: _Frame) -> None:
+        self._keyframe = _Keyframe(
+            prepared.image, np.eye(4), prepared.vertex, _normal_map(prepared.vertex)
+        )
+
+    def register(self, prepared: _Frame, guess: F64, widen: float) -> Fit | Miss:
+
+        cfg = self.config
+        kf = self._keyframe
+        assert kf is not None
+        camera = prepared.camera
+        outlier = cfg.depth_outlier_m * widen
+        guess_kf = invert_pose(kf.T_world_cam) @ guess
+        methods = [cfg.method]
+        if widen > 1.0 and cfg.method != "point-to-plane":
+            # recovering: geometry first (its basin is wider than the photometric term's),
+            # then the configured loss from there
+            methods.insert(0, "point-to-plane")
+        result = None
+        for method in methods:
+            try:
+                result = self._odometry(prepared, kf, guess_kf, method, widen)
+            except RuntimeError as exc:
+                # Open3D gives up on a singular system: "Singular 6x6 linear system detected"
+                return Miss(
+                    "Open3D odometry failed"
+                    + (" (singular system)" if "Singular" in str(exc) else "")
+                )
+            guess_kf = result.transformation.numpy()
+        assert result is not None
         T_kf_cam = rigid(result.transformation.numpy())
         T = rigid(kf.T_world_cam @ T_kf_cam)
 
         s = cfg.check_stride
-        sub = vertex[::s, ::s].reshape(-1, 3)
+        sub = prepared.vertex[::s, ::s].reshape(-1, 3)
         points = sub[np.isfinite(sub[:, 2])]
-        idx, tv, tn = projective_matches(
-            points, T_kf_cam, kf.vertex, kf.normal, camera.K, cfg.depth_outlier_m
-        )
+        idx, tv, tn = projective_matches(points, T_kf_cam, kf.vertex, kf.normal, camera.K, outlier)
         fitness = idx.size / max(1, points.shape[0])
-        values: dict[str, Any] = {
+        details: dict[str, Any] = {
             "points": int(points.shape[0]),
-            "fitness": fitness,
             "open3d_fitness": float(result.fitness),
+            "T_kf_cam": T_kf_cam,
         }
-        if idx.size < 12 or fitness < cfg.min_fitness:
-            return self._lost(frame.stamp_ns, Check(False, f"fitness {fitness:.2f}", **values))
-        # information in the keyframe frame, then moved to the world: q_world = T_world_kf q
+        if idx.size < 12:
+            return Miss(f"{idx.size} matches", details)
+        # the check in the keyframe frame, moved to the world: q_world = T_world_kf q
         Rk, tk = kf.T_world_cam[:3, :3], kf.T_world_cam[:3, 3]
-        information, sigma = point_to_plane_information(points[idx], tv @ Rk.T + tk, tn @ Rk.T, T)
-        values["rmse_m"] = sigma
-        if sigma > cfg.max_rmse_m:
-            return self._lost(
-                frame.stamp_ns,
-                Check(False, f"point-to-plane RMSE {sigma * 1e3:.1f} mm", **values),
-            )
-        cov = covariance_from_information(information)
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None)) if cov is not None else None
-        if (
-            cov is None
-            or std is None
-            or std[:3].max() > cfg.max_position_std_m
-            or math.degrees(std[3:].max()) > cfg.max_rotation_std_deg
-        ):
-            return self._lost(frame.stamp_ns, Check(False, "degenerate geometry", **values))
+        fit = point_to_plane_fit(
+            points[idx], tv @ Rk.T + tk, tn @ Rk.T, T, fitness, self.noise, **details
+        )
+        # the residuals' second depth is the keyframe's own measurement
+        r = point_to_plane_residuals(points[idx], tv @ Rk.T + tk, tn @ Rk.T, T)
+        ratio = noise_ratio(r, points[idx][:, 2], tv[:, 2], self.noise)
+        return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details)
 
-        self._motion.accept(T, frame.stamp_ns)
+    def _odometry(
+        self, prepared: _Frame, kf: _Keyframe, guess_kf: F64, method: str, widen: float
+    ) -> Any:
+        """Open3D's multi-scale odometry of the frame to the keyframe from ``guess_kf``."""
+        import open3d as o3d
+
+        cfg = self.config
+        odo = o3d.t.pipelines.odometry
+        return odo.rgbd_odometry_multi_scale(
+            prepared.image,
+            kf.image,
+            _tensor(prepared.camera.K.K),
+            _tensor(guess_kf),
+            1.0,
+            float(cfg.max_depth_m),
+            [odo.OdometryConvergenceCriteria(int(n)) for n in prepared.camera.iterations],
+            getattr(odo.Method, _METHODS[method]),
+            odo.OdometryLossParams(
+                cfg.depth_outlier_m * widen, cfg.depth_huber_m * widen, cfg.intensity_huber
+            ),
+        )
+
+    def commit(self, prepared: _Frame, fit: Fit) -> bool:
+        cfg = self.config
+        T_kf_cam = fit.details["T_kf_cam"]
         new_kf = (
             float(np.linalg.norm(T_kf_cam[:3, 3])) > cfg.keyframe_distance_m
             or math.degrees(float(np.linalg.norm(so3_log(T_kf_cam[:3, :3]))))
             > cfg.keyframe_angle_deg
-            or fitness < cfg.keyframe_fitness
+            or fit.fitness < cfg.keyframe_fitness
         )
         if new_kf:
-            self._keyframe = _Keyframe(image, T.copy(), vertex, _normal_map(vertex))
-        self.last_check = Check(True, "", new_keyframe=new_kf, **values)
-        return self.odometry_frame.estimate(frame.stamp_ns, T, cov, self._motion.velocity())
+            self._keyframe = _Keyframe(
+                prepared.image,
+                fit.T_odom_cam.copy(),
+                prepared.vertex,
+                _normal_map(prepared.vertex),
+            )
+        return new_kf

@@ -184,8 +184,6 @@ def test_constant_velocity_repeats_the_last_body_frame_step() -> None:
     dt = 33_333_333e-9
     np.testing.assert_allclose(v, T0[:3, :3] @ step[:3, 3] / dt)
     np.testing.assert_allclose(omega, T0[:3, :3] @ so3_log(step[:3, :3]) / dt)
-    motion.forget_velocity()
-    np.testing.assert_array_equal(motion.predict(10**9), T0 @ step)
     np.testing.assert_array_equal(constant_velocity(T0, None, 0, 5), T0)
 
 

@@ -73,15 +73,15 @@ def test_keyframes_follow_the_camera_and_the_map_keeps_the_last_few(slow_log: Pa
         frames = [e for e in log.events(imu=False) if isinstance(e, RGBDFrame)]
     loc.reset(pose_at(gt, frames[0].stamp_ns))
     first = loc.update_frame(frames[0])
-    assert loc.last_registration is not None and loc.last_registration.new_keyframe
+    assert loc.last_check is not None and loc.last_check.new_keyframe
     inserted = [(first.T_world_cam, 1.0)]
     for f in frames[1:]:
         e = loc.update_frame(f)
-        reg = loc.last_registration
+        reg = loc.last_check
         assert e.status is Status.TRACKING and reg is not None and reg.accepted
         assert reg.fitness > 0.8  # a static scene: most of each frame is in the map
-        assert reg.inlier_rmse_m < 0.012  # about the depth noise at 1-3 m
-        assert reg.points <= loc.config.max_points
+        assert reg.details["inlier_rmse_m"] < 0.012  # about the depth noise at 1-3 m
+        assert reg.details["points"] <= loc.config.max_points
         if reg.new_keyframe:
             inserted.append((e.T_world_cam, reg.fitness))
     assert len(loc._keyframes) == 3  # the oldest were dropped

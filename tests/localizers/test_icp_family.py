@@ -153,7 +153,7 @@ def _without_depth(frame: RGBDFrame, fill: float) -> RGBDFrame:
 
 
 @pytest.mark.parametrize("name", ["p2plane", "rgbd-odometry", "kiss-icp"])
-def test_frames_without_valid_depth_are_lost_then_tracking_resumes(
+def test_frames_without_valid_depth_are_predicted_then_tracking_resumes(
     name: str, slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
 ) -> None:
     loc = _build(name, slow_log)
@@ -166,36 +166,73 @@ def test_frames_without_valid_depth_are_lost_then_tracking_resumes(
         _without_depth(frames[12], 9.0),  # all beyond the range limit
         dataclasses.replace(frames[13], depth_m=None),  # no depth image at all
     ]
-    for f in broken:
+    for f, t in zip(broken, truth[10:14], strict=True):
         e = loc.update_frame(f)
-        assert e.status is Status.LOST, name
-        assert np.isnan(e.T_world_cam).all() and e.covariance is None
+        assert e.status is Status.PREDICTED, name
+        assert np.linalg.norm(e.T_world_cam[:3, 3] - t.T_world_cam[:3, 3]) < DRIFT[name][1]
+        assert e.covariance is not None and np.isfinite(e.covariance).all()
     for f, t in zip(frames[14:20], truth[14:20], strict=True):
         e = loc.update_frame(f)
         assert e.status is Status.TRACKING
         assert np.linalg.norm(e.T_world_cam[:3, 3] - t.T_world_cam[:3, 3]) < DRIFT[name][1]
 
 
-@pytest.mark.parametrize("name", ["p2plane", "rgbd-odometry", "kiss-icp"])
-def test_after_a_long_dropout_the_pose_stays_lost_until_reset(
+def _unusable(name: str, frame: RGBDFrame) -> RGBDFrame:
+    """The frame with nothing the localizer can register: no depth (a covered or blank depth
+    camera), or for orb-vo a uniform grey image (no features)."""
+    if name == "orb-vo":
+        assert frame.rgb is not None
+        return dataclasses.replace(frame, rgb=np.full_like(frame.rgb, 128))
+    return _without_depth(frame, np.nan)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_blank_stretch_is_predicted_then_tracked_again(
     name: str, slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
 ) -> None:
-    """0.33 s without depth (more than max_lost_s = 0.25 s): an odometry cannot know where the
-    camera went, so it does not resume from a stale pose (p2plane resumed 30 cm off on the
-    marker-dropout scenario before this rule)."""
+    """0.33 s with nothing to register in the middle of the log: the pose is PREDICTED by the
+    motion model (its covariance growing), and the first usable frame after it is TRACKING again,
+    at the true pose."""
     loc = _build(name, slow_log)
     loc.reset(truth[0])
     for f in frames[:10]:
         assert loc.update_frame(f).status is Status.TRACKING
-    for f in frames[10:20]:
-        assert loc.update_frame(_without_depth(f, np.nan)).status is Status.LOST
-    for f in frames[20:24]:
-        assert loc.update_frame(f).status is Status.LOST
-    check = getattr(loc, "last_registration", None) or loc.last_check  # type: ignore[attr-defined]
-    assert check.reason.startswith("lost for 0.4") and "no pose to resume from" in check.reason
-    loc.reset(truth[24])
-    assert loc.update_frame(frames[24]).status is Status.TRACKING
-    assert loc.update_frame(frames[25]).status is Status.TRACKING
+    covariances = []
+    for f, t in zip(frames[10:20], truth[10:20], strict=True):
+        e = loc.update_frame(_unusable(name, f))
+        assert e.status is Status.PREDICTED, name
+        assert np.linalg.norm(e.T_world_cam[:3, 3] - t.T_world_cam[:3, 3]) < 0.05
+        assert e.covariance is not None
+        covariances.append(np.trace(e.covariance[:3, :3]))
+    assert np.all(np.diff(covariances) > 0)  # the longer unobserved, the less certain
+    for f, t in zip(frames[20:30], truth[20:30], strict=True):
+        e = loc.update_frame(f)
+        assert e.status is Status.TRACKING, name
+        assert np.linalg.norm(e.T_world_cam[:3, 3] - t.T_world_cam[:3, 3]) < DRIFT[name][1]
+    assert loc.last_check is not None and loc.last_check.accepted  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_after_a_long_blank_the_pose_is_lost_then_found_again(
+    name: str, slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
+) -> None:
+    """Longer than max_predict_s without a usable frame: PREDICTED, then LOST (no pose is
+    invented), and TRACKING again from the first frame that registers; the first accepted
+    frame says it recovered."""
+    loc = _build(name, slow_log, max_predict_s=0.2)
+    loc.reset(truth[0])
+    for f in frames[:10]:
+        assert loc.update_frame(f).status is Status.TRACKING
+    statuses = [loc.update_frame(_unusable(name, f)).status for f in frames[10:30]]
+    stamps = np.array([f.stamp_ns for f in frames[10:30]])
+    unobserved = (stamps - frames[9].stamp_ns) * 1e-9
+    expected = [Status.PREDICTED if u <= 0.2 else Status.LOST for u in unobserved]
+    assert statuses == expected
+    e = loc.update_frame(frames[30])
+    assert e.status is Status.TRACKING, name
+    check = loc.last_check  # type: ignore[attr-defined]
+    assert check.recovered and check.attempts >= 1
+    assert np.linalg.norm(e.T_world_cam[:3, 3] - truth[30].T_world_cam[:3, 3]) < DRIFT[name][1]
 
 
 def test_orb_vo_tracks_its_map_without_depth_but_cannot_start_without_it(
@@ -205,7 +242,7 @@ def test_orb_vo_tracks_its_map_without_depth_but_cannot_start_without_it(
     loc.reset(truth[0])
     e = loc.update_frame(_without_depth(frames[0], np.nan))
     assert e.status is Status.LOST  # no 3D points: no map to track against
-    assert "features with depth" in loc.last_track.reason  # type: ignore[attr-defined]
+    assert "features with depth" in loc.last_check.reason  # type: ignore[attr-defined]
     for f in frames[1:10]:
         assert loc.update_frame(f).status is Status.TRACKING
     # the map's points and the frame's features give the pose; depth only makes new points
@@ -213,7 +250,7 @@ def test_orb_vo_tracks_its_map_without_depth_but_cannot_start_without_it(
         e = loc.update_frame(dataclasses.replace(f, depth_m=None))
         assert e.status is Status.TRACKING
         assert np.linalg.norm(e.T_world_cam[:3, 3] - t.T_world_cam[:3, 3]) < DRIFT["orb-vo"][1]
-        assert not loc.last_track.new_keyframe  # type: ignore[attr-defined]
+        assert not loc.last_check.new_keyframe  # type: ignore[attr-defined]
 
 
 def _flat_wall(frame: RGBDFrame, distance_m: float = 1.5) -> RGBDFrame:
@@ -234,13 +271,9 @@ def test_a_flat_wall_is_lost_not_garbage(
     assert loc.update_frame(first).status is Status.TRACKING  # the first frame defines the map
     for f in frames[1:4]:
         e = loc.update_frame(_flat_wall(f))
-        assert e.status is Status.LOST, name
-    reason = (
-        loc.last_registration.reason  # type: ignore[attr-defined]
-        if name == "p2plane"
-        else loc.last_check.reason  # type: ignore[attr-defined]
-    )
-    assert reason in {"degenerate geometry"} or reason.startswith("fitness")
+        assert e.status is Status.PREDICTED, name  # rejected: the motion model bridges it
+    reason = loc.last_check.reason  # type: ignore[attr-defined]
+    assert reason.startswith(("degenerate geometry", "fitness")), reason
 
 
 def test_orb_vo_loses_a_textureless_image_and_relocalizes(
@@ -252,17 +285,18 @@ def test_orb_vo_loses_a_textureless_image_and_relocalizes(
         assert loc.update_frame(f).status is Status.TRACKING
     assert frames[0].rgb is not None
     grey = np.full_like(frames[0].rgb, 128)
-    for f in frames[60:70]:
+    for f in frames[60:80]:
         e = loc.update_frame(dataclasses.replace(f, rgb=grey))
-        assert e.status is Status.LOST
-    assert loc.last_track is not None and "ORB features" in loc.last_track.reason  # type: ignore[attr-defined]
-    # the camera moved on while lost; the first textured frame is found again from the keyframes
+        assert e.status is not Status.TRACKING
+    assert e.status is Status.LOST  # 0.67 s unobserved: more than max_predict_s
+    assert loc.last_check is not None and "ORB features" in loc.last_check.reason  # type: ignore[attr-defined]
+    # the camera moved on while lost; the first textured frame is found again
     e = loc.update_frame(frames[80])
-    track = loc.last_track  # type: ignore[attr-defined]
-    assert e.status is Status.TRACKING and track.relocalized
+    track = loc.last_check  # type: ignore[attr-defined]
+    assert e.status is Status.TRACKING and track.recovered
     assert np.linalg.norm(e.T_world_cam[:3, 3] - truth[80].T_world_cam[:3, 3]) < 0.015
     e = loc.update_frame(frames[81])
-    assert e.status is Status.TRACKING and not loc.last_track.relocalized  # type: ignore[attr-defined]
+    assert e.status is Status.TRACKING and not loc.last_check.details["relocalized"]  # type: ignore[attr-defined]
 
 
 def _context(streams: set[str], intrinsics: CameraIntrinsics | None) -> LocalizerContext:
@@ -302,7 +336,7 @@ def test_bad_input_is_one_line_naming_the_log(name: str) -> None:
         ("p2plane", "max_depth_m", 0.1, "depth range"),
         ("p2plane", "min_fitness", 1.5, "min_fitness must be in [0, 1]"),
         ("kiss-icp", "voxel_size_m", 0.0, "voxel_size_m must be positive"),
-        ("rgbd-odometry", "max_lost_s", 0.0, "max_lost_s must be positive"),
+        ("rgbd-odometry", "max_predict_s", 0.0, "max_predict_s must be positive"),
         ("kiss-icp", "threads", -1, "threads must be 0"),
         ("rgbd-odometry", "method", "colour", "is not one of"),
         ("rgbd-odometry", "iterations", [], "iterations must list"),

@@ -102,7 +102,9 @@ def test_the_wrapper_returns_kiss_icps_own_poses(rendered: dict[str, list[RGBDFr
         np.testing.assert_allclose(e.T_world_cam, kiss_to_optical(bare.last_pose), atol=1e-12)
     check = loc.last_check
     assert check is not None and check.accepted and check.fitness > 0.9
-    assert check.sigma_m == pytest.approx(bare.adaptive_threshold.get_threshold(), rel=0.5)
+    assert check.details["sigma_m"] == pytest.approx(
+        bare.adaptive_threshold.get_threshold(), rel=0.5
+    )
 
 
 def test_knn_normals_of_a_plane() -> None:

@@ -100,9 +100,9 @@ def test_known_motion_and_keyframes_by_parallax(
             np.testing.assert_allclose(
                 so3_log(e.T_world_cam[:3, :3]), so3_log(truth[:3, :3]), atol=0.006
             )
-            track = loc.last_track
+            track = loc.last_check
             assert track is not None
-            assert k == 0 or track.inliers >= loc.config.min_inliers
+            assert k == 0 or track.details["inliers"] >= loc.config.min_inliers
             if track.new_keyframe:
                 keyframes.append(k)
         median_depth = loc._keyframes[0].median_depth_m
