@@ -179,8 +179,146 @@ def projective_matches(
 
 
 @dataclass(slots=True)
+class _Level:
+    """One pyramid level of a frame, as Open3D's hybrid odometry kernel takes it."""
+
+    K: Any  # (3, 3) float64 tensor
+    depth: Any  # (h, w, 1) float32 tensor, NaN invalid
+    intensity: Any  # (h, w, 1) float32 tensor in [0, 1]
+    vertex: Any  # (h, w, 3) float32 tensor
+    depth_dx: Any = None  # Sobel gradients (keyframes only)
+    depth_dy: Any = None
+    intensity_dx: Any = None
+    intensity_dy: Any = None
+
+
+@dataclass(slots=True)
+class _Pyramid:
+    levels: list[_Level]  # coarse to fine
+
+
+_GAUSS5 = (0.375, 0.25, 0.0625)  # the 5-tap binomial kernel [1 4 6 4 1] / 16, by |offset|
+
+
+def pyrdown_depth(depth_m: F32, max_diff_m: float) -> F32:
+    """Depth halved as Open3D's ``PyrDownDepth`` (after ICPCUDA's ``pyrdown``): output pixel
+    ``(y, x)`` is the 5x5 binomial mean around input ``(2y, 2x)`` of the valid depths within
+    ``max_diff_m`` of that centre pixel; NaN where the centre is invalid or nothing is close."""
+    h, w = depth_m.shape[0] // 2, depth_m.shape[1] // 2
+    padded = np.pad(depth_m.astype(np.float32), 2, constant_values=np.nan)
+    centre = padded[2 : 2 + 2 * h : 2, 2 : 2 + 2 * w : 2]
+    total = np.zeros((h, w), np.float32)
+    weight = np.zeros((h, w), np.float32)
+    for dy in range(-2, 3):
+        for dx in range(-2, 3):
+            v = padded[2 + dy : 2 + dy + 2 * h : 2, 2 + dx : 2 + dx + 2 * w : 2]
+            with np.errstate(invalid="ignore"):
+                ok = np.abs(v - centre) < max_diff_m
+            wk = np.float32(_GAUSS5[abs(dy)] * _GAUSS5[abs(dx)])
+            total += np.where(ok, wk * v, np.float32(0.0))
+            weight += np.where(ok, wk, np.float32(0.0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = total / weight
+    out[weight == 0] = np.nan
+    return out.astype(np.float32)
+
+
+def _pyramid(
+    grey: F32, depth: F32, K: CameraIntrinsics, n_levels: int, outlier_m: float, gradients: bool
+) -> _Pyramid:
+    """The image pyramid of Open3D's ``RGBDOdometryMultiScaleHybrid``, built the same way but
+    with OpenCV for the intensity and the gradients.
+
+    Depth is halved by :func:`pyrdown_depth` (Open3D's ``PyrDownDepth``, which its Python API
+    does not expose) and back-projected by Open3D's ``CreateVertexMap``, as in Open3D. Open3D's ``PyrDown`` and ``FilterSobel`` of the
+    intensity are replaced by ``cv2.pyrDown`` (the same 5x5 binomial kernel) and ``cv2.Sobel``
+    (3x3, replicated border): Open3D's own give results that change in the last digits from
+    call to call for the same input, and the odometry amplified that to 0.2 mm between two
+    runs of the same log.
+    """
+    import cv2
+    import open3d as o3d
+
+    d_img = o3d.t.geometry.Image(_tensor(depth[..., None]))
+    i_img = np.ascontiguousarray(grey, dtype=np.float32)
+    Km = K.K.copy()
+    levels: list[_Level] = []
+    for i in range(n_levels):
+        Kt = _tensor(Km)
+        vertex = d_img.create_vertex_map(Kt, float("nan"))
+        level = _Level(Kt, d_img.as_tensor().clone(), _tensor(i_img[..., None]), vertex.as_tensor())
+        if gradients:
+            d = d_img.as_tensor().numpy()[..., 0]
+            for name, image in (("depth", d), ("intensity", i_img)):
+                dx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+                dy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+                setattr(level, f"{name}_dx", _tensor(dx[..., None]))
+                setattr(level, f"{name}_dy", _tensor(dy[..., None]))
+        levels.append(level)
+        if i != n_levels - 1:
+            d_img = o3d.t.geometry.Image(
+                _tensor(
+                    pyrdown_depth(d_img.as_tensor().numpy()[..., 0], 2.0 * outlier_m)[..., None]
+                )
+            )
+            i_img = np.asarray(cv2.pyrDown(i_img), dtype=np.float32)
+            Km = Km / 2.0
+            Km[2, 2] = 1.0
+    return _Pyramid(levels[::-1])
+
+
+def hybrid_odometry(
+    source: _Pyramid,
+    target: _Pyramid,
+    guess: F64,
+    iterations: tuple[int, ...],
+    depth_outlier_m: float,
+    depth_huber_m: float,
+    intensity_huber: float,
+) -> tuple[F64, float]:
+    """``(T_target_source, fitness)``: Open3D's multi-scale hybrid (photometric + geometric)
+    Gauss-Newton loop over the levels of two pyramids, coarse to fine, with Open3D's per-step
+    kernel ``compute_odometry_result_hybrid`` and its convergence rule (relative changes of the
+    fitness and the inlier RMSE below 1e-6)."""
+    import open3d as o3d
+
+    odo = o3d.t.pipelines.odometry
+    T = _tensor(np.asarray(guess, dtype=np.float64))
+    rmse, fitness = 0.0, 1.0
+    for src, tgt, n in zip(source.levels, target.levels, iterations, strict=True):
+        for _ in range(n):
+            step = odo.compute_odometry_result_hybrid(
+                src.depth,
+                tgt.depth,
+                src.intensity,
+                tgt.intensity,
+                tgt.depth_dx,
+                tgt.depth_dy,
+                tgt.intensity_dx,
+                tgt.intensity_dy,
+                src.vertex,
+                src.K,
+                T,
+                depth_outlier_m,
+                depth_huber_m,
+                intensity_huber,
+            )
+            T = step.transformation.matmul(T)
+            converged = (
+                abs(fitness - step.fitness) / fitness < 1e-6
+                and rmse > 0
+                and abs(rmse - step.inlier_rmse) / rmse < 1e-6
+            )
+            if converged:
+                break
+            rmse, fitness = float(step.inlier_rmse), float(step.fitness)
+    return T.numpy(), fitness
+
+
+@dataclass(slots=True)
 class _Keyframe:
     image: Any  # open3d.t.geometry.RGBDImage
+    pyramid: _Pyramid  # with gradients (the target of the hybrid odometry)
     T_world_cam: F64
     vertex: F64  # (h, w, 3) camera frame, NaN invalid
     normal: F64  # (h, w, 3) camera frame, NaN invalid
@@ -304,6 +442,9 @@ class _Frame:
     vertex: F64  # (h, w, 3) camera frame, NaN invalid
     camera: _Camera
     points: int  # valid depth pixels
+    grey: F32  # (h, w) intensity in [0, 1]
+    depth: F32  # (h, w) [m], NaN invalid
+    pyramid: _Pyramid | None = None  # the hybrid odometry's source pyramid, built on first use
 
 
 class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
@@ -365,11 +506,35 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         n_valid = int(np.isfinite(depth).sum())
         if n_valid < cfg.min_points:
             return Miss(f"{n_valid} valid depth pixels", {"points": n_valid})
-        return _Frame(self._rgbd(rgb, depth), camera.vertex(depth), camera, n_valid)
+        if rgb is None:
+            grey = np.zeros(depth.shape, np.float32)
+        else:
+            import cv2
+
+            grey = np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), dtype=np.float32) * np.float32(
+                1.0 / 255.0
+            )
+        return _Frame(self._rgbd(rgb, depth), camera.vertex(depth), camera, n_valid, grey, depth)
 
     def start(self, prepared: _Frame) -> None:
-        self._keyframe = _Keyframe(
-            prepared.image, np.eye(4), prepared.vertex, _normal_map(prepared.vertex)
+        self._keyframe = self._make_keyframe(prepared, np.eye(4))
+
+    def _make_keyframe(self, prepared: _Frame, T_odom_cam: F64) -> _Keyframe:
+        cfg = self.config
+        pyramid = _pyramid(
+            prepared.grey,
+            prepared.depth,
+            prepared.camera.K,
+            len(prepared.camera.iterations),
+            cfg.depth_outlier_m,
+            gradients=True,
+        )
+        return _Keyframe(
+            prepared.image,
+            pyramid,
+            T_odom_cam.copy(),
+            prepared.vertex,
+            _normal_map(prepared.vertex),
         )
 
     def register(self, prepared: _Frame, guess: F64, widen: float) -> Fit | Miss:
@@ -395,9 +560,9 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
                     "Open3D odometry failed"
                     + (" (singular system)" if "Singular" in str(exc) else "")
                 )
-            guess_kf = result.transformation.numpy()
+            guess_kf = result
         assert result is not None
-        T_kf_cam = rigid(result.transformation.numpy())
+        T_kf_cam = rigid(result)
         T = rigid(kf.T_world_cam @ T_kf_cam)
 
         s = cfg.check_stride
@@ -407,7 +572,6 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         fitness = idx.size / max(1, points.shape[0])
         details: dict[str, Any] = {
             "points": int(points.shape[0]),
-            "open3d_fitness": float(result.fitness),
             "T_kf_cam": T_kf_cam,
         }
         if idx.size < 12:
@@ -424,11 +588,37 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
 
     def _odometry(
         self, prepared: _Frame, kf: _Keyframe, guess_kf: F64, method: str, widen: float
-    ) -> Any:
-        """Open3D's multi-scale odometry of the frame to the keyframe from ``guess_kf``."""
+    ) -> F64:
+        """``T_kf_cam``: the multi-scale odometry of the frame to the keyframe from ``guess_kf``.
+
+        The hybrid loss runs on vico's pyramids (:func:`hybrid_odometry`, bit-identical from
+        run to run); the point-to-plane and intensity losses are Open3D's
+        ``rgbd_odometry_multi_scale`` (the point-to-plane one is deterministic; the intensity
+        one uses Open3D's own intensity pyramid and gradients).
+        """
         import open3d as o3d
 
         cfg = self.config
+        if method == "hybrid":
+            if prepared.pyramid is None:
+                prepared.pyramid = _pyramid(
+                    prepared.grey,
+                    prepared.depth,
+                    prepared.camera.K,
+                    len(prepared.camera.iterations),
+                    cfg.depth_outlier_m,
+                    gradients=False,
+                )
+            T, _ = hybrid_odometry(
+                prepared.pyramid,
+                kf.pyramid,
+                guess_kf,
+                prepared.camera.iterations,
+                cfg.depth_outlier_m * widen,
+                cfg.depth_huber_m * widen,
+                cfg.intensity_huber,
+            )
+            return T
         odo = o3d.t.pipelines.odometry
         return odo.rgbd_odometry_multi_scale(
             prepared.image,
@@ -442,7 +632,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             odo.OdometryLossParams(
                 cfg.depth_outlier_m * widen, cfg.depth_huber_m * widen, cfg.intensity_huber
             ),
-        )
+        ).transformation.numpy()
 
     def commit(self, prepared: _Frame, fit: Fit) -> bool:
         cfg = self.config
@@ -454,10 +644,5 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             or fit.fitness < cfg.keyframe_fitness
         )
         if new_kf:
-            self._keyframe = _Keyframe(
-                prepared.image,
-                fit.T_odom_cam.copy(),
-                prepared.vertex,
-                _normal_map(prepared.vertex),
-            )
+            self._keyframe = self._make_keyframe(prepared, fit.T_odom_cam)
         return new_kf
