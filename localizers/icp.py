@@ -256,7 +256,7 @@ class P2PlaneLocalizer(OdometryLocalizer[_Frame]):
     def start(self, prepared: _Frame) -> None:
         self._insert_keyframe(prepared.organized, np.eye(4))
 
-    def register(self, prepared: _Frame, guess: F64, widen: float) -> Fit | Miss:
+    def register(self, prepared: _Frame, guess: F64, widen: float, variant: int = 0) -> Fit | Miss:
         import open3d as o3d
 
         cfg = self.config

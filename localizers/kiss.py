@@ -73,8 +73,8 @@ class KissIcpConfig(RecoveryConfig):
     """Settings of :class:`KissIcpLocalizer` and of the ``KISSConfig`` it builds."""
 
     cloud_width_px: int = doc(
-        "depth is subsampled to about this many columns before KISS-ICP's voxel filter (stride 2 at 640x480)",
-        default=320,
+        "depth is subsampled to about this many columns before KISS-ICP's voxel filter (stride 3 at 640x480)",
+        default=213,
     )
     min_depth_m: float = doc("nearest depth used, also KISS-ICP's min_range [m]", default=0.3)
     max_depth_m: float = doc(
@@ -83,7 +83,7 @@ class KissIcpConfig(RecoveryConfig):
     )
     voxel_size_m: float = doc(
         "KISS-ICP mapping.voxel_size: map voxel; frames are filtered at 0.5x and registered at 1.5x [m]",
-        default=0.04,
+        default=0.025,
     )
     max_points_per_voxel: int = doc(
         "KISS-ICP mapping.max_points_per_voxel (20 for LiDAR; dense depth needs fewer)", default=5
@@ -293,7 +293,7 @@ class KissIcpLocalizer(OdometryLocalizer[_Frame]):
         self.kiss.last_delta = np.eye(4)
         self._set_reference(prepared, np.eye(4))
 
-    def register(self, prepared: _Frame, guess: F64, widen: float) -> Fit | Miss:
+    def register(self, prepared: _Frame, guess: F64, widen: float, variant: int = 0) -> Fit | Miss:
         kiss = self.kiss
         sigma = float(kiss.adaptive_threshold.get_threshold()) * widen
         guess_kiss = _pose_kiss(guess)

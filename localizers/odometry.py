@@ -191,10 +191,15 @@ class OdometryLocalizer(ABC, Generic[P]):
     def start(self, prepared: P) -> None:
         """Build the reference from the first usable frame (at ``T_odom_cam = I``)."""
 
+    #: How many registration variants ``register`` offers (0 first; the others are tried, at
+    #: the same search width, when it is rejected).
+    variants: ClassVar[int] = 1
+
     @abstractmethod
-    def register(self, prepared: P, guess: F64, widen: float) -> Fit | Miss:
+    def register(self, prepared: P, guess: F64, widen: float, variant: int = 0) -> Fit | Miss:
         """Align ``prepared`` to the reference from ``guess`` (``T_odom_cam``); ``widen`` >= 1
-        scales the search (correspondence distance) while recovering."""
+        scales the search (correspondence distance) while recovering; ``variant`` picks one of
+        the family's ``variants`` registrations."""
 
     @abstractmethod
     def commit(self, prepared: P, fit: Fit) -> bool:
@@ -249,16 +254,21 @@ class OdometryLocalizer(ABC, Generic[P]):
 
         recovering = self._misses > 0
         cfg = self.config
-        guesses = [self._predicted(stamp)]
-        if recovering and self._motion.delta is not None:
-            guesses.append(self._motion.last.copy())  # type: ignore[union-attr]
+        predicted = self._predicted(stamp)
+        # tracking: the prediction, then (rejected) the wider search at once; recovering: the
+        # wider search from the prediction, then from the last accepted pose
+        # (a family's other registration variants are tried before the search widens)
+        plans = [] if recovering else [(predicted, 1.0, v) for v in range(self.variants)]
+        plans.append((predicted, cfg.recovery_widen, 0))
+        if self._motion.delta is not None:
+            plans.append((self._motion.last.copy(), cfg.recovery_widen, 0))  # type: ignore[union-attr]
         result: Fit | Miss = Miss("no registration")
         attempts = 0
-        for guess in guesses:
+        for guess, widen, variant in plans:
             attempts += 1
-            result = self.register(prepared, guess, cfg.recovery_widen if recovering else 1.0)
+            result = self.register(prepared, guess, widen, variant)
             if isinstance(result, Fit):
-                result = self._gate(result, recovering)
+                result = self._gate(result, widen > 1.0)
             if isinstance(result, Fit):
                 break
         if isinstance(result, Miss):

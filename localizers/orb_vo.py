@@ -353,7 +353,9 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
     def start(self, prepared: _Prepared) -> None:
         self._add_keyframe(prepared.features, prepared.thumb, np.eye(4))
 
-    def register(self, prepared: _Prepared, guess: F64, widen: float) -> Fit | Miss:
+    def register(
+        self, prepared: _Prepared, guess: F64, widen: float, variant: int = 0
+    ) -> Fit | Miss:
         local = self._keyframes[-self.config.local_keyframes :]
         found = self._pnp(prepared.features, local, guess, prepared.K)
         if isinstance(found, Fit) or widen <= 1.0 or self._tried_relocalization:

@@ -197,6 +197,22 @@ class _Pyramid:
     levels: list[_Level]  # coarse to fine
 
 
+#: Mean and spread every frame's intensity is brought to before the photometric term.
+_INTENSITY_MEAN, _INTENSITY_STD = 0.5, 0.2
+
+
+def _normalized_intensity(grey: F32, valid: NDArray[np.bool_]) -> F32:
+    """``grey`` moved by one gain and offset to mean 0.5 and standard deviation 0.2 over the
+    pixels with depth: real cameras change exposure and white balance as they move (the Kinect
+    v1 of the TUM recordings does), which brightness constancy would take for motion. Measured
+    on the real fr1 subsets: ATE 2.45 -> 1.75 cm (every 2nd frame of fr1_xyz), 9.10 -> 3.39 cm
+    (every 3rd)."""
+    values = grey[valid] if valid.any() else grey.ravel()
+    mean, std = float(values.mean()), float(values.std())
+    gain = np.float32(_INTENSITY_STD / max(std, 1e-3))
+    return ((grey - np.float32(mean)) * gain + np.float32(_INTENSITY_MEAN)).astype(np.float32)
+
+
 _GAUSS5 = (0.375, 0.25, 0.0625)  # the 5-tap binomial kernel [1 4 6 4 1] / 16, by |offset|
 
 
@@ -514,6 +530,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             grey = np.asarray(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), dtype=np.float32) * np.float32(
                 1.0 / 255.0
             )
+            grey = _normalized_intensity(grey, np.isfinite(depth))
         return _Frame(self._rgbd(rgb, depth), camera.vertex(depth), camera, n_valid, grey, depth)
 
     def start(self, prepared: _Frame) -> None:
@@ -537,7 +554,12 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             _normal_map(prepared.vertex),
         )
 
-    def register(self, prepared: _Frame, guess: F64, widen: float) -> Fit | Miss:
+    @property
+    def variants(self) -> int:  # type: ignore[override]
+        """Two when the loss is photometric: the configured loss, then the geometry alone."""
+        return 1 if self.config.method == "point-to-plane" else 2
+
+    def register(self, prepared: _Frame, guess: F64, widen: float, variant: int = 0) -> Fit | Miss:
 
         cfg = self.config
         kf = self._keyframe
@@ -545,8 +567,8 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         camera = prepared.camera
         outlier = cfg.depth_outlier_m * widen
         guess_kf = invert_pose(kf.T_world_cam) @ guess
-        methods = [cfg.method]
-        if widen > 1.0 and cfg.method != "point-to-plane":
+        methods = [cfg.method if variant == 0 else "point-to-plane"]
+        if widen > 1.0 and methods[0] != "point-to-plane":
             # recovering: geometry first (its basin is wider than the photometric term's),
             # then the configured loss from there
             methods.insert(0, "point-to-plane")

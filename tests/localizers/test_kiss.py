@@ -42,7 +42,7 @@ def test_optical_vectors_in_kiss_icps_sensor_frame() -> None:
 
 def test_the_kiss_config_is_built_explicitly() -> None:
     cfg = kiss_config(KissIcpConfig())
-    assert cfg.mapping.voxel_size == 0.04  # set in code: KISS-ICP only derives it in load_config
+    assert cfg.mapping.voxel_size == 0.025  # set in code: KISS-ICP only derives it in load_config
     assert cfg.data.deskew is False
     assert (cfg.data.min_range, cfg.data.max_range) == (0.3, 3.0)
     assert cfg.adaptive_threshold.initial_threshold == 0.1
