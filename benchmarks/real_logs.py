@@ -49,51 +49,22 @@ PEER = "stock Open3D (frame to frame)"
 RPE_DELTA_S = 1.0
 #: ATE and RPE of vico and of evo must agree to this [m].
 EVO_TOLERANCE_M = 1e-6
+
+
 #: Files of a TUM folder linked into its frame-skipped copies.
-LINKED = ("groundtruth.txt", "accelerometer.txt", "calibration.txt")
-
-
 def tum_folders(data: Path) -> list[Path]:
     """The TUM RGB-D folders under ``data`` (itself included), sorted by path."""
     found = {p.parent.resolve() for p in data.rglob("rgb.txt")}
     return sorted(found)
 
 
-def every_kth_line(src: Path, dst: Path, k: int, folder: Path) -> int:
-    """Write every k-th data line of the TUM list ``src`` (comments kept) to ``dst``, the file
-    names made absolute; the number of data lines written."""
-    out: list[str] = []
-    index = written = 0
-    for line in src.read_text(encoding="utf-8").splitlines():
-        s = line.strip()
-        if not s or s.startswith("#"):
-            out.append(line)
-            continue
-        if index % k == 0:
-            stamp, name = s.split()[:2]
-            path = (folder / name).resolve()
-            text = str(path)
-            if any(c.isspace() or c == "," for c in text):
-                msg = f"{path}: a path with spaces or commas cannot go into a TUM list"
-                raise SystemExit(msg)
-            out.append(f"{stamp} {text}")
-            written += 1
-        index += 1
-    dst.write_text("\n".join(out) + "\n", encoding="utf-8")
-    return written
-
-
 def skipped_copy(folder: Path, k: int, into: Path) -> Path:
-    """The frame-skipped copy ``into/<name>_every<k>`` of the TUM folder ``folder``."""
-    copy = into / f"{folder.name}_every{k}"
-    copy.mkdir()
-    for name in ("rgb.txt", "depth.txt"):
-        if (folder / name).is_file():
-            every_kth_line(folder / name, copy / name, k, folder)
-    for name in LINKED:
-        if (folder / name).is_file():
-            (copy / name).symlink_to((folder / name).resolve())
-    return copy
+    """The frame-skipped copy ``into/<name>_every<k>`` of the TUM folder ``folder``: every k-th
+    colour frame with its nearest depth image (``write_frame_subset``), as a camera at 1/k of
+    the frame rate would record; the name keeps ``freiburgN`` for the preset intrinsics."""
+    from vico.datasets.reader_tum import write_frame_subset
+
+    return write_frame_subset(folder, into / f"{folder.name}_every{k}", k)
 
 
 def short_name(folder: Path) -> str:

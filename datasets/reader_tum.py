@@ -31,7 +31,7 @@ from .fileio import read_text
 from .logs import Item, Log, LogOptions, StreamKind, TopicInfo
 from .types import CameraIntrinsics, ImuSample, Trajectory, seconds_text_to_ns
 
-__all__ = ["TUM_DEPTH_FACTOR", "TUM_INTRINSICS", "TumLog"]
+__all__ = ["TUM_DEPTH_FACTOR", "TUM_INTRINSICS", "TumLog", "write_frame_subset"]
 
 #: Depth PNG units per metre in the TUM RGB-D benchmark.
 TUM_DEPTH_FACTOR = 5000.0
@@ -270,3 +270,47 @@ class TumLog(Log):
         if not gt.is_file():
             return None
         return Trajectory.read_tum(gt)
+
+
+#: Files a frame subset shares with its original folder (linked, not copied).
+_SHARED_FILES = ("groundtruth.txt", "accelerometer.txt", "calibration.txt")
+
+
+def write_frame_subset(
+    folder: str | Path, out: str | Path, step: int = 1, frames: int | None = None
+) -> Path:
+    """A TUM folder ``out`` holding every ``step``-th of the first ``frames`` colour images of
+    ``folder`` and, for each, the depth image nearest in time (each depth image once): the
+    recording a camera at ``1 / step`` of the frame rate would have made, the standard
+    robustness sweep (``step`` times the motion per frame). The lists name the original images
+    by absolute path and the ground truth, accelerometer and calibration files are symbolic
+    links: nothing is copied and the original is not touched.
+    """
+    src, dst = Path(folder), Path(out)
+    if step < 1:
+        msg = f"frame step must be at least 1, got {step}"
+        raise DataError(msg)
+    rgb = _read_list(src / "rgb.txt", 2)[:frames:step]
+    depth = _read_list(src / "depth.txt", 2)
+    stamps = np.array([s for s, _ in depth], dtype=np.int64)
+    wanted = np.array([s for s, _ in rgb], dtype=np.int64)
+    chosen = []
+    if len(stamps) and len(wanted):
+        right = np.clip(np.searchsorted(stamps, wanted), 1, len(stamps) - 1)
+        left = right - 1
+        nearest = np.where(
+            np.abs(stamps[left] - wanted) <= np.abs(stamps[right] - wanted), left, right
+        )
+        if len(stamps) == 1:
+            nearest = np.zeros(len(wanted), np.intp)
+        chosen = [depth[i] for i in dict.fromkeys(int(i) for i in nearest)]
+    dst.mkdir(parents=True)
+    for name, rows in (("rgb.txt", rgb), ("depth.txt", chosen)):
+        lines = [
+            f"{stamp // 10**9}.{stamp % 10**9:09d} {(src / f[0]).resolve()}" for stamp, f in rows
+        ]
+        (dst / name).write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+    for name in _SHARED_FILES:
+        if (src / name).is_file():
+            (dst / name).symlink_to((src / name).resolve())
+    return dst

@@ -28,7 +28,7 @@ from rosfixtures import (
 
 from vico.datasets import codecs
 from vico.datasets.calibration import INTRINSICS_PRESETS, ROS_DEFAULT_INTRINSICS
-from vico.datasets.errors import LogError
+from vico.datasets.errors import DataError, LogError
 from vico.datasets.logs import LogOptions, StreamKind, open_log
 from vico.datasets.mcap_writer import McapLogWriter
 from vico.datasets.sample import SAMPLE_TOPICS, write_sample_log
@@ -904,3 +904,57 @@ def test_ground_truth_gathered_in_the_same_pass(tmp_path: Path) -> None:
         from_tf = log.pass_ground_truth()
     assert from_tf is not None
     np.testing.assert_allclose(from_tf.positions, whole.positions)
+
+
+def test_tum_frame_subset_is_a_camera_at_a_lower_rate(tmp_path: Path) -> None:
+    """Every 2nd colour frame, each with its nearest depth image (once), the lists pointing at
+    the original images, the ground truth linked; the original folder is untouched."""
+    from vico.datasets.reader_tum import write_frame_subset
+
+    folder = tmp_path / "rgbd_dataset_freiburg1_sub"
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    image, mm = rng_images()
+    rgb_stamps = [f"10.{i * 33333:06d}" for i in range(6)]
+    # depth 4 ms after colour, one depth image missing (frame 4): colour 4 takes depth 3 or 5
+    depth_stamps = [f"10.{i * 33333 + 4000:06d}" for i in range(6) if i != 4]
+    for s in rgb_stamps:
+        cv2.imwrite(str(folder / "rgb" / f"{s}.png"), image[:, :, ::-1])
+    for s in depth_stamps:
+        cv2.imwrite(str(folder / "depth" / f"{s}.png"), (mm * 5).astype(np.uint16))
+    (folder / "rgb.txt").write_text(
+        "# colour\n" + "".join(f"{s} rgb/{s}.png\n" for s in rgb_stamps)
+    )
+    (folder / "depth.txt").write_text("".join(f"{s} depth/{s}.png\n" for s in depth_stamps))
+    (folder / "groundtruth.txt").write_text("10.0 0 0 0 0 0 0 1\n10.2 0 0 0 0 0 0 1\n")
+    before = {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+    out = write_frame_subset(folder, tmp_path / "out" / "rgbd_dataset_freiburg1_sub_every2", 2)
+    rgb_lines = (out / "rgb.txt").read_text().splitlines()
+    depth_lines = (out / "depth.txt").read_text().splitlines()
+    assert [line.split()[0] for line in rgb_lines] == [
+        "10.000000000",
+        "10.066666000",
+        "10.133332000",
+    ]
+    # colour 4 (10.133332) is nearest to depth 3 (10.103999, 29 ms) rather than depth 5 (37 ms)
+    assert [line.split()[0] for line in depth_lines] == [
+        "10.004000000",
+        "10.070666000",
+        "10.103999000",
+    ]
+    assert all(Path(line.split()[1]).is_absolute() for line in rgb_lines + depth_lines)
+    assert (out / "groundtruth.txt").is_symlink()
+    assert {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
+    with open_log(out) as log:
+        frames = list(log.events(imu=False))
+        assert log.intrinsics_source().startswith("freiburg1 preset")
+        # colour 4's nearest depth is 29 ms away: beyond the 20 ms pairing, as in the original
+        assert log.stats.unpaired_rgb == 1
+    assert len(frames) == 2 and all(f.depth_m is not None for f in frames)
+    # the first 3 colour frames, every frame: one depth image each, never the same one twice
+    few = write_frame_subset(folder, tmp_path / "few", 1, frames=5)
+    assert len((few / "rgb.txt").read_text().splitlines()) == 5
+    assert len((few / "depth.txt").read_text().splitlines()) == 4  # colour 3 and 4 share one
+    with pytest.raises(DataError, match="frame step"):
+        write_frame_subset(folder, tmp_path / "bad", 0)

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from vico.datasets.logs import open_log
+from vico.datasets.reader_tum import write_frame_subset
 from vico.datasets.types import PoseEstimate, Status
 from vico.localizers import LocalizerContext, build_localizer
 from vico.replay.pipeline import pose_at, run_localizer
@@ -39,29 +40,8 @@ pytestmark = pytest.mark.skipif(
 
 
 def tum_subset(folder: Path, into: Path, frames: int, step: int) -> Path:
-    """A TUM folder ``into/<name>_every<step>`` with every ``step``-th of the first ``frames``
-    colour images of ``folder`` and, for each, the depth image nearest in time (a camera run at
-    a lower frame rate), as absolute paths to the originals, and its ground truth."""
-
-    def rows(name: str) -> list[tuple[float, str]]:
-        return [
-            (float(line.split()[0]), line.split()[1])
-            for line in (folder / name).read_text().splitlines()
-            if line.strip() and not line.startswith("#")
-        ]
-
-    rgb = rows("rgb.txt")[:frames:step]
-    depth = rows("depth.txt")
-    stamps = np.array([d[0] for d in depth])
-    chosen = dict.fromkeys(int(np.argmin(np.abs(stamps - t))) for t, _ in rgb)
-    nearest = [depth[i] for i in chosen]  # each depth image once, in time order
-    out = into / f"{folder.name}_every{step}"
-    out.mkdir()
-    for name, chosen in (("rgb.txt", rgb), ("depth.txt", nearest)):
-        text = "".join(f"{t:.6f} {(folder / file).resolve()}\n" for t, file in chosen)
-        (out / name).write_text(text)
-    (out / "groundtruth.txt").symlink_to((folder / "groundtruth.txt").resolve())
-    return out
+    """Every ``step``-th of the first ``frames`` colour frames of ``folder`` (nearest depth each)."""
+    return write_frame_subset(folder, into / f"{folder.name}_every{step}", step, frames)
 
 
 def ate(reference: object, estimates: list[PoseEstimate]) -> float:
