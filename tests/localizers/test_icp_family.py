@@ -403,3 +403,43 @@ def test_vico_replay_refuses_bad_input_in_one_line(
         assert code == 2
         assert len(err) == 1 and expected in err[0], err
     assert not out.exists() or not any(out.rglob("*.parquet"))  # nothing was written
+
+
+_DIGEST_SCRIPT = """
+import hashlib, sys
+import numpy as np
+from vico.datasets.logs import open_log
+from vico.datasets.types import RGBDFrame
+from vico.localizers import LocalizerContext, build_localizer
+with open_log(sys.argv[1]) as log:
+    frames = [e for e in log.events(imu=False) if isinstance(e, RGBDFrame)][: int(sys.argv[2])]
+    context = LocalizerContext.from_log(log)
+for name in sys.argv[3:]:
+    loc = build_localizer(name, {}, context)
+    loc.reset()
+    poses = np.array([loc.update_frame(f).T_world_cam for f in frames])
+    print(name, hashlib.sha256(poses.tobytes()).hexdigest())
+"""
+
+
+def test_the_same_input_gives_the_same_poses_in_every_process(
+    slow_log: Path, frames: list[RGBDFrame]
+) -> None:
+    """Bit for bit, in two fresh processes and in this one (rgbd-odometry differed by up to
+    2e-4 m from process to process while it used Open3D's own intensity pyramid)."""
+    import hashlib
+    import subprocess
+    import sys
+
+    n = 15
+    command = [sys.executable, "-c", _DIGEST_SCRIPT, str(slow_log), str(n), *NAMES]
+    runs = [
+        subprocess.run(command, capture_output=True, text=True, check=True).stdout for _ in range(2)
+    ]
+    here = []
+    for name in NAMES:
+        loc = _build(name, slow_log)
+        loc.reset()
+        poses = np.array([loc.update_frame(f).T_world_cam for f in frames[:n]])
+        here.append(f"{name} {hashlib.sha256(poses.tobytes()).hexdigest()}")
+    assert runs[0].splitlines() == runs[1].splitlines() == here
