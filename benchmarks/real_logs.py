@@ -308,7 +308,7 @@ def main() -> int:
     ):
         for folder in folders:
             for k in skips:
-                copy = skipped_copy(folder, k, Path(tmp))
+                copy = folder if k == 1 else skipped_copy(folder, k, Path(tmp))
                 for label in labels:
                     tag = f"{short_name(folder)} every {k}: {label}"
                     bar.update(task, current=tag)

@@ -16,8 +16,12 @@ Frames and recovery follow the shared skeleton (:mod:`.odometry`): a rejected fr
 (the photometric term's basin is narrow: hybrid alone converged 5 cm off after a 0.7 s gap on
 a synthetic log, point-to-plane first within 0.3 mm). Colour is decoded for every method (the
 class declares what the default, hybrid, needs); the point-to-plane method ignores it.
-The default pyramid has three levels (320, 160 and 80 columns at 640x480): a camera turning at
-1 rad/s moves the image by about 17 px per 30 Hz frame at 320 columns, beyond the reach of two.
+The pyramid has up to four levels (320, 160, 80 and 40 columns at 640x480), of which each frame
+uses the three finest and as many coarser ones as its last step's image motion asks for
+(``level_motion_px``): a hand-held camera turning at 2 rad/s moves the image by about 35 px per
+30 Hz frame at 320 columns, 100 px when two frames in three are dropped. With two levels fr1_rpy
+was lost after its first frame, with three every third frame of it was 60 % tracked, with four
+always 100 % but the slow synthetic log drifted 2 cm instead of 3 mm; chosen per frame, both hold.
 """
 
 from __future__ import annotations
@@ -65,7 +69,7 @@ class RgbdOdometryConfig(RecoveryConfig):
         "images are downsampled to about this many columns (by 2 at 640x480)", default=320
     )
     iterations: tuple[int, ...] = doc(
-        "Gauss-Newton iterations per pyramid level, coarse to fine", default=(10, 10, 10)
+        "Gauss-Newton iterations per pyramid level, coarse to fine", default=(10, 10, 10, 10)
     )
     min_level_width_px: int = doc(
         "pyramid levels narrower than this are skipped (their iterations dropped)", default=40
@@ -83,6 +87,14 @@ class RgbdOdometryConfig(RecoveryConfig):
     min_points: int = doc("fewest valid depth pixels a frame must have (downsampled)", default=500)
     min_fitness: float = doc(
         "smallest accepted fraction of valid frame pixels matched in the keyframe", default=0.4
+    )
+    min_levels: int = doc(
+        "pyramid levels always used (finest first); coarser ones only for fast motion", default=3
+    )
+    level_motion_px: float = doc(
+        "a coarser level is added while the last step moved the image more than this many "
+        "pixels at the coarsest level in use (all levels while recovering) [px]",
+        default=4.0,
     )
     check_stride: int = doc("every n-th pixel (per axis) enters vico's check", default=4)
     threads: int = doc(
@@ -110,6 +122,8 @@ class RgbdOdometryConfig(RecoveryConfig):
                 "keyframe_angle_deg",
                 "min_points",
                 "check_stride",
+                "min_levels",
+                "level_motion_px",
             ),
             fractions=("min_fitness", "keyframe_fitness"),
             depth_range=True,
@@ -567,6 +581,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         camera = prepared.camera
         outlier = cfg.depth_outlier_m * widen
         guess_kf = invert_pose(kf.T_world_cam) @ guess
+        levels = self._levels(camera, prepared, widen)
         methods = [cfg.method if variant == 0 else "point-to-plane"]
         if widen > 1.0 and methods[0] != "point-to-plane":
             # recovering: geometry first (its basin is wider than the photometric term's),
@@ -575,7 +590,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         result = None
         for method in methods:
             try:
-                result = self._odometry(prepared, kf, guess_kf, method, widen)
+                result = self._odometry(prepared, kf, guess_kf, method, widen, levels)
             except RuntimeError as exc:
                 # Open3D gives up on a singular system: "Singular 6x6 linear system detected"
                 return Miss(
@@ -608,8 +623,38 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         ratio = noise_ratio(r, points[idx][:, 2], tv[:, 2], self.noise)
         return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details)
 
+    def _levels(self, camera: _Camera, prepared: _Frame, widen: float) -> int:
+        """How many pyramid levels (finest first) this frame's registration uses.
+
+        The constant-velocity guess is off by about one step's change of motion, so the last
+        step's image motion (rotation and translation over the median depth, times the focal
+        length) sets how coarse the pyramid must reach for the guess to lie within
+        ``level_motion_px`` of the answer at its coarsest level: coarse levels widen the basin
+        but blur detail (on the slow synthetic log a 40 px level alone cost 2 cm of ATE).
+        """
+        cfg = self.config
+        available = len(camera.iterations)
+        delta = self._motion.delta
+        if widen > 1.0 or delta is None:
+            return available
+        with np.errstate(invalid="ignore"):
+            depth = float(np.nanmedian(prepared.depth)) if prepared.points else 1.0
+        angle = float(np.linalg.norm(so3_log(delta[:3, :3])))
+        shift = float(np.linalg.norm(delta[:3, 3])) / max(depth, 0.1)
+        px = camera.K.fx * (angle + shift)
+        levels = min(cfg.min_levels, available)
+        while levels < available and px / 2 ** (levels - 1) > cfg.level_motion_px:
+            levels += 1
+        return levels
+
     def _odometry(
-        self, prepared: _Frame, kf: _Keyframe, guess_kf: F64, method: str, widen: float
+        self,
+        prepared: _Frame,
+        kf: _Keyframe,
+        guess_kf: F64,
+        method: str,
+        widen: float,
+        levels: int,
     ) -> F64:
         """``T_kf_cam``: the multi-scale odometry of the frame to the keyframe from ``guess_kf``.
 
@@ -632,10 +677,10 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
                     gradients=False,
                 )
             T, _ = hybrid_odometry(
-                prepared.pyramid,
-                kf.pyramid,
+                _Pyramid(prepared.pyramid.levels[-levels:]),
+                _Pyramid(kf.pyramid.levels[-levels:]),
                 guess_kf,
-                prepared.camera.iterations,
+                prepared.camera.iterations[-levels:],
                 cfg.depth_outlier_m * widen,
                 cfg.depth_huber_m * widen,
                 cfg.intensity_huber,
@@ -649,7 +694,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             _tensor(guess_kf),
             1.0,
             float(cfg.max_depth_m),
-            [odo.OdometryConvergenceCriteria(int(n)) for n in prepared.camera.iterations],
+            [odo.OdometryConvergenceCriteria(int(n)) for n in prepared.camera.iterations[-levels:]],
             getattr(odo.Method, _METHODS[method]),
             odo.OdometryLossParams(
                 cfg.depth_outlier_m * widen, cfg.depth_huber_m * widen, cfg.intensity_huber
