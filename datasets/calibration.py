@@ -132,15 +132,20 @@ def _from_mapping(data: Any) -> Any:
     return None
 
 
-def load_T_cam_imu(path: str | Path) -> NDArray[np.float64]:
-    """Read ``T_cam_imu`` from a YAML file; any problem is a :class:`LogError` naming the file."""
-    path = Path(path)
+def _read_yaml(path: Path) -> Any:
+    """The YAML document of ``path``; unreadable or invalid YAML is a :class:`LogError` naming it."""
     text = read_text(path)
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         msg = f"{path}: not valid YAML ({str(exc).splitlines()[0]})"
         raise LogError(msg) from None
+
+
+def load_T_cam_imu(path: str | Path) -> NDArray[np.float64]:
+    """Read ``T_cam_imu`` from a YAML file; any problem is a :class:`LogError` naming the file."""
+    path = Path(path)
+    data = _read_yaml(path)
     try:
         found = _from_mapping(data)
         if found is None:
@@ -293,12 +298,7 @@ def load_intrinsics(
     if not path.exists():
         msg = f"{path}: no such file (intrinsics YAML)"
         raise LogError(msg)
-    text = read_text(path)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        msg = f"{path}: not valid YAML ({str(exc).splitlines()[0]})"
-        raise LogError(msg) from None
+    data = _read_yaml(path)
     try:
         intrinsics = _intrinsics_from_mapping(data)
     except DataError as exc:

@@ -550,16 +550,19 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
     def start(self, prepared: _Frame) -> None:
         self._keyframe = self._make_keyframe(prepared, np.eye(4))
 
-    def _make_keyframe(self, prepared: _Frame, T_odom_cam: F64) -> _Keyframe:
-        cfg = self.config
-        pyramid = _pyramid(
+    def _pyramid_of(self, prepared: _Frame, gradients: bool) -> _Pyramid:
+        """The frame's pyramid at every level its camera has (with gradients for a keyframe)."""
+        return _pyramid(
             prepared.grey,
             prepared.depth,
             prepared.camera.K,
             len(prepared.camera.iterations),
-            cfg.depth_outlier_m,
-            gradients=True,
+            self.config.depth_outlier_m,
+            gradients=gradients,
         )
+
+    def _make_keyframe(self, prepared: _Frame, T_odom_cam: F64) -> _Keyframe:
+        pyramid = self._pyramid_of(prepared, gradients=True)
         return _Keyframe(
             prepared.image,
             pyramid,
@@ -668,14 +671,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         cfg = self.config
         if method == "hybrid":
             if prepared.pyramid is None:
-                prepared.pyramid = _pyramid(
-                    prepared.grey,
-                    prepared.depth,
-                    prepared.camera.K,
-                    len(prepared.camera.iterations),
-                    cfg.depth_outlier_m,
-                    gradients=False,
-                )
+                prepared.pyramid = self._pyramid_of(prepared, gradients=False)
             T, _ = hybrid_odometry(
                 _Pyramid(prepared.pyramid.levels[-levels:]),
                 _Pyramid(kf.pyramid.levels[-levels:]),
