@@ -1,12 +1,10 @@
 """Real recordings (TUM RGB-D): the odometry localizers and stock Open3D on Kinect logs, every frame and frame-skipped.
 
 For every TUM RGB-D folder under ``--data`` (a folder with an ``rgb.txt``) and every skip k of
-``--skips``, a frame-skipped copy is made in a temporary folder ``<name>_every<k>`` (the name
-keeps ``freiburg1``, so vico applies the same preset intrinsics): its ``rgb.txt`` and
-``depth.txt`` hold every k-th line of the originals (comments kept) with the images named by
-absolute path (the TUM reader joins ``folder / filename``, and an absolute filename wins), and
-``groundtruth.txt``, ``accelerometer.txt`` (and ``calibration.txt``) are symbolic links to the
-originals. The inputs are only read.
+``--skips``, the folder itself (k = 1) or a frame-skipped copy in a temporary folder
+``<name>_every<k>`` (``vico.datasets.reader_tum.write_frame_subset``: every k-th colour frame
+and its nearest depth image, the images named by absolute path, the ground truth linked; the
+name keeps ``freiburg1``, so vico applies the same preset intrinsics). The inputs are only read.
 
 Each localizer of ``--localizers`` runs on each copy with its default config, starting at the
 true first pose, and so does ``stock Open3D (frame to frame)`` (``peers.open3d_frame_to_frame``:
@@ -383,7 +381,7 @@ def main() -> int:
             "## Real recordings (TUM RGB-D)\n\n"
             f"`{command}` ({seconds:.0f} s)\n\n"
             "Kinect v1 recordings with motion-capture ground truth (`freiburg1` preset "
-            "intrinsics); `every k`: every k-th line of `rgb.txt` and `depth.txt` "
+            "intrinsics); `every k`: every k-th colour frame with its nearest depth image "
             "(a k times slower camera). Default configs, started at the true first pose; "
             "`stock Open3D (frame to frame)` is Open3D's tutorial hybrid RGB-D odometry chained "
             "from each frame to the next (`benchmarks/peers.py`; a failed pair keeps the previous "

@@ -75,7 +75,9 @@ class RecoveryConfig:
         default="kinect-v1",
     )
     max_noise_ratio: float = doc(
-        "largest accepted robust residual spread over what the depth noise explains", default=8.0
+        "largest accepted robust residual spread over what the depth noise explains (accepted "
+        "frames of real Kinect v1 logs spread about 1x for ICP, 2x for the photometric term)",
+        default=8.0,
     )
     max_predict_s: float = doc(
         "after this long without an accepted frame the pose is LOST instead of PREDICTED [s]",
