@@ -271,6 +271,21 @@ class TumLog(Log):
             return None
         return Trajectory.read_tum(gt)
 
+    def summary(self) -> dict[str, Any]:
+        """As :meth:`Log.summary`, plus ``ground_truth_duplicate_stamps``: the ground-truth poses
+        dropped for repeating a stamp (the first is kept), or ``ground_truth_error`` when the
+        ground truth cannot be read."""
+        out = super().summary()
+        if out.get("ground_truth") is not None:
+            try:
+                truth = self.ground_truth()
+            except LogError as exc:
+                out["ground_truth_error"] = str(exc)
+            else:
+                if truth is not None:
+                    out["ground_truth_duplicate_stamps"] = truth.duplicate_stamps
+        return out
+
 
 #: Files a frame subset shares with its original folder (linked, not copied).
 _SHARED_FILES = ("groundtruth.txt", "accelerometer.txt", "calibration.txt")

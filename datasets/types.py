@@ -214,18 +214,50 @@ def _normalized_quats(quats: F64, what: str) -> F64:
     return out
 
 
+def _stamp_order(
+    stamps: NDArray[np.int64], lines: NDArray[np.int64], path: Path, sort_stamps: bool
+) -> tuple[NDArray[np.intp], int]:
+    """The rows of a pose file to keep, in stamp order, and how many repeated stamps were dropped.
+
+    A stamp equal to the one before is a duplicate: the first pose of each stamp is kept (in
+    file order; with ``sort_stamps`` after a stable sort by stamp). Without ``sort_stamps`` a
+    stamp earlier than the one before is a :class:`LogError` naming the file and ``lines[i]``.
+    """
+    order = (
+        np.argsort(stamps, kind="stable")
+        if sort_stamps
+        else np.arange(stamps.shape[0], dtype=np.intp)
+    )
+    sorted_stamps = stamps[order]
+    steps = np.diff(sorted_stamps)
+    back = np.flatnonzero(steps < 0)
+    if back.size:
+        i = int(back[0])
+        msg = (
+            f"{path}:{int(lines[i + 1])}: stamp {ns_to_seconds_text(int(stamps[i + 1]))} s is earlier "
+            f"than {ns_to_seconds_text(int(stamps[i]))} s on line {int(lines[i])} "
+            "(vico evaluate --sort-stamps sorts the poses by stamp)"
+        )
+        raise LogError(msg)
+    keep = np.ones(stamps.shape[0], dtype=bool)
+    keep[1:] = steps != 0
+    return order[keep], int(stamps.shape[0] - int(keep.sum()))
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """Stamped poses ``T_world_body``: positions [m] and unit quaternions ``(x, y, z, w)``.
 
     Stamps are strictly increasing integer nanoseconds. Quaternions whose norm is within
     ``QUAT_NORM_TOLERANCE`` of 1 are renormalized; others, NaN and unsorted stamps are
-    rejected with :class:`DataError`.
+    rejected with :class:`DataError`. ``duplicate_stamps`` is how many poses the file it was
+    read from had at a stamp already taken (dropped, the first kept); slices do not carry it.
     """
 
     stamps_ns: NDArray[np.int64]
     positions: F64
     quats_xyzw: F64
+    duplicate_stamps: int = field(default=0, kw_only=True)
 
     def __post_init__(self) -> None:
         # own copies: the arrays are made read-only, which must not touch the caller's
@@ -336,11 +368,17 @@ class Trajectory:
 
     # -- TUM text: "stamp_s tx ty tz qx qy qz qw"
     @classmethod
-    def read_tum(cls, path: str | Path) -> Trajectory:
-        """Read a TUM trajectory file; stamps are parsed exactly to nanoseconds."""
+    def read_tum(cls, path: str | Path, *, sort_stamps: bool = False) -> Trajectory:
+        """Read a TUM trajectory file; stamps are parsed exactly to nanoseconds.
+
+        Poses at a stamp already read are dropped (the first is kept) and counted in
+        ``duplicate_stamps``; a stamp going backwards is a :class:`LogError` naming the line,
+        unless ``sort_stamps`` sorts the poses by stamp first (stable).
+        """
         path = Path(path)
         stamps: list[int] = []
         rows: list[list[float]] = []
+        linenos: list[int] = []
         lines = read_text(path).splitlines()
         for lineno, line in enumerate(lines, 1):
             text = line.strip()
@@ -351,17 +389,28 @@ class Trajectory:
                 msg = f"{path}:{lineno}: a TUM pose line has 8 fields (t x y z qx qy qz qw), found {len(fields)}"
                 raise LogError(msg)
             try:
-                stamps.append(seconds_text_to_ns(fields[0]))
+                stamp = seconds_text_to_ns(fields[0])
                 rows.append([float(v) for v in fields[1:]])
             except (ValueError, DataError):
                 msg = f"{path}:{lineno}: not a number in {text!r}"
                 raise LogError(msg) from None
+            stamps.append(stamp)
+            linenos.append(lineno)
         if not rows:
             msg = f"{path}: no poses in this TUM file"
             raise LogError(msg)
         values = np.asarray(rows, dtype=np.float64)
+        stamp_array = np.asarray(stamps, dtype=np.int64)
+        keep, dropped = _stamp_order(
+            stamp_array, np.asarray(linenos, dtype=np.int64), path, sort_stamps
+        )
         try:
-            return cls(np.asarray(stamps, dtype=np.int64), values[:, :3], values[:, 3:])
+            return cls(
+                stamp_array[keep],
+                values[keep, :3],
+                values[keep, 3:],
+                duplicate_stamps=dropped,
+            )
         except DataError as exc:
             msg = f"{path}: {exc}"
             raise LogError(msg) from None
@@ -378,20 +427,27 @@ class Trajectory:
 
     # -- KITTI text: 12 values of the 3x4 matrix per line, no stamps
     @classmethod
-    def read_kitti(cls, path: str | Path, stamps_ns: ArrayLike | None = None) -> Trajectory:
-        """Read a KITTI pose file; without ``stamps_ns`` the poses are stamped 0, 1, 2, ... s."""
+    def read_kitti(
+        cls, path: str | Path, stamps_ns: ArrayLike | None = None, *, sort_stamps: bool = False
+    ) -> Trajectory:
+        """Read a KITTI pose file; without ``stamps_ns`` the poses are stamped 0, 1, 2, ... s.
+
+        Given stamps are treated as in :meth:`read_tum`: repeated ones keep the first pose
+        (counted in ``duplicate_stamps``), backwards ones are an error unless ``sort_stamps``.
+        """
         path = Path(path)
-        lines = [ln for ln in read_text(path).splitlines() if ln.strip()]
+        numbered = [(n, ln) for n, ln in enumerate(read_text(path).splitlines(), 1) if ln.strip()]
+        lines = [ln for _, ln in numbered]
         poses = np.tile(np.eye(4), (len(lines), 1, 1))
-        for i, line in enumerate(lines):
+        for i, (lineno, line) in enumerate(numbered):
             fields = _SEPARATOR.split(line.strip())
             if len(fields) != 12:
-                msg = f"{path}:{i + 1}: a KITTI pose line has 12 fields, found {len(fields)}"
+                msg = f"{path}:{lineno}: a KITTI pose line has 12 fields, found {len(fields)}"
                 raise LogError(msg)
             try:
                 poses[i, :3, :] = np.asarray([float(v) for v in fields]).reshape(3, 4)
             except ValueError:
-                msg = f"{path}:{i + 1}: not a number in {line.strip()!r}"
+                msg = f"{path}:{lineno}: not a number in {line.strip()!r}"
                 raise LogError(msg) from None
         if not lines:
             msg = f"{path}: no poses in this KITTI file"
@@ -409,8 +465,12 @@ class Trajectory:
         if not np.isfinite(err).all() or (err > 1e-3).any():
             msg = f"{path}: pose {int(np.argmax(np.nan_to_num(err, nan=np.inf)))} is not a rotation"
             raise LogError(msg)
+        keep, dropped = _stamp_order(
+            stamps, np.asarray([n for n, _ in numbered], dtype=np.int64), path, sort_stamps
+        )
         try:
-            return cls.from_poses(stamps, poses)
+            p, q = poses_to_pq(poses[keep])
+            return cls(stamps[keep], p, q, duplicate_stamps=dropped)
         except DataError as exc:
             msg = f"{path}: {exc}"
             raise LogError(msg) from None

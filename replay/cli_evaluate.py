@@ -159,6 +159,13 @@ def evaluate_command(
             "--outlier-m", help="APE position error above which an epoch is an outlier [m]."
         ),
     ] = 0.1,
+    sort_stamps: Annotated[
+        bool,
+        typer.Option(
+            "--sort-stamps",
+            help="Sort a reference TUM/KITTI file's poses by stamp (stable) instead of refusing a stamp that goes backwards.",
+        ),
+    ] = False,
     out: Annotated[Path | None, typer.Option("--out", help="Write metrics.json here.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
     intrinsics: Intrinsics = None,
@@ -201,6 +208,7 @@ def evaluate_command(
             ref_frames=ref_frames,
             est_frames=est_frames,
             log_options=log_options,
+            sort_stamps=sort_stamps,
         )
     result = evaluate(
         ref.trajectory, est.estimates if est.estimates is not None else est.trajectory, options

@@ -78,6 +78,14 @@ def print_summary(summary: dict[str, Any]) -> None:
         "marker map", "none" if mm is None else f"{mm['markers']} markers, ids {mm['ids']}"
     )
     detected.add_row("T_cam_imu", "none" if summary["T_cam_imu"] is None else "given")
+    if "ground_truth_duplicate_stamps" in summary:
+        n = summary["ground_truth_duplicate_stamps"]
+        detected.add_row(
+            "ground-truth duplicates",
+            f"{n} poses at a stamp already taken (dropped, the first kept)" if n else "none",
+        )
+    if "ground_truth_error" in summary:
+        detected.add_row("ground-truth error", Text(summary["ground_truth_error"]))
     for name, record in summary["metadata"].items():
         detected.add_row(Text(f"metadata {name}"), Text(", ".join(sorted(record))))
     out_console.print(detected)

@@ -303,6 +303,8 @@ def replay(
         metrics.update(
             result.to_metrics() if result is not None else _availability_only(window, estimates)
         )
+        if reference is not None:  # the window is a slice: the count of the whole file
+            metrics["reference"] = {"duplicate_stamps": int(reference.duplicate_stamps)}
     seconds["evaluate"] = clock() - t1
     metrics["timing"] = {
         "frames": run.frames,

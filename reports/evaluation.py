@@ -247,4 +247,5 @@ def evaluate(
         nees=nees_result,
         epochs=pd.DataFrame(epochs),
         rpe_pairs=pd.DataFrame(pair_frame),
+        reference_duplicate_stamps=reference.duplicate_stamps,
     )

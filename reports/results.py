@@ -49,7 +49,8 @@ class EvalResult:
     matched estimate (stamps, status, APE per relation, NEES, step errors, outlier flag);
     ``rpe_pairs`` one row per RPE pose pair. ``availability``, ``jumps`` and ``nees`` are
     ``None`` when they could not be computed (single-pose reference, one matched pose, no
-    covariance).
+    covariance). ``reference_duplicate_stamps`` is how many poses of the reference file were
+    dropped for repeating a stamp (:attr:`Trajectory.duplicate_stamps`).
     """
 
     options: EvalOptions
@@ -64,6 +65,7 @@ class EvalResult:
     nees: NeesResult | None
     epochs: pd.DataFrame
     rpe_pairs: pd.DataFrame
+    reference_duplicate_stamps: int = 0
 
     @property
     def n_matched(self) -> int:
@@ -80,6 +82,7 @@ class EvalResult:
                 "t_offset_s": self.association.t_offset_s,
             },
             "alignment": self.alignment.to_dict(),
+            "reference": {"duplicate_stamps": int(self.reference_duplicate_stamps)},
             "ape": {r.value: {s.value: v for s, v in st.items()} for r, st in self.ape.items()},
             "outliers": int(self.outliers),
         }

@@ -106,9 +106,12 @@ def load_source(
     topic: str | None = None,
     frames: tuple[str, str] | None = None,
     log_options: LogOptions | None = None,
+    *,
+    sort_stamps: bool = False,
 ) -> Source:
     """Read one side; ``topic`` (and ``frames = (parent, child)`` for ``tf``) selects a log's
-    pose stream, and a log is opened with ``log_options``."""
+    pose stream, and a log is opened with ``log_options``. ``sort_stamps`` sorts the poses of
+    a TUM or KITTI file by stamp (stable) instead of refusing a stamp that goes backwards."""
     p = Path(path)
     if not p.exists():
         msg = f"{p}: no such file or folder"
@@ -118,9 +121,9 @@ def load_source(
         msg = f"{p}: a topic ({topic!r}) only applies to logs, not to a {kind.value} file"
         raise LogError(msg)
     if kind is SourceKind.TUM:
-        return Source(p, kind, Trajectory.read_tum(p))
+        return Source(p, kind, Trajectory.read_tum(p, sort_stamps=sort_stamps))
     if kind is SourceKind.KITTI:
-        return Source(p, kind, Trajectory.read_kitti(p))
+        return Source(p, kind, Trajectory.read_kitti(p, sort_stamps=sort_stamps))
     if kind is SourceKind.ESTIMATES:
         table = EstimateTable.from_dataframe(read_estimates_parquet(p), str(p))
         return Source(p, kind, table.trajectory(), table)
@@ -136,9 +139,13 @@ def _restamped(kitti: Source, other: Source) -> Source:
         )
         raise EvaluationError(msg)
     t = kitti.trajectory
-    return Source(
-        kitti.path, kitti.kind, Trajectory(other.trajectory.stamps_ns, t.positions, t.quats_xyzw)
+    stamped = Trajectory(
+        other.trajectory.stamps_ns,
+        t.positions,
+        t.quats_xyzw,
+        duplicate_stamps=other.trajectory.duplicate_stamps,
     )
+    return Source(kitti.path, kitti.kind, stamped)
 
 
 def load_pair(
@@ -150,10 +157,12 @@ def load_pair(
     ref_frames: tuple[str, str] | None = None,
     est_frames: tuple[str, str] | None = None,
     log_options: LogOptions | None = None,
+    sort_stamps: bool = False,
 ) -> tuple[Source, Source]:
     """Read the reference and the estimate (a log side opened with ``log_options``); a KITTI
-    side takes the other side's stamps."""
-    ref = load_source(reference, ref_topic, ref_frames, log_options)
+    side takes the other side's stamps. ``sort_stamps`` sorts a reference TUM/KITTI file by
+    stamp (see :func:`load_source`)."""
+    ref = load_source(reference, ref_topic, ref_frames, log_options, sort_stamps=sort_stamps)
     est = load_source(estimate, est_topic, est_frames, log_options)
     if ref.kind is SourceKind.KITTI and est.kind is not SourceKind.KITTI:
         ref = _restamped(ref, est)

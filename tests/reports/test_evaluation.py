@@ -73,6 +73,7 @@ def test_metrics_keys_are_the_documented_ones(tools: SimpleNamespace) -> None:
         f"availability.{k}" for k in ("tracking", "predicted", "lost", "gaps", "max_gap_s")
     }
     expected |= {"jumps.max_m", "jumps.max_deg", "outliers", "n_matched", "nees.n_epochs"}
+    expected |= {"reference.duplicate_stamps"}
     expected |= {
         f"nees.{b}.{k}"
         for b in ("position", "orientation", "pose")
