@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -958,3 +959,35 @@ def test_tum_frame_subset_is_a_camera_at_a_lower_rate(tmp_path: Path) -> None:
     assert len((few / "depth.txt").read_text().splitlines()) == 4  # colour 3 and 4 share one
     with pytest.raises(DataError, match="frame step"):
         write_frame_subset(folder, tmp_path / "bad", 0)
+
+
+def test_tum_folder_ground_truth_with_repeated_stamps_is_read_and_inspect_shows_the_count(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from vico.replay.cli import main
+
+    folder = tum_folder(tmp_path, "rgbd_dataset_freiburg2_desk")
+    (folder / "groundtruth.txt").write_text(
+        "# timestamp tx ty tz qx qy qz qw\n"
+        "1305031102.1753 1.0 2.0 3.0 0 0 0 1\n"
+        "1305031102.1753 1.5 2.0 3.0 0 0 0 1\n"
+        "1305031102.2753 1.1 2.0 3.0 0 0 0 1\n"
+    )
+    with open_log(folder) as log:
+        gt = log.ground_truth()
+    assert gt is not None and len(gt) == 2 and gt.duplicate_stamps == 1
+    assert gt.positions[:, 0].tolist() == [1.0, 1.1]
+    assert main(["inspect", str(folder), "--json"]) == 0
+    assert '"ground_truth_duplicate_stamps": 1' in capsys.readouterr().out
+    assert main(["inspect", str(folder)]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "ground-truth duplicates" in out and "1 poses at a stamp already taken" in out
+    # a stamp going backwards: inspect still summarizes, naming file and line
+    (folder / "groundtruth.txt").write_text(
+        "1305031102.2753 1.1 2.0 3.0 0 0 0 1\n1305031102.1753 1.0 2.0 3.0 0 0 0 1\n"
+    )
+    assert main(["inspect", str(folder), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["ground_truth_error"].startswith(f"{folder / 'groundtruth.txt'}:2: stamp ")
+    assert main(["inspect", str(folder)]) == 0
+    assert "ground-truth error" in capsys.readouterr().out

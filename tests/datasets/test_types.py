@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -296,3 +297,56 @@ def test_so3_log_closed_form_matches_scipy_everywhere() -> None:
     np.testing.assert_allclose(so3_log(stack.as_matrix()), stack.as_rotvec(), atol=1e-12)
     for R in stack.as_matrix():
         np.testing.assert_allclose(so3_log(R), Rotation.from_matrix(R).as_rotvec(), atol=1e-9)
+
+
+def test_read_tum_keeps_the_first_pose_of_a_repeated_stamp_and_counts_the_rest(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "gt.txt"
+    path.write_text(
+        "# t x y z qx qy qz qw\n"
+        "1.0 0 0 0 0 0 0 1\n"
+        "1.0 5 0 0 0 0 0 1\n"
+        "2.0 1 0 0 0 0 0 1\n"
+        "\n"
+        "2.0 9 9 9 0 0 0 1\n"
+        "2.0 8 8 8 0 0 0 1\n"
+        "3.0 2 0 0 0 0 0 1\n"
+    )
+    traj = Trajectory.read_tum(path)
+    assert traj.stamps_ns.tolist() == [1_000_000_000, 2_000_000_000, 3_000_000_000]
+    assert traj.positions[:, 0].tolist() == [0.0, 1.0, 2.0]
+    assert traj.duplicate_stamps == 3
+    path.write_text("1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n")
+    assert Trajectory.read_tum(path).duplicate_stamps == 0
+
+
+def test_a_backwards_stamp_names_file_and_line_unless_sorted(tmp_path: Path) -> None:
+    path = tmp_path / "gt.txt"
+    path.write_text("# header\n1.0 0 0 0 0 0 0 1\n3.0 3 0 0 0 0 0 1\n\n2.0 2 0 0 0 0 0 1\n")
+    with pytest.raises(LogError, match=rf"^{re.escape(str(path))}:5: stamp 2\.0+ s is earlier"):
+        Trajectory.read_tum(path)
+    traj = Trajectory.read_tum(path, sort_stamps=True)
+    assert traj.positions[:, 0].tolist() == [0.0, 2.0, 3.0]
+    # stable: after sorting, the pose first in the file wins a repeated stamp
+    path.write_text("2.0 7 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n2.0 8 0 0 0 0 0 1\n")
+    traj = Trajectory.read_tum(path, sort_stamps=True)
+    assert traj.positions[:, 0].tolist() == [0.0, 7.0] and traj.duplicate_stamps == 1
+
+
+def test_read_kitti_with_stamps_treats_repeats_and_backwards_stamps_as_read_tum(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "poses.txt"
+    rows = [np.hstack([np.eye(3), [[x], [0.0], [0.0]]]).reshape(-1) for x in (0.0, 1.0, 2.0)]
+    path.write_text("".join(" ".join(f"{v:g}" for v in r) + "\n" for r in rows))
+    traj = Trajectory.read_kitti(path, [10, 10, 20])
+    assert traj.stamps_ns.tolist() == [10, 20] and traj.positions[:, 0].tolist() == [0.0, 2.0]
+    assert traj.duplicate_stamps == 1
+    with pytest.raises(LogError, match=rf"^{re.escape(str(path))}:3: "):
+        Trajectory.read_kitti(path, [10, 30, 20])
+    assert Trajectory.read_kitti(path, [10, 30, 20], sort_stamps=True).positions[:, 0].tolist() == [
+        0.0,
+        2.0,
+        1.0,
+    ]
