@@ -1,14 +1,16 @@
 """``rgbd-odometry``: Open3D's tensor multi-scale RGB-D odometry of each frame against the current keyframe.
 
 Each frame is downsampled to about ``image_width_px`` columns (colour by area, depth by
-edge-aware 2x2 block means) and registered to the keyframe with
-``open3d.t.pipelines.odometry.rgbd_odometry_multi_scale`` (point-to-plane or hybrid, as
-configured), from a constant-velocity prediction. vico then checks the result geometrically
-on the keyframe's vertex and normal maps (projective association, as the odometry itself):
-the fraction of frame pixels with a match, their point-to-plane residuals against the depth
-noise of both measurements and the conditioning of the point-to-plane information decide the
-frame (the shared gates), and that information gives the covariance. A frame that moved far enough from its keyframe, or matched too little of it,
-becomes the next keyframe.
+edge-aware 2x2 block means) and registered to the keyframe, coarse to fine, from a
+constant-velocity prediction: the hybrid (photometric + geometric) loss by :func:`hybrid_odometry`
+(Open3D's per-step kernel ``compute_odometry_result_hybrid`` on vico's own image pyramids, so the
+result is the same in every process), the point-to-plane loss by Open3D's
+``rgbd_odometry_multi_scale``. vico then checks the result geometrically on the keyframe's
+vertex and normal maps (projective association, as the odometry itself): the fraction of frame
+pixels with a match, their point-to-plane residuals against the depth noise of both
+measurements and the conditioning of the point-to-plane information decide the frame (the
+shared gates), and that information gives the covariance. A frame that moved far enough from
+its keyframe, or matched too little of it, becomes the next keyframe.
 
 Frames and recovery follow the shared skeleton (:mod:`.odometry`): a rejected frame is
 ``PREDICTED``, and while recovering the frame is registered with the geometric
