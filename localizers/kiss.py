@@ -223,7 +223,8 @@ class _Frame:
     source_kiss: F64  # its 1.5-voxel cloud (registered)
 
 
-_NO_STAMPS = np.zeros(0)  # no per-point stamps: no deskew
+_NO_STAMPS = np.zeros(0)
+_REFERENCE_STRIDE = 3  # no per-point stamps: no deskew
 
 
 def _pose_kiss(T_odom_cam: F64) -> F64:
@@ -282,7 +283,9 @@ class KissIcpLocalizer(OdometryLocalizer[_Frame]):
     def _set_reference(self, prepared: _Frame, T_odom_cam: F64) -> None:
         from scipy.spatial import cKDTree
 
-        cam = prepared.frame_kiss @ R_OPTICAL_KISS.T  # optical frame
+        # every third point of KISS-ICP's 0.5-voxel cloud: a plane every ~1.5 voxels is enough
+        # for the point-to-plane check, and the normals cost a third
+        cam = prepared.frame_kiss[::_REFERENCE_STRIDE] @ R_OPTICAL_KISS.T  # optical frame
         world = cam @ T_odom_cam[:3, :3].T + T_odom_cam[:3, 3]
         tree = cKDTree(world)
         self._reference = _Reference(world, tree, knn_normals(world, tree), cam[:, 2].copy())
