@@ -15,14 +15,14 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from vico.datasets.errors import ReportError, VicoError
+from vico.datasets.errors import ConfigError, ReportError, VicoError
 from vico.reports.resultsdir import BENCHMARK_CSV, BENCHMARK_JSON, CELL_FILE
 
 from .run import ReplayOptions, log_name, replay
@@ -32,6 +32,7 @@ __all__ = [
     "COLUMNS",
     "BenchmarkResult",
     "Cell",
+    "localizer_configs",
     "plan_cells",
     "run_benchmark",
     "run_cell",
@@ -124,14 +125,56 @@ def _options_json(options: ReplayOptions) -> str:
     return json.dumps(data, sort_keys=True, default=str)
 
 
+def localizer_configs(
+    localizers: Sequence[str], config: Mapping[str, Any]
+) -> dict[str, dict[str, Any]]:
+    """One config per localizer from the mapping a benchmark was given (config file, then
+    ``--set`` items): ``NAME.FIELD`` (or a ``NAME`` table of fields) sets a field of that
+    localizer, a plain ``FIELD`` sets it on every localizer of the benchmark whose config has
+    it. A key that reaches no localizer of the benchmark is a :class:`ConfigError` naming it."""
+    from vico.datasets.config import config_fields
+    from vico.localizers import localizer_class
+
+    fields = {
+        name: {f.name for f in config_fields(localizer_class(name).Config)} for name in localizers
+    }
+    out: dict[str, dict[str, Any]] = {name: {} for name in localizers}
+    items: list[tuple[str, Any]] = []
+    for key, value in config.items():
+        if key in fields and isinstance(value, Mapping):
+            items.extend((f"{key}.{k}", v) for k, v in value.items())
+        else:
+            items.append((key, value))
+    for key, value in items:
+        name, dot, field = key.partition(".")
+        if dot and name in fields:
+            targets = [name]
+        elif dot:
+            msg = f"localizer config {key!r}: {name!r} is not a localizer of this benchmark ({', '.join(localizers)})"
+            raise ConfigError(msg)
+        else:
+            field = key
+            targets = [n for n in localizers if field in fields[n]]
+            if not targets:
+                msg = f"localizer config {key!r}: no localizer of this benchmark has that field"
+                raise ConfigError(msg)
+        for target in targets:
+            out[target][field] = value
+    return out
+
+
 def plan_cells(
-    logs: Sequence[str | Path], localizers: Sequence[str], options: ReplayOptions
+    logs: Sequence[str | Path],
+    localizers: Sequence[str],
+    options: ReplayOptions,
+    configs: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> list[Cell]:
     """The cells of a benchmark in log-major order; logs that share a name get their parent's too.
 
     A cell opens its log by the absolute path as given, symlinks kept (as ``vico replay`` and
     ``vico inspect`` do, so the TUM reader sees the same folder name); results are named after
-    the resolved path.
+    the resolved path. ``configs`` adds each localizer's own config fields (see
+    :func:`localizer_configs`).
     """
     given = [Path(p).absolute() for p in logs]
     paths = [p.resolve() for p in given]
@@ -154,7 +197,12 @@ def plan_cells(
         if opened.name != path.name:  # a symlink's own name can choose a TUM folder's preset
             digest += f"|{opened.name}"
         for localizer in localizers:
-            cell_options = dataclasses.replace(options, localizer=localizer)
+            own = (configs or {}).get(localizer, {})
+            cell_options = dataclasses.replace(
+                options,
+                localizer=localizer,
+                localizer_config={**options.localizer_config, **own},
+            )
             key = hashlib.blake2b(
                 f"{digest}|{localizer}|{_options_json(cell_options)}".encode(), digest_size=16
             ).hexdigest()
@@ -257,13 +305,15 @@ def run_benchmark(
     resume: bool = False,
     force: bool = False,
     progress: Callable[[dict[str, Any], bool], None] | None = None,
+    configs: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> BenchmarkResult:
     """Run (or resume) a benchmark; writes ``benchmark.csv``, ``benchmark.json`` and ``index.html``.
 
     ``jobs`` local worker processes (default: the number of cores), or ``scheduler``: a Dask
     scheduler address (``tcp://host:8786``) or a ``distributed.Client``, one task per cell.
     An existing benchmark folder needs ``resume`` (reuse finished cells) or ``force`` (redo all).
-    ``progress(row, cached)`` is called as each cell finishes.
+    ``progress(row, cached)`` is called as each cell finishes; ``configs`` holds each
+    localizer's own config fields (:func:`localizer_configs`).
     """
     out = Path(out_root)
     opts = options or ReplayOptions()
@@ -282,7 +332,7 @@ def run_benchmark(
 
     for name in localizers:
         localizer_class(name)  # unknown names fail before any work
-    cells = plan_cells(logs, localizers, opts)
+    cells = plan_cells(logs, localizers, opts, configs)
     shutil.rmtree(out / ".cells", ignore_errors=True)  # staging of an interrupted run
     rows: dict[int, dict[str, Any]] = {}
     todo: list[int] = []

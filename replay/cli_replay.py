@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Annotated, Any
@@ -325,25 +326,55 @@ def benchmark_command(
     ] = False,
     force: Annotated[bool, typer.Option("--force", help="Recompute every cell.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="Localizer config file (.toml, .yaml): NAME.FIELD or [NAME] tables for one "
+            "localizer, plain FIELD for every localizer that has it.",
+        ),
+    ] = None,
+    set_items: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Localizer config as NAME.FIELD=value (one localizer) or FIELD=value (every "
+            "localizer with that field); repeatable.",
+        ),
+    ] = None,
     markers: Markers = None,
     T_cam_imu: TCamImu = None,
     initial: Initial = "ground-truth",
     controller: Controller = "ta",
     gains: Gains = None,
+    control_set: ControlSet = None,
     align: Align = None,
     start: Start = None,
     end: End = None,
     no_mcap: NoMcap = False,
+    rgb_topic: RgbTopic = None,
+    depth_topic: DepthTopic = None,
+    camera_info_topic: CameraInfoTopic = None,
+    imu_topic: ImuTopic = None,
+    gt_topic: GtTopic = None,
+    gt_frames: GtFrames = None,
+    ground_truth: GroundTruthFile = None,
+    pair_tolerance: PairTolerance = 0.02,
+    depth_scale: DepthScale = None,
     intrinsics: Intrinsics = None,
 ) -> int:
-    """Run every localizer on every log; write benchmark.csv, benchmark.json and index.html."""
+    """Run every localizer on every log; write benchmark.csv, benchmark.json and index.html.
+
+    Takes what ``vico replay`` takes (topics, ground truth, intrinsics, controller), every log
+    opened with the same options.
+    """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.text import Text
 
     from vico.datasets.errors import ReportError
     from vico.localizers import available
 
-    from .benchmark import run_benchmark
+    from .benchmark import localizer_configs, run_benchmark
     from .cli import EXIT_FAILED, err_console, out_console
 
     names = list(available()) if localizers.strip() == "all" else _items(localizers)
@@ -353,22 +384,36 @@ def benchmark_command(
     if jobs is not None and jobs < 1:
         msg = f"--jobs must be at least 1, got {jobs}"
         raise ReportError(msg)
-    options = _replay_options(
+    shared = _replay_options(
         names[0],
-        None,
-        None,
+        config,
+        set_items,
         markers,
         T_cam_imu,
         initial,
         controller,
         gains,
-        None,
+        control_set,
         align,
         start,
         end,
         no_mcap,
-        make_log_options(intrinsics=intrinsics),
+        make_log_options(
+            rgb_topic,
+            depth_topic,
+            camera_info_topic,
+            imu_topic,
+            gt_topic,
+            gt_frames,
+            ground_truth,
+            pair_tolerance,
+            depth_scale,
+            intrinsics,
+        ),
     )
+    # the config file and --set items are sorted out per localizer
+    configs = localizer_configs(names, shared.localizer_config)
+    options = dataclasses.replace(shared, localizer_config={})
     progress = Progress(
         TextColumn("[bold]benchmark"),
         BarColumn(),
@@ -396,6 +441,7 @@ def benchmark_command(
             resume=resume,
             force=force,
             progress=on_cell,
+            configs=configs,
         )
     out_console.print(
         Text(

@@ -186,3 +186,91 @@ def test_bad_benchmark_input(
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "unknown localizer 'nope'" in err[0]
     assert not list((tmp_path / "b").glob("*/*"))
+
+
+def test_localizer_configs_sort_the_given_fields_by_localizer() -> None:
+    from vico.datasets.errors import ConfigError
+    from vico.replay.benchmark import localizer_configs
+
+    given = {
+        "max_predict_s": 0.3,  # every odometry localizer has it, the markers do not
+        "p2plane.max_points": 1000,
+        "kiss-icp": {"voxel_size_m": 0.03},
+    }
+    out = localizer_configs(["p2plane", "kiss-icp", "marker"], given)
+    assert out == {
+        "p2plane": {"max_predict_s": 0.3, "max_points": 1000},
+        "kiss-icp": {"max_predict_s": 0.3, "voxel_size_m": 0.03},
+        "marker": {},
+    }
+    with pytest.raises(ConfigError, match="'no_such_field': no localizer of this benchmark"):
+        localizer_configs(["p2plane"], {"no_such_field": 1})
+    with pytest.raises(ConfigError, match="'orb-vo' is not a localizer of this benchmark"):
+        localizer_configs(["p2plane"], {"orb-vo.features": 500})
+
+
+def test_benchmark_takes_what_replay_takes(
+    small_logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Named topics, a ground-truth topic, per-localizer --set and a config file, --control-set:
+    each cell's config.json records what it ran with; a topic the log lacks fails that cell."""
+    import json
+
+    from vico.datasets.sample import SAMPLE_TOPICS
+
+    log = str(small_logs["handheld"])
+    config = tmp_path / "loc.yaml"
+    config.write_text("marker:\n  corner_sigma_px: 0.7\nlost_after_s: 0.4\n")
+    out = tmp_path / "bench"
+    code = main(
+        [
+            "benchmark",
+            log,
+            "--localizers",
+            "marker,marker-ekf",
+            "--out",
+            str(out),
+            "--jobs",
+            "1",
+            "--rgb-topic",
+            SAMPLE_TOPICS["rgb"],
+            "--camera-info-topic",
+            SAMPLE_TOPICS["camera_info"],
+            "--gt-topic",
+            SAMPLE_TOPICS["ground_truth"],
+            "--config",
+            str(config),
+            "--set",
+            "marker-ekf.corner_sigma_px=0.9",
+            "--control-set",
+            "feed_forward=true",
+            "--quiet",
+        ]
+    )
+    assert code == 0, capsys.readouterr().err
+    marker = json.loads((out / "handheld" / "marker" / "config.json").read_text())
+    ekf = json.loads((out / "handheld" / "marker-ekf" / "config.json").read_text())
+    assert marker["localizer_config"]["corner_sigma_px"] == 0.7
+    assert ekf["localizer_config"]["corner_sigma_px"] == 0.9
+    assert ekf["localizer_config"]["lost_after_s"] == 0.4  # a plain field: where it exists
+    assert "lost_after_s" not in marker["localizer_config"]
+    assert marker["control_config"]["feed_forward"] is True
+    assert marker["log_options"]["gt_topic"] == SAMPLE_TOPICS["ground_truth"]
+    capsys.readouterr()
+    code = main(
+        [
+            "benchmark",
+            log,
+            "--localizers",
+            "marker",
+            "--out",
+            str(tmp_path / "missing"),
+            "--rgb-topic",
+            "/no/such/image",
+            "--quiet",
+        ]
+    )
+    captured = capsys.readouterr()
+    # a log that lacks the named topic is that cell's failure (exit 1), named in the summary
+    assert code == 1
+    assert any("/no/such/image" in line for line in captured.out.splitlines())
