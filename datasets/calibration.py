@@ -113,11 +113,11 @@ def check_rigid(T: Any, what: str) -> NDArray[np.float64]:
     return m
 
 
-def _from_mapping(data: Any) -> Any:
+def _from_mapping(data: Any, key: str = "T_cam_imu") -> Any:
     if not isinstance(data, dict):
         return None
-    if "T_cam_imu" in data:
-        return data["T_cam_imu"]
+    if key in data:
+        return data[key]
     if "translation" in data and "quaternion_xyzw" in data:
         q = np.asarray(data["quaternion_xyzw"], dtype=float).reshape(4)
         norm = float(np.linalg.norm(q))
@@ -126,7 +126,7 @@ def _from_mapping(data: Any) -> Any:
             raise DataError(msg)
         return pose_from_pq(np.asarray(data["translation"], dtype=float).reshape(3), q / norm)
     for value in data.values():  # Kalibr: cam0: {T_cam_imu: ...}
-        found = _from_mapping(value)
+        found = _from_mapping(value, key)
         if found is not None:
             return found
     return None
@@ -142,19 +142,29 @@ def _read_yaml(path: Path) -> Any:
         raise LogError(msg) from None
 
 
-def load_T_cam_imu(path: str | Path) -> NDArray[np.float64]:
-    """Read ``T_cam_imu`` from a YAML file; any problem is a :class:`LogError` naming the file."""
+def load_transform(path: str | Path, key: str) -> NDArray[np.float64]:
+    """Read the rigid transform ``key`` (a 4x4 matrix, or ``translation`` + ``quaternion_xyzw``,
+    possibly nested one level as Kalibr writes) from a YAML file; any problem is a
+    :class:`LogError` naming the file."""
     path = Path(path)
+    if not path.is_file():
+        msg = f"{path}: no such file ({key} YAML)"
+        raise LogError(msg)
     data = _read_yaml(path)
     try:
-        found = _from_mapping(data)
+        found = _from_mapping(data, key)
         if found is None:
-            msg = "no T_cam_imu (a 4x4 matrix) and no translation + quaternion_xyzw"
+            msg = f"no {key} (a 4x4 matrix) and no translation + quaternion_xyzw"
             raise DataError(msg)
-        return check_rigid(found, "T_cam_imu")
+        return check_rigid(found, key)
     except (DataError, TypeError, ValueError) as exc:
         msg = f"{path}: {exc}"
         raise LogError(msg) from None
+
+
+def load_T_cam_imu(path: str | Path) -> NDArray[np.float64]:
+    """Read ``T_cam_imu`` from a YAML file; any problem is a :class:`LogError` naming the file."""
+    return load_transform(path, "T_cam_imu")
 
 
 def save_T_cam_imu(path: str | Path, T_cam_imu: Any) -> None:

@@ -79,8 +79,18 @@ class LogOptions:
     intrinsics: CameraIntrinsics | None = None
     intrinsics_source: str | None = None
     scale_intrinsics: bool = False
+    gt_time_offset_s: float = 0.0
+    gt_T_body_cam: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
+        if not math.isfinite(self.gt_time_offset_s):
+            msg = f"ground-truth time offset must be a finite number of seconds, got {self.gt_time_offset_s}"
+            raise DataError(msg)
+        if self.gt_T_body_cam is not None:
+            from .calibration import check_rigid
+
+            T = check_rigid(np.asarray(self.gt_T_body_cam, dtype=np.float64), "T_body_cam")
+            object.__setattr__(self, "gt_T_body_cam", tuple(tuple(float(v) for v in r) for r in T))
         if not (self.pair_tolerance_s >= 0 and math.isfinite(self.pair_tolerance_s)):
             msg = f"pair tolerance must be a non-negative number of seconds, got {self.pair_tolerance_s}"
             raise DataError(msg)
@@ -260,9 +270,31 @@ class Log(abc.ABC):
     @abc.abstractmethod
     def _decode_depth(self, item: Item) -> NDArray[np.float32]: ...
 
-    @abc.abstractmethod
     def ground_truth(self) -> Trajectory | None:
-        """The ground-truth trajectory ``T_world_camera``, or ``None`` when the log has none."""
+        """The ground-truth trajectory ``T_world_camera``, or ``None`` when the log has none.
+
+        The recorded poses are moved onto the camera as :meth:`corrected_ground_truth` says.
+        """
+        return self.corrected_ground_truth(self._ground_truth())
+
+    @abc.abstractmethod
+    def _ground_truth(self) -> Trajectory | None:
+        """The recorded ground-truth poses, as the log has them."""
+
+    def corrected_ground_truth(self, recorded: Trajectory | None) -> Trajectory | None:
+        """``recorded`` on the camera: ``T_world_cam = T_world_body T_body_cam`` when motion
+        capture tracked a marker body (``gt_T_body_cam``), and its stamps minus
+        ``gt_time_offset_s`` (so that estimate stamps plus the offset match them, as evo's
+        ``--t_offset``). ``None`` stays ``None``."""
+        o = self.options
+        if recorded is None or (o.gt_time_offset_s == 0.0 and o.gt_T_body_cam is None):
+            return recorded
+        stamps = recorded.stamps_ns - round(o.gt_time_offset_s * 1e9)
+        poses = recorded.poses()
+        if o.gt_T_body_cam is not None:
+            poses = poses @ np.asarray(o.gt_T_body_cam, dtype=np.float64)
+        out = Trajectory.from_poses(stamps, poses)
+        return dataclasses.replace(out, duplicate_stamps=recorded.duplicate_stamps)
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records (name -> string mapping); empty for formats without them."""

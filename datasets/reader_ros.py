@@ -228,10 +228,10 @@ class RosLog(Log):
         (its time range), or the whole ground truth when it lives outside the message stream."""
         if self._pass_gt:
             collector = self._pass_gt[-1]
-            return collector.trajectory() if collector.stamps else None
+            return self.corrected_ground_truth(collector.trajectory() if collector.stamps else None)
         return self.ground_truth()
 
-    def ground_truth(self) -> Trajectory | None:
+    def _ground_truth(self) -> Trajectory | None:
         self._check_open()
         kind, where, frames = self._gt_plan()
         if kind == "file" and where is not None:

@@ -262,7 +262,7 @@ class TumLog(Log):
             depth_scale_m=self._scale,
         )
 
-    def ground_truth(self) -> Trajectory | None:
+    def _ground_truth(self) -> Trajectory | None:
         self._check_open()
         if self.options.ground_truth_file is not None:
             return Trajectory.read_tum(self.options.ground_truth_file)

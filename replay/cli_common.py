@@ -16,11 +16,13 @@ __all__ = [
     "DepthTopic",
     "GroundTruthFile",
     "GtFrames",
+    "GtTBodyCam",
     "GtTopic",
     "ImuTopic",
     "Intrinsics",
     "PairTolerance",
     "RgbTopic",
+    "TOffset",
     "make_log_options",
 ]
 
@@ -57,6 +59,22 @@ DepthScale = Annotated[
     ),
 ]
 
+GtTBodyCam = Annotated[
+    Path | None,
+    typer.Option(
+        "--gt-T-body-cam",
+        help="YAML with T_body_cam (4x4, or translation + quaternion_xyzw): the camera in the "
+        "motion-capture body frame; the ground truth becomes T_world_body T_body_cam.",
+    ),
+]
+TOffset = Annotated[
+    float,
+    typer.Option(
+        "--t-offset",
+        help="Seconds added to the estimate stamps to put them on the ground truth's clock "
+        "(evo's --t_offset): the ground truth is shifted by minus this.",
+    ),
+]
 Intrinsics = Annotated[
     str | None,
     typer.Option(
@@ -84,9 +102,12 @@ def make_log_options(
     pair_tolerance: float = 0.02,
     depth_scale: float | None = None,
     intrinsics: str | None = None,
+    gt_T_body_cam: Path | None = None,
+    t_offset: float = 0.0,
 ) -> LogOptions:
     """:class:`LogOptions` from the shared command-line options (bad values raise ``LogError``;
-    ``intrinsics`` is read here, so a bad preset or file fails before any work)."""
+    ``intrinsics`` and ``gt_T_body_cam`` are read here, so a bad preset or file fails before
+    any work)."""
     from vico.datasets.errors import DataError, LogError
     from vico.datasets.logs import LogOptions
 
@@ -100,7 +121,12 @@ def make_log_options(
         "ground_truth_file": str(ground_truth) if ground_truth is not None else None,
         "pair_tolerance_s": pair_tolerance,
         "depth_scale_m": depth_scale,
+        "gt_time_offset_s": t_offset,
     }
+    if gt_T_body_cam is not None:
+        from vico.datasets.calibration import load_transform
+
+        kwargs["gt_T_body_cam"] = tuple(map(tuple, load_transform(gt_T_body_cam, "T_body_cam")))
     try:
         options = LogOptions(**kwargs)
     except DataError as exc:

@@ -5,12 +5,13 @@ REF and EST are TUM or KITTI pose files, ``estimates.parquet`` files, or logs vi
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from .cli_common import Intrinsics
+from .cli_common import GtTBodyCam, Intrinsics
 
 __all__ = ["register"]
 
@@ -169,6 +170,7 @@ def evaluate_command(
     out: Annotated[Path | None, typer.Option("--out", help="Write metrics.json here.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the metrics as JSON.")] = False,
     intrinsics: Intrinsics = None,
+    gt_T_body_cam: GtTBodyCam = None,
 ) -> int:
     """Score EST against REF: APE, RPE, alignment, availability, jumps, NEES.
 
@@ -176,6 +178,7 @@ def evaluate_command(
     with it); poses do not depend on it."""
     from vico.datasets.config import build_config
     from vico.datasets.errors import ConfigError
+    from vico.datasets.types import Trajectory
     from vico.replay.cli import err_console
     from vico.reports.evaluation import EvalOptions, evaluate
     from vico.reports.results import metrics_to_json, write_metrics_json
@@ -199,6 +202,11 @@ def evaluate_command(
         fields["relations"] = [r.strip() for item in relation for r in item.split(",") if r.strip()]
     options = build_config(EvalOptions, fields, error=ConfigError, source="vico evaluate")
     log_options = make_log_options(intrinsics=intrinsics)
+    T_body_cam = None
+    if gt_T_body_cam is not None:  # read before any work: a bad file fails at once
+        from vico.datasets.calibration import load_transform
+
+        T_body_cam = load_transform(gt_T_body_cam, "T_body_cam")
     with err_console.status("reading the trajectories"):
         ref, est = load_pair(
             reference,
@@ -210,8 +218,16 @@ def evaluate_command(
             log_options=log_options,
             sort_stamps=sort_stamps,
         )
+    reference_poses = ref.trajectory
+    if T_body_cam is not None:  # the reference tracked a marker body: move it onto the camera
+        moved = Trajectory.from_poses(
+            reference_poses.stamps_ns, reference_poses.poses() @ T_body_cam
+        )
+        reference_poses = dataclasses.replace(
+            moved, duplicate_stamps=reference_poses.duplicate_stamps
+        )
     result = evaluate(
-        ref.trajectory, est.estimates if est.estimates is not None else est.trajectory, options
+        reference_poses, est.estimates if est.estimates is not None else est.trajectory, options
     )
     metrics = result.to_metrics()
     if out is not None:

@@ -15,11 +15,13 @@ from .cli_common import (
     DepthTopic,
     GroundTruthFile,
     GtFrames,
+    GtTBodyCam,
     GtTopic,
     ImuTopic,
     Intrinsics,
     PairTolerance,
     RgbTopic,
+    TOffset,
     make_log_options,
 )
 
@@ -217,6 +219,8 @@ def replay_command(
     pair_tolerance: PairTolerance = 0.02,
     depth_scale: DepthScale = None,
     intrinsics: Intrinsics = None,
+    gt_T_body_cam: GtTBodyCam = None,
+    t_offset: TOffset = 0.0,
 ) -> int:
     """Replay LOG through a localizer, score it, drive the controller, write the results and report."""
     from rich.progress import (
@@ -245,6 +249,8 @@ def replay_command(
         pair_tolerance,
         depth_scale,
         intrinsics,
+        gt_T_body_cam,
+        t_offset,
     )
     options = _replay_options(
         localizer,
@@ -362,6 +368,8 @@ def benchmark_command(
     pair_tolerance: PairTolerance = 0.02,
     depth_scale: DepthScale = None,
     intrinsics: Intrinsics = None,
+    gt_T_body_cam: GtTBodyCam = None,
+    t_offset: TOffset = 0.0,
 ) -> int:
     """Run every localizer on every log; write benchmark.csv, benchmark.json and index.html.
 
@@ -409,6 +417,8 @@ def benchmark_command(
             pair_tolerance,
             depth_scale,
             intrinsics,
+            gt_T_body_cam,
+            t_offset,
         ),
     )
     # the config file and --set items are sorted out per localizer
