@@ -127,30 +127,46 @@ class DepthRegistration:
             return M @ np.vstack([xy, np.ones((1, xy.shape[1]))])
 
         centre = lift(_unit_rays(depth_K, 0.0, 0.0))
-        self._A = centre.astype(np.float32)
-        self._h0 = m0.astype(np.float32).reshape(3, 1)
         if _has_distortion(depth_K):
-            self._Da = (lift(_unit_rays(depth_K, -0.5, -0.5)) - centre).astype(np.float32)
-            self._Db = (lift(_unit_rays(depth_K, 0.5, 0.5)) - centre).astype(np.float32)
-            self._symmetric = False
+            corner_a = lift(_unit_rays(depth_K, -0.5, -0.5))
+            corner_b = lift(_unit_rays(depth_K, 0.5, 0.5))
         else:
             # Pinhole: the corner rays are the centre ray minus / plus a constant.
             half = 0.5 * M @ np.array([1.0 / depth_K.fx, 1.0 / depth_K.fy, 0.0])
-            self._Da = (-half).astype(np.float32).reshape(3, 1)
-            self._Db = half.astype(np.float32).reshape(3, 1)
-            self._symmetric = True
+            corner_a = centre - half[:, None]
+            corner_b = centre + half[:, None]
+        h0 = m0.reshape(3, 1)
+        if not self._color_distorted:
+            # Fold the margin into the homogeneous rays: (x - m z) / z = x / z - m.
+            corner_a[:2] -= self.margin * corner_a[2]
+            corner_b[:2] += self.margin * corner_b[2]
+            h0a = h0.copy()
+            h0a[:2] -= self.margin * h0[2]
+            h0b = h0.copy()
+            h0b[:2] += self.margin * h0[2]
+            self._margin_folded = True
+        else:
+            h0a = h0b = h0
+            self._margin_folded = False
+        self._Aa = corner_a.astype(np.float32)
+        self._Ab = corner_b.astype(np.float32)
+        self._Az = centre[2].astype(np.float32)
+        self._h0a = h0a.astype(np.float32)
+        self._h0b = h0b.astype(np.float32)
+        self._hz = np.float32(m0[2])
         cw, ch = color_K.width, color_K.height
-        self._size = np.array([[cw], [ch]], dtype=np.float32)
         self._dump = cw * ch  # index of a spare buffer cell that takes what lands nowhere
         # Per-frame buffers.
-        self._H = np.empty((3, n), np.float32)
-        self._G = np.empty((3, n), np.float32)
         self._Ha = np.empty((3, n), np.float32)
         self._Hb = np.empty((3, n), np.float32)
-        self._Pa = np.empty((2, n), np.float32)
-        self._Pb = np.empty((2, n), np.float32)
+        self._zc = np.empty(n, np.float32)
         self._c0 = np.empty((2, n), np.float32)
         self._c1 = np.empty((2, n), np.float32)
+        self._nxy = np.empty((2, n), np.float32)
+        self._basef = np.empty(n, np.float32)
+        self._base = np.empty(n, np.intp)
+        self._ok = np.empty(n, np.bool_)
+        self._tmp = np.empty(n, np.bool_)
         self._zbuf = np.empty(cw * ch + 1, np.float32)
 
     def _project(self, P: F32, out: F32) -> F32:
@@ -176,61 +192,84 @@ class DepthRegistration:
             )
             raise DataError(msg)
         z = np.ascontiguousarray(depth_m, dtype=np.float32).reshape(-1)
-        H, G, Ha, Hb = self._H, self._G, self._Ha, self._Hb
+        Ha, Hb, c0, c1, nxy, ok, tmp = (
+            self._Ha,
+            self._Hb,
+            self._c0,
+            self._c1,
+            self._nxy,
+            self._ok,
+            self._tmp,
+        )
+        cw, ch = self.color_K.width, self.color_K.height
         with np.errstate(invalid="ignore", divide="ignore"):
-            np.multiply(self._A, z, out=H)
-            H += self._h0
-            np.multiply(self._Da, z, out=G)
-            np.add(H, G, out=Ha)
-            if self._symmetric:
-                np.subtract(H, G, out=Hb)
-            else:
-                np.multiply(self._Db, z, out=G)
-                np.add(H, G, out=Hb)
-            Pa = self._project(Ha, self._Pa)
-            Pb = self._project(Hb, self._Pb)
-            c0 = np.subtract(Pa, self.margin, out=self._c0)
+            np.multiply(self._Aa, z, out=Ha)
+            Ha += self._h0a
+            np.multiply(self._Ab, z, out=Hb)
+            Hb += self._h0b
+            zc = np.multiply(self._Az, z, out=self._zc)
+            zc += self._hz
+            # c0 = ceil(xa - margin), c1 = ceil(xb + margin), per axis.
+            self._project(Ha, c0)
+            self._project(Hb, c1)
+            if not self._margin_folded:
+                c0 -= self.margin
+                c1 += self.margin
             np.ceil(c0, out=c0)
-            c1 = np.add(Pb, self.margin, out=self._c1)
             np.ceil(c1, out=c1)
             # Footprints that cover no pixel centre: the nearest pixel of their middle.
-            empty = c1 <= c0
-            if empty.any():
-                mid = np.rint(0.5 * (Pa + Pb))
-                np.copyto(c0, mid, where=empty)
-                np.copyto(c1, mid + 1.0, where=empty)
+            empty = np.flatnonzero(np.less_equal(c1, c0).ravel())
+            if empty.size:
+                pa = self._project(Ha, np.empty((2, self._n), np.float32)).ravel()[empty]
+                pb = self._project(Hb, np.empty((2, self._n), np.float32)).ravel()[empty]
+                mid = np.rint(0.5 * (pa + pb))
+                c0.ravel()[empty] = mid
+                c1.ravel()[empty] = mid + 1.0
             # Clamp the footprint, then clip it to the image (NaN stays NaN).
-            np.minimum(c1, c0 + self.max_footprint, out=c1)
-            np.clip(c0, 0.0, self._size, out=c0)
-            np.clip(c1, 0.0, self._size, out=c1)
-            nxy = c1 - c0
-            ok = (z > 0.0) & (Ha[2] > 0.0) & (Hb[2] > 0.0) & (nxy[0] > 0.0) & (nxy[1] > 0.0)
-            cw = self.color_K.width
-            base = (c0[1] * cw + c0[0]).astype(np.intp)
-        zc = H[2]
+            np.add(c0, self.max_footprint, out=nxy)
+            np.minimum(c1, nxy, out=c1)
+            np.maximum(c0, 0.0, out=c0)
+            np.minimum(c0[0], cw, out=c0[0])
+            np.minimum(c0[1], ch, out=c0[1])
+            np.maximum(c1, 0.0, out=c1)
+            np.minimum(c1[0], cw, out=c1[0])
+            np.minimum(c1[1], ch, out=c1[1])
+            np.subtract(c1, c0, out=nxy)
+            nx, ny = nxy[0], nxy[1]
+            np.greater(z, 0.0, out=ok)
+            ok &= np.greater(Ha[2], 0.0, out=tmp)
+            ok &= np.greater(Hb[2], 0.0, out=tmp)
+            ok &= np.greater(nx, 0.0, out=tmp)
+            ok &= np.greater(ny, 0.0, out=tmp)
+            basef = np.multiply(c0[1], cw, out=self._basef)
+            basef += c0[0]
+            np.logical_not(ok, out=tmp)
+            np.copyto(basef, self._dump, where=tmp)
+            np.copyto(zc, np.nan, where=tmp)
+        base = self._base
+        np.copyto(base, basef, casting="unsafe")
         zbuf = self._zbuf
         zbuf.fill(np.inf)
-        # Entries: (indices into colour pixels, depths); the first covers every pixel once.
-        idx0 = np.where(ok, base, self._dump)
-        zc0 = np.where(ok, zc, np.float32(np.nan))
-        zbuf[idx0] = zc0
-        _settle(zbuf, idx0, zc0)
-        nx = nxy[0]
-        ny = nxy[1]
-        big = np.flatnonzero(ok & ((nx > 1.0) | (ny > 1.0)))
+        # The first entry of every footprint, then the others.
+        zbuf[base] = zc
+        _settle(zbuf, base, zc)
+        np.greater(nx, 1.0, out=ok)
+        ok |= np.greater(ny, 1.0, out=tmp)
+        big = np.flatnonzero(ok)
         if big.size:
             bnx, bny, bbase, bz = nx[big], ny[big], base[big], zc[big]
             for dy in range(int(bny.max())):
                 for dx in range(int(bnx.max())):
                     if dx == 0 and dy == 0:
                         continue
-                    sel = (bnx > dx) & (bny > dy)
-                    idx = bbase[sel] + (dy * cw + dx)
+                    sel = np.flatnonzero((bnx > dx) & (bny > dy))
+                    idx = bbase[sel]
+                    idx += dy * cw + dx
                     zs = bz[sel]
                     lower = zs < zbuf[idx]
                     _settle(zbuf, idx[lower], zs[lower], written=False)
-        out = zbuf[: self._dump].reshape(self.color_K.height, cw).copy()
-        out[np.isinf(out)] = np.nan
+        out = zbuf[: self._dump].reshape(ch, cw).copy()
+        np.copyto(out, np.nan, where=np.isinf(out))
         return out
 
 
