@@ -315,6 +315,12 @@ class Log(abc.ABC):
         except DataError as exc:
             raise LogError(str(exc)) from None
 
+    def T_cam_imu_source(self) -> str | None:
+        """Where :meth:`T_cam_imu` comes from (``None`` when the log carries none)."""
+        from .mcap_writer import METADATA_T_CAM_IMU
+
+        return "metadata" if METADATA_T_CAM_IMU in self.metadata() else None
+
     def T_cam_imu(self) -> NDArray[np.float64] | None:
         """The camera-IMU extrinsics the log carries (maps IMU-frame points into the camera frame)."""
         from .mcap_writer import METADATA_T_CAM_IMU
@@ -570,6 +576,7 @@ class Log(abc.ABC):
             if marker_map is None
             else {"markers": len(marker_map), "ids": [m.id for m in marker_map]},
             "T_cam_imu": None if T_cam_imu is None else T_cam_imu.tolist(),
+            "T_cam_imu_source": self.T_cam_imu_source(),
             "metadata": meta,
         }
 

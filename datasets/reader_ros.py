@@ -10,7 +10,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Iterator
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,9 @@ from .rosmsg import (
     pose_records,
 )
 from .types import CameraIntrinsics, ImuSample, Trajectory
+
+if TYPE_CHECKING:
+    from .tf_tree import TransformTree
 
 __all__ = ["RawMessage", "RosLog"]
 
@@ -318,6 +321,62 @@ class RosLog(Log):
         first = self._first_images.get(StreamKind.RGB) or self._first_images.get(StreamKind.DEPTH)
         return first.frame_id if first is not None else ""
 
+    # -- extrinsics from /tf_static
+    @cached_property
+    def static_tf(self) -> TransformTree | None:
+        """The tree of the log's ``/tf_static`` messages (``None`` without such a topic)."""
+        from .tf_tree import TransformTree
+
+        topics = [
+            n
+            for n, t in self._types.items()
+            if t in TF_TYPES and n.rstrip("/").endswith("tf_static")
+        ]
+        if not topics:
+            return None
+        tree = TransformTree()
+        try:
+            for _, _, _, msg in self._iter_decoded(topics):
+                tree.add_message(msg, static=True)
+        except LogError as exc:
+            raise self._error(f"{', '.join(topics)}: {exc}") from None
+        return tree
+
+    @cached_property
+    def _imu_frame_id(self) -> str:
+        topic = self._detected.get(StreamKind.IMU)
+        if topic is None:
+            return ""
+        for _, _, _, msg in self._iter_decoded([topic]):
+            if isinstance(msg, ImuSample):  # the readers' fast CDR path
+                return msg.frame_id
+            header = getattr(msg, "header", None)
+            return str(getattr(header, "frame_id", "") or "")
+        return ""
+
+    def _tf_T_cam_imu(self) -> tuple[NDArray[np.float64], str] | None:
+        tree = self.static_tf
+        camera, imu = self.frame_id(), self._imu_frame_id
+        if tree is None or not camera or not imu or not tree.can_transform(camera, imu):
+            return None
+        return tree.lookup(camera, imu), f"/tf_static ({camera} <- {imu})"
+
+    def T_cam_imu(self) -> NDArray[np.float64] | None:
+        """The log's metadata record if it has one, else ``/tf_static`` between the colour
+        image's frame and the IMU message's frame (as realsense-ros publishes them)."""
+        found = super().T_cam_imu()
+        if found is not None:
+            return found
+        from_tf = self._tf_T_cam_imu()
+        return None if from_tf is None else from_tf[0]
+
+    def T_cam_imu_source(self) -> str | None:
+        source = super().T_cam_imu_source()
+        if source is not None:
+            return source
+        from_tf = self._tf_T_cam_imu()
+        return None if from_tf is None else from_tf[1]
+
     def _image_details(self) -> dict[str, dict[str, Any]]:
         out: dict[str, dict[str, Any]] = {}
         for kind, msg in self._first_images.items():
@@ -375,7 +434,9 @@ class RosLog(Log):
                     raise self._error(f"{topic}: malformed IMU message ({exc})") from None
                 stamp = payload.stamp_ns
                 if stamp == 0:
-                    payload = ImuSample(log_time, payload.gyro_rad_s, payload.accel_m_s2)
+                    payload = ImuSample(
+                        log_time, payload.gyro_rad_s, payload.accel_m_s2, payload.frame_id
+                    )
                     stamp = log_time
             else:
                 payload = self._image_payload(topic, msgtype, msg)

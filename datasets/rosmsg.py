@@ -201,7 +201,7 @@ def parse_cdr_imu(data: bytes | memoryview) -> ImuSample:
     """Parse a CDR-serialized ROS 2 ``sensor_msgs/msg/Imu`` into an :class:`ImuSample`."""
     r = _Cdr(data)
     stamp = r.stamp_ns()
-    r.string()  # frame_id
+    frame_id = r.string()
     r._align(8)
     end = r.pos + 37 * 8
     if end > len(r.buf):
@@ -210,7 +210,9 @@ def parse_cdr_imu(data: bytes | memoryview) -> ImuSample:
     dtype = np.dtype("<f8") if r.endian == "<" else np.dtype(">f8")
     values = np.frombuffer(r.buf, dtype=dtype, count=37, offset=r.pos)
     # orientation (4), its covariance (9), angular_velocity (3), covariance (9), linear_acceleration (3), ...
-    return ImuSample(stamp, values[13:16].astype(np.float64), values[25:28].astype(np.float64))
+    return ImuSample(
+        stamp, values[13:16].astype(np.float64), values[25:28].astype(np.float64), frame_id
+    )
 
 
 def parse_cdr_compressed_image(data: bytes | memoryview) -> CompressedImageMsg:
@@ -332,7 +334,10 @@ def imu_to_sample(msg: Any) -> ImuSample:
     if isinstance(msg, ImuSample):
         return msg
     return ImuSample(
-        stamp_ns(msg.header.stamp), _xyz(msg.angular_velocity), _xyz(msg.linear_acceleration)
+        stamp_ns(msg.header.stamp),
+        _xyz(msg.angular_velocity),
+        _xyz(msg.linear_acceleration),
+        str(getattr(msg.header, "frame_id", "") or ""),
     )
 
 

@@ -163,11 +163,13 @@ class RGBDFrame:
 
 @dataclass(frozen=True, slots=True, eq=False)
 class ImuSample:
-    """Body angular rate [rad/s] and specific force [m/s^2] in the IMU frame."""
+    """Body angular rate [rad/s] and specific force [m/s^2] in the IMU frame (``frame_id``, the
+    message header's, when the log names it)."""
 
     stamp_ns: int
     gyro_rad_s: F64
     accel_m_s2: F64
+    frame_id: str = ""
 
 
 # ----------------------------------------------------------------------------- stamps

@@ -77,7 +77,12 @@ def print_summary(summary: dict[str, Any]) -> None:
     detected.add_row(
         "marker map", "none" if mm is None else f"{mm['markers']} markers, ids {mm['ids']}"
     )
-    detected.add_row("T_cam_imu", "none" if summary["T_cam_imu"] is None else "given")
+    detected.add_row(
+        "T_cam_imu",
+        "none"
+        if summary["T_cam_imu"] is None
+        else f"from {summary.get('T_cam_imu_source') or 'the log'}",
+    )
     if "ground_truth_duplicate_stamps" in summary:
         n = summary["ground_truth_duplicate_stamps"]
         detected.add_row(
