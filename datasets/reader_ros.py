@@ -131,6 +131,8 @@ class RosLog(Log):
         imus = [n for n, t in types.items() if t in IMU_TYPES]
         if o.imu_topic is not None:
             result[StreamKind.IMU] = explicit(o.imu_topic, IMU_TYPES, "IMU")
+        elif self._split_imu is not None:
+            result[StreamKind.IMU] = self._split_imu[1]  # the gyroscope sets the stamps
         else:
             ranked_imu = [
                 (0.0 if n.rstrip("/").split("/")[-1] in ("imu", "data") else 1.0, n) for n in imus
@@ -146,6 +148,37 @@ class RosLog(Log):
             )
         return result
 
+    @cached_property
+    def _split_imu(self) -> tuple[str, str] | None:
+        """``(accelerometer topic, gyroscope topic)`` when the log's IMU is two topics, as
+        realsense-ros publishes it by default (``<ns>/accel/sample``, ``<ns>/gyro/sample``)
+        and there is no single IMU topic of the usual names to prefer; else ``None``."""
+        imus = [n for n, t in self._types.items() if t in IMU_TYPES]
+        if any(n.rstrip("/").split("/")[-1] in ("imu", "data") for n in imus):
+            return None
+
+        def role(name: str) -> tuple[str, str] | None:
+            parts = name.strip("/").split("/")
+            for i, part in enumerate(parts):
+                if part in ("accel", "gyro"):
+                    return part, "/".join(parts[:i])
+            return None
+
+        accels = {ns: n for n in imus if (r := role(n)) and r[0] == "accel" for ns in [r[1]]}
+        gyros = {ns: n for n in imus if (r := role(n)) and r[0] == "gyro" for ns in [r[1]]}
+        pairs = [(accels[ns], gyros[ns]) for ns in accels if ns in gyros]
+        return pairs[0] if len(pairs) == 1 else None
+
+    def imu_topics(self) -> tuple[str, ...]:
+        """The topics the IMU stream is read from (two when accelerometer and gyroscope are
+        separate; the accelerometer is then interpolated to the gyroscope stamps)."""
+        topic = self._detected[StreamKind.IMU]
+        if topic is None:
+            return ()
+        if self._split_imu is not None and topic == self._split_imu[1]:
+            return self._split_imu
+        return (topic,)
+
     def streams(self) -> dict[StreamKind, str | None]:
         out = {k: self._detected[k] for k in _SENSOR_KINDS}
         out[StreamKind.GROUND_TRUTH] = self.ground_truth_source()
@@ -156,6 +189,7 @@ class RosLog(Log):
 
     def topics(self) -> list[TopicInfo]:
         chosen = {v: k for k, v in self._detected.items() if v is not None}
+        chosen.update(dict.fromkeys(self.imu_topics(), StreamKind.IMU))
         return [TopicInfo(n, t, c, chosen.get(n)) for n, t, c in self._raw_topics()]
 
     # -- tf
@@ -420,6 +454,15 @@ class RosLog(Log):
         )
         lo = None if start_ns is None else start_ns - margin
         hi = None if end_ns is None else end_ns + margin
+        united = None
+        accel_topic = None
+        if StreamKind.IMU in kinds and len(self.imu_topics()) == 2:
+            from .imu_streams import UnitedImu
+
+            accel_topic = self.imu_topics()[0]
+            topic_kind[accel_topic] = StreamKind.IMU
+            united = UnitedImu()
+        gyro_frame = ""  # the united samples are in the gyroscope's frame
         for topic, msgtype, log_time, msg in self._iter_decoded(list(topic_kind), lo, hi):
             kind = topic_kind[topic]
             payload: ImageMsg | CompressedImageMsg | ImuSample
@@ -438,6 +481,29 @@ class RosLog(Log):
                         log_time, payload.gyro_rad_s, payload.accel_m_s2, payload.frame_id
                     )
                     stamp = log_time
+                if united is not None:
+                    if topic != accel_topic:
+                        gyro_frame = payload.frame_id
+                    try:
+                        if topic == accel_topic:
+                            ready = united.push_accel(stamp, payload.accel_m_s2)
+                        else:
+                            ready = united.push_gyro(stamp, payload.gyro_rad_s)
+                    except LogError as exc:
+                        raise self._error(f"{topic}: {exc}") from None
+                    for sample in ready:
+                        yield Item(
+                            kind,
+                            sample.stamp_ns,
+                            ImuSample(
+                                sample.stamp_ns,
+                                sample.gyro_rad_s,
+                                sample.accel_m_s2,
+                                gyro_frame,
+                            ),
+                            topic,
+                        )
+                    continue
             else:
                 payload = self._image_payload(topic, msgtype, msg)
                 stamp = payload.stamp_ns if payload.stamp_ns != 0 else log_time
