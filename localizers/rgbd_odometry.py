@@ -349,7 +349,7 @@ def hybrid_odometry(
 
 @dataclass(slots=True)
 class _Keyframe:
-    image: Any  # open3d.t.geometry.RGBDImage
+    frame: _Frame  # the frame it was made from
     pyramid: _Pyramid  # with gradients (the target of the hybrid odometry)
     T_world_cam: F64
     vertex: F64  # (h, w, 3) camera frame, NaN invalid
@@ -470,13 +470,30 @@ def _normal_map(vertex: F64, max_jump_ratio: float = 0.05) -> F64:
 
 @dataclass(slots=True)
 class _Frame:
-    image: Any  # open3d.t.geometry.RGBDImage of the downsampled frame
+    rgb: NDArray[np.uint8] | None  # the downsampled colour image
     vertex: F64  # (h, w, 3) camera frame, NaN invalid
     camera: _Camera
     points: int  # valid depth pixels
     grey: F32  # (h, w) intensity in [0, 1]
     depth: F32  # (h, w) [m], NaN invalid
     pyramid: _Pyramid | None = None  # the hybrid odometry's source pyramid, built on first use
+    image: Any = None  # its open3d.t.geometry.RGBDImage, built on first use (Open3D's losses)
+
+    def rgbd_image(self) -> Any:
+        """The frame as Open3D's ``rgbd_odometry_multi_scale`` takes it (built once, when a
+        point-to-plane or intensity registration first needs it)."""
+        if self.image is None:
+            import open3d as o3d
+
+            depth = np.where(np.isfinite(self.depth), self.depth, 0.0).astype(np.float32)
+            if self.rgb is None:
+                color = np.zeros((*depth.shape, 3), np.float32)
+            else:
+                color = np.ascontiguousarray(self.rgb, dtype=np.float32) * np.float32(1.0 / 255.0)
+            self.image = o3d.t.geometry.RGBDImage(
+                o3d.t.geometry.Image(_tensor(color)), o3d.t.geometry.Image(_tensor(depth))
+            )
+        return self.image
 
 
 class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
@@ -512,19 +529,6 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             self._cameras[intrinsics] = camera
         return camera
 
-    def _rgbd(self, rgb: NDArray[np.uint8] | None, depth: F32) -> Any:
-        import open3d as o3d
-
-        d = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
-        if rgb is None:
-            color = np.zeros((*depth.shape, 3), np.float32)
-        else:
-            color = np.ascontiguousarray(rgb, dtype=np.float32) * np.float32(1.0 / 255.0)
-        return o3d.t.geometry.RGBDImage(
-            o3d.t.geometry.Image(_tensor(color)),
-            o3d.t.geometry.Image(_tensor(d)),
-        )
-
     def prepare(self, frame: RGBDFrame) -> _Frame | Miss:
         cfg = self.config
         if frame.depth_m is None:
@@ -547,7 +551,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
                 1.0 / 255.0
             )
             grey = _normalized_intensity(grey, np.isfinite(depth))
-        return _Frame(self._rgbd(rgb, depth), camera.vertex(depth), camera, n_valid, grey, depth)
+        return _Frame(rgb, camera.vertex(depth), camera, n_valid, grey, depth)
 
     def start(self, prepared: _Frame) -> None:
         self._keyframe = self._make_keyframe(prepared, np.eye(4))
@@ -566,7 +570,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
     def _make_keyframe(self, prepared: _Frame, T_odom_cam: F64) -> _Keyframe:
         pyramid = self._pyramid_of(prepared, gradients=True)
         return _Keyframe(
-            prepared.image,
+            prepared,
             pyramid,
             T_odom_cam.copy(),
             prepared.vertex,
@@ -686,8 +690,8 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             return T
         odo = o3d.t.pipelines.odometry
         return odo.rgbd_odometry_multi_scale(
-            prepared.image,
-            kf.image,
+            prepared.rgbd_image(),
+            kf.frame.rgbd_image(),
             _tensor(prepared.camera.K.K),
             _tensor(guess_kf),
             1.0,

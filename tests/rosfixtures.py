@@ -126,11 +126,11 @@ def vector3(store: Any, v: Any) -> Any:
     return build(store, "geometry_msgs/msg/Vector3", x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def imu_msg(store: Any, stamp_ns: int, gyro: Any, accel: Any) -> Any:
+def imu_msg(store: Any, stamp_ns: int, gyro: Any, accel: Any, frame_id: str = "imu") -> Any:
     return build(
         store,
         "sensor_msgs/msg/Imu",
-        header=header(store, stamp_ns, "imu"),
+        header=header(store, stamp_ns, frame_id),
         orientation=build(store, "geometry_msgs/msg/Quaternion", x=0.0, y=0.0, z=0.0, w=1.0),
         orientation_covariance=np.array([-1.0] + [0.0] * 8),
         angular_velocity=vector3(store, gyro),

@@ -4,31 +4,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from rosfixtures import DT, T0, build, header, log_path, sensor_log, vector3
+from rosfixtures import DT, T0, imu_msg, log_path, sensor_log
 
 from vico.datasets.logs import StreamKind, open_log
 from vico.datasets.types import ImuSample
 from vico.replay.cli import main
 
 ACCEL, GYRO = "/camera/accel/sample", "/camera/gyro/sample"
-
-
-def imu_part(store: Any, stamp_ns: int, frame: str, gyro: Any, accel: Any) -> Any:
-    return build(
-        store,
-        "sensor_msgs/msg/Imu",
-        header=header(store, stamp_ns, frame),
-        orientation=build(store, "geometry_msgs/msg/Quaternion", x=0.0, y=0.0, z=0.0, w=1.0),
-        orientation_covariance=np.array([-1.0] + [0.0] * 8),
-        angular_velocity=vector3(store, gyro),
-        angular_velocity_covariance=np.zeros(9),
-        linear_acceleration=vector3(store, accel),
-        linear_acceleration_covariance=np.zeros(9),
-    )
 
 
 def accel_at(t_ns: int) -> np.ndarray:
@@ -46,12 +31,10 @@ def split_imu_log(container: str, tmp_path: Path) -> tuple[Path, list[int]]:
     accel_stamps = list(range(T0, end + 20_000_000, 15_873_016))  # 63 Hz
     gyro_stamps = list(range(T0 + 1_000_000, end, 5_000_000))  # 200 Hz
     for t in accel_stamps:
-        b.add(
-            ACCEL, "sensor_msgs/msg/Imu", t, imu_part(s, t, "accel_frame", (0, 0, 0), accel_at(t))
-        )
+        b.add(ACCEL, "sensor_msgs/msg/Imu", t, imu_msg(s, t, (0, 0, 0), accel_at(t), "accel_frame"))
     for t in gyro_stamps:
         w = (0.01 * (t - T0) * 1e-9, 0.2, -0.1)
-        b.add(GYRO, "sensor_msgs/msg/Imu", t, imu_part(s, t, "gyro_frame", w, (0, 0, 0)))
+        b.add(GYRO, "sensor_msgs/msg/Imu", t, imu_msg(s, t, w, (0, 0, 0), "gyro_frame"))
     return b.write(log_path(tmp_path, container)), gyro_stamps
 
 
