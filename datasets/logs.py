@@ -296,6 +296,11 @@ class Log(abc.ABC):
         out = Trajectory.from_poses(stamps, poses)
         return dataclasses.replace(out, duplicate_stamps=recorded.duplicate_stamps)
 
+    def depth_registration_source(self) -> str:
+        """How the depth images relate to colour: registered in the log, or registered by vico
+        (with which depth camera and extrinsic). Raises ``LogError`` when they cannot be."""
+        return "registered in the log"
+
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records (name -> string mapping); empty for formats without them."""
         return {}
@@ -560,6 +565,10 @@ class Log(abc.ABC):
         meta = self.metadata()
         marker_map = self.marker_map()
         T_cam_imu = self.T_cam_imu()
+        try:
+            depth_registration = self.depth_registration_source()
+        except LogError as exc:
+            depth_registration = f"error: {exc}"
         return {
             "path": str(self.path),
             "format": self.kind,
@@ -577,6 +586,7 @@ class Log(abc.ABC):
             else {"markers": len(marker_map), "ids": [m.id for m in marker_map]},
             "T_cam_imu": None if T_cam_imu is None else T_cam_imu.tolist(),
             "T_cam_imu_source": self.T_cam_imu_source(),
+            "depth_registration": depth_registration,
             "metadata": meta,
         }
 
@@ -620,6 +630,12 @@ def image_topic_rank(name: str, kind: StreamKind, compressed: bool) -> float:
     if compressed:
         rank += 0.5
     return rank
+
+
+def is_registered_depth_name(name: str) -> bool:
+    """Whether a depth topic's name says its driver registered it to colour
+    (``aligned_depth_to_color``, ``depth_to_rgb``, ``depth_registered``)."""
+    return bool(_REGISTERED_DEPTH.search(name))
 
 
 def is_gt_name(name: str) -> bool:

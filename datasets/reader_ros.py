@@ -8,7 +8,9 @@ RealSense, Azure Kinect and TUM layouts), turns messages into vico items, and re
 from __future__ import annotations
 
 import abc
+import threading
 from collections.abc import Iterator
+from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
@@ -25,6 +27,7 @@ from .logs import (
     image_topic_kind,
     image_topic_rank,
     is_gt_name,
+    is_registered_depth_name,
     namespace,
     pick_one,
 )
@@ -46,15 +49,46 @@ from .rosmsg import (
 from .types import CameraIntrinsics, ImuSample, Trajectory
 
 if TYPE_CHECKING:
+    from .depth_registration import DepthRegistration
     from .tf_tree import TransformTree
 
-__all__ = ["RawMessage", "RosLog"]
+__all__ = ["DepthPlan", "RawMessage", "RosLog"]
 
 RawMessage = tuple[str, str, int, Any]  # topic, normalized msgtype, log time [ns], decoded message
 
 _SENSOR_KINDS = (StreamKind.RGB, StreamKind.DEPTH, StreamKind.CAMERA_INFO, StreamKind.IMU)
 # The ground-truth layout of the TUM RGB-D bags: motion capture of the Kinect body.
 _KNOWN_GT_FRAMES = {("/world", "/kinect"), ("world", "kinect")}
+
+
+@dataclass(frozen=True)
+class DepthPlan:
+    """How vico registers a log's depth images to its colour camera (see
+    :meth:`RosLog.depth_plan`)."""
+
+    depth_K: CameraIntrinsics  # the depth camera, as its own camera_info says
+    depth_info_topic: str
+    T_color_depth: NDArray[np.float64]  # p_color = T_color_depth @ p_depth
+    extrinsic_source: str  # where T_color_depth came from
+
+    def describe(self) -> str:
+        t = self.T_color_depth[:3, 3]
+        k = self.depth_K
+        return (
+            f"registered to colour by vico: depth camera {k.width}x{k.height} fx {k.fx:.2f} "
+            f"(from {self.depth_info_topic}), T_color_depth from {self.extrinsic_source}, "
+            f"t = [{t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}] m"
+        )
+
+
+def _same_camera(a: CameraIntrinsics, b: CameraIntrinsics) -> bool:
+    """Same size and pinhole parameters (to 0.1 % of the focal length)."""
+    if (a.width, a.height) != (b.width, b.height):
+        return False
+    tol = 1e-3 * max(a.fx, a.fy)
+    return all(
+        abs(x - y) <= tol for x, y in ((a.fx, b.fx), (a.fy, b.fy), (a.cx, b.cx), (a.cy, b.cy))
+    )
 
 
 class RosLog(Log):
@@ -335,7 +369,7 @@ class RosLog(Log):
             if isinstance(msg, ImageMsg):
                 return int(msg.width), int(msg.height)
             item = Item(kind, msg.stamp_ns, msg, self._detected[kind] or kind.value)
-            image = self._decode_rgb(item) if kind is StreamKind.RGB else self._decode_depth(item)
+            image = self._decode_rgb(item) if kind is StreamKind.RGB else self._raw_depth(item)
             return int(image.shape[1]), int(image.shape[0])
         return None
 
@@ -411,6 +445,179 @@ class RosLog(Log):
         from_tf = self._tf_T_cam_imu()
         return None if from_tf is None else from_tf[1]
 
+    # -- depth registration
+    @cached_property
+    def _depth_info_topic(self) -> str | None:
+        """The depth images' own camera_info (in the depth topic's namespace, not the colour's)."""
+        depth = self._detected[StreamKind.DEPTH]
+        if depth is None:
+            return None
+        colour_info = self._detected[StreamKind.CAMERA_INFO]
+        ns = namespace(depth)
+        same = [
+            n
+            for n, t in self._types.items()
+            if t in CAMERA_INFO_TYPES and namespace(n) == ns and n != colour_info
+        ]
+        return same[0] if len(same) == 1 else None
+
+    def _first_camera_info(self, topic: str) -> CameraIntrinsics:
+        for _, _, _, msg in self._iter_decoded([topic]):
+            try:
+                return camera_info_to_intrinsics(msg)
+            except (LogError, DataError) as exc:
+                raise self._error(f"{topic}: {exc}") from None
+        raise self._error(f"{topic} holds no messages")
+
+    @cached_property
+    def _depth_size(self) -> tuple[int, int] | None:
+        """``(width, height)`` of the first depth image as recorded (before any registration)."""
+        msg = self._first_images.get(StreamKind.DEPTH)
+        if msg is None:
+            return None
+        if isinstance(msg, ImageMsg):
+            return int(msg.width), int(msg.height)
+        item = Item(StreamKind.DEPTH, msg.stamp_ns, msg, self._detected[StreamKind.DEPTH] or "")
+        image = self._raw_depth(item)
+        return int(image.shape[1]), int(image.shape[0])
+
+    def _camera_tree(self) -> TransformTree | None:
+        """``/tf_static`` and ``/tf`` together (``/tf`` edges are looked up at their latest
+        sample, as tf2's time 0); ``None`` without tf topics."""
+        from .tf_tree import TransformTree
+
+        tf_topics = [n for n, t in self._types.items() if t in TF_TYPES]
+        if not tf_topics:
+            return None
+        tree = TransformTree()
+        try:
+            for topic, _, _, msg in self._iter_decoded(tf_topics):
+                tree.add_message(msg, static=topic.rstrip("/").endswith("tf_static"))
+        except LogError as exc:
+            raise self._error(f"{', '.join(tf_topics)}: {exc}") from None
+        return tree
+
+    def _T_color_depth(
+        self, colour_frame: str, depth_frame: str
+    ) -> tuple[NDArray[np.float64], str]:
+        """``T_color_depth`` and where it came from; an error naming both frames when no
+        transform relates them."""
+        static = self.static_tf
+        if static is not None and static.can_transform(colour_frame, depth_frame):
+            return static.lookup(colour_frame, depth_frame), (
+                f"/tf_static ({colour_frame} <- {depth_frame})"
+            )
+        tree = self._camera_tree()
+        if tree is not None:
+            try:
+                T = tree.lookup(colour_frame, depth_frame)
+            except LogError as exc:
+                raise self._error(
+                    f"depth images are in frame {depth_frame!r}, colour images in "
+                    f"{colour_frame!r}, and the log's tf does not relate them ({exc}); vico needs "
+                    "T_color_depth to register depth to colour"
+                ) from None
+            return T, f"tf ({colour_frame} <- {depth_frame})"
+        raise self._error(
+            f"depth images are in frame {depth_frame!r}, colour images in {colour_frame!r}, and "
+            "the log has no /tf_static or /tf to relate them; vico needs T_color_depth to "
+            "register depth to colour"
+        )
+
+    @cached_property
+    def _depth_plan(self) -> DepthPlan | None:
+        rgb_topic = self._detected[StreamKind.RGB]
+        depth_topic = self._detected[StreamKind.DEPTH]
+        rgb_msg = self._first_images.get(StreamKind.RGB)
+        if rgb_topic is None or depth_topic is None or rgb_msg is None:
+            return None
+        colour_K = self._intrinsics
+        size = self._depth_size
+        if colour_K is None or size is None:
+            return None  # events() says what is missing
+        from .tf_tree import normalize_frame_id
+
+        colour_frame = normalize_frame_id(rgb_msg.frame_id)
+        depth_msg = self._first_images[StreamKind.DEPTH]
+        depth_frame = normalize_frame_id(depth_msg.frame_id)
+        same_frame = not colour_frame or not depth_frame or colour_frame == depth_frame
+        info_topic = self._depth_info_topic
+        depth_K = self._first_camera_info(info_topic) if info_topic is not None else None
+        colour_size = (colour_K.width, colour_K.height)
+        if size == colour_size and (
+            (depth_K is None and (same_frame or is_registered_depth_name(depth_topic)))
+            or (depth_K is not None and _same_camera(depth_K, colour_K))
+        ):
+            # Registered by the driver: it gives depth the colour camera's frame or intrinsics.
+            return None
+        look = f"{namespace(depth_topic)}/camera_info"
+        if depth_K is None:
+            if size != colour_size:
+                why = (
+                    f"depth images are {size[0]}x{size[1]} and colour images "
+                    f"{colour_size[0]}x{colour_size[1]}"
+                )
+            else:
+                why = (
+                    f"depth images are in frame {depth_frame!r}, colour images in {colour_frame!r}"
+                )
+            raise self._error(
+                f"{why}, and there is no camera_info for the depth images (looked for {look}); "
+                "vico needs the depth intrinsics to register depth to colour"
+            )
+        assert info_topic is not None
+        if (depth_K.width, depth_K.height) != size:
+            raise self._error(
+                f"{depth_topic}: depth images are {size[0]}x{size[1]} but {info_topic} says "
+                f"{depth_K.width}x{depth_K.height}"
+            )
+        if same_frame:
+            T = np.eye(4)
+            source = "identity (depth and colour share their frame)"
+        else:
+            T, source = self._T_color_depth(colour_frame, depth_frame)
+        return DepthPlan(depth_K, info_topic, T, source)
+
+    def depth_plan(self) -> DepthPlan | None:
+        """How vico registers depth to colour, or ``None`` when the log's depth images are
+        registered already (same size and intrinsics as colour; or, without a camera_info of
+        their own, colour's frame or a registered topic name such as ``aligned_depth_to_color``).
+
+        Otherwise the depth images are back-projected with their own camera_info, moved with
+        ``T_color_depth`` (from ``/tf_static``, else ``/tf``; identity when depth and colour
+        share their frame id) and projected into the colour camera
+        (:class:`~vico.datasets.depth_registration.DepthRegistration`). A depth stream that
+        cannot be related to colour (no camera_info of its own, no transform between the frames)
+        is an error naming what is missing.
+        """
+        self._check_open()
+        return self._depth_plan
+
+    def depth_registration_source(self) -> str:
+        plan = self.depth_plan()
+        if plan is None:
+            return "registered in the log" if self._detected[StreamKind.DEPTH] else "no depth"
+        return plan.describe()
+
+    def _registration(self) -> DepthRegistration:
+        """The registration of this thread (it holds buffers: one per decoding thread)."""
+        local = self._registrations
+        reg: DepthRegistration | None = getattr(local, "reg", None)
+        if reg is None:
+            from .depth_registration import DepthRegistration
+
+            plan = self._depth_plan
+            colour_K = self._intrinsics
+            assert plan is not None
+            assert colour_K is not None
+            reg = DepthRegistration(plan.depth_K, colour_K, plan.T_color_depth)
+            local.reg = reg
+        return reg
+
+    @cached_property
+    def _registrations(self) -> threading.local:
+        return threading.local()
+
     def _image_details(self) -> dict[str, dict[str, Any]]:
         out: dict[str, dict[str, Any]] = {}
         for kind, msg in self._first_images.items():
@@ -436,6 +643,8 @@ class RosLog(Log):
     def _items(
         self, start_ns: int | None, end_ns: int | None, kinds: frozenset[StreamKind]
     ) -> Iterator[Item]:
+        if StreamKind.DEPTH in kinds:
+            self.depth_plan()  # a depth stream that cannot be registered fails before any frame
         topic_kind: dict[str, StreamKind] = {}
         for k in kinds:
             name = self._detected[k]
@@ -521,6 +730,16 @@ class RosLog(Log):
             raise self._error(f"{item.topic} at {item.stamp_ns} ns: {exc}") from None
 
     def _decode_depth(self, item: Item) -> NDArray[np.float32]:
+        depth = self._raw_depth(item)
+        if self._depth_plan is None:
+            return depth
+        try:
+            return self._registration()(depth)
+        except DataError as exc:
+            raise self._error(f"{item.topic} at {item.stamp_ns} ns: {exc}") from None
+
+    def _raw_depth(self, item: Item) -> NDArray[np.float32]:
+        """The depth image [m] as recorded."""
         m = item.payload
         scale = self.options.depth_scale_m or 0.001
         try:

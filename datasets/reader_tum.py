@@ -271,6 +271,9 @@ class TumLog(Log):
             return None
         return Trajectory.read_tum(gt)
 
+    def depth_registration_source(self) -> str:
+        return "registered in the log (a TUM RGB-D folder's depth is registered to colour)"
+
     def summary(self) -> dict[str, Any]:
         """As :meth:`Log.summary`, plus ``ground_truth_duplicate_stamps``: the ground-truth poses
         dropped for repeating a stamp (the first is kept), or ``ground_truth_error`` when the

@@ -83,6 +83,8 @@ def print_summary(summary: dict[str, Any]) -> None:
         if summary["T_cam_imu"] is None
         else f"from {summary.get('T_cam_imu_source') or 'the log'}",
     )
+    if "depth_registration" in summary:
+        detected.add_row("depth", Text(summary["depth_registration"]))
     if "ground_truth_duplicate_stamps" in summary:
         n = summary["ground_truth_duplicate_stamps"]
         detected.add_row(
