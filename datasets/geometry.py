@@ -103,21 +103,60 @@ def so3_right_jacobian_inv(phi: ArrayLike) -> F64:
 
 
 def quat_to_rotmat(q_xyzw: ArrayLike) -> F64:
-    """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)`` in ``(x, y, z, w)`` order."""
-    from scipy.spatial.transform import Rotation
-
+    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` in ``(x, y, z, w)`` order
+    (normalized first, as scipy's ``Rotation.from_quat`` does)."""
     q = np.asarray(q_xyzw, dtype=float)
-    return np.asarray(Rotation.from_quat(q.reshape(-1, 4)).as_matrix(), dtype=float).reshape(
-        (*q.shape[:-1], 3, 3)
-    )
+    flat = q.reshape(-1, 4)
+    flat = flat / np.linalg.norm(flat, axis=1, keepdims=True)
+    x, y, z, w = flat[:, 0], flat[:, 1], flat[:, 2], flat[:, 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    xw, yw, zw = x * w, y * w, z * w
+    out = np.empty((flat.shape[0], 3, 3))
+    out[:, 0, 0] = 1.0 - 2.0 * (yy + zz)
+    out[:, 0, 1] = 2.0 * (xy - zw)
+    out[:, 0, 2] = 2.0 * (xz + yw)
+    out[:, 1, 0] = 2.0 * (xy + zw)
+    out[:, 1, 1] = 1.0 - 2.0 * (xx + zz)
+    out[:, 1, 2] = 2.0 * (yz - xw)
+    out[:, 2, 0] = 2.0 * (xz - yw)
+    out[:, 2, 1] = 2.0 * (yz + xw)
+    out[:, 2, 2] = 1.0 - 2.0 * (xx + yy)
+    return out.reshape((*q.shape[:-1], 3, 3))
 
 
 def rotmat_to_quat(R: ArrayLike) -> F64:
-    """Unit quaternions ``(..., 4)`` ``(x, y, z, w)`` with ``w >= 0`` of rotation matrices ``(..., 3, 3)``."""
-    from scipy.spatial.transform import Rotation
+    """Unit quaternions ``(..., 4)`` ``(x, y, z, w)`` with ``w >= 0`` of rotation matrices ``(..., 3, 3)``.
 
+    Shepperd's method, as scipy's ``Rotation.from_matrix``: the quaternion is built from the
+    largest of the trace and the three diagonal entries, which keeps it accurate near every
+    rotation (near pi included), then normalized.
+    """
     m = np.asarray(R, dtype=float)
-    q = np.asarray(Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat(), dtype=float)
+    flat = m.reshape(-1, 3, 3)
+    n = flat.shape[0]
+    d = np.stack([flat[:, 0, 0], flat[:, 1, 1], flat[:, 2, 2]], axis=1)
+    trace = d.sum(axis=1)
+    choice = np.argmax(np.column_stack([d, trace]), axis=1)
+    q = np.empty((n, 4))
+    on_trace = choice == 3
+    if on_trace.any():
+        f = flat[on_trace]
+        q[on_trace, 0] = f[:, 2, 1] - f[:, 1, 2]
+        q[on_trace, 1] = f[:, 0, 2] - f[:, 2, 0]
+        q[on_trace, 2] = f[:, 1, 0] - f[:, 0, 1]
+        q[on_trace, 3] = 1.0 + trace[on_trace]
+    for i in range(3):
+        rows = choice == i
+        if not rows.any():
+            continue
+        j, k = (i + 1) % 3, (i + 2) % 3
+        f = flat[rows]
+        q[rows, i] = 1.0 - trace[rows] + 2.0 * f[:, i, i]
+        q[rows, j] = f[:, j, i] + f[:, i, j]
+        q[rows, k] = f[:, k, i] + f[:, i, k]
+        q[rows, 3] = f[:, k, j] - f[:, j, k]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
     q[q[:, 3] < 0] *= -1.0
     return q.reshape((*m.shape[:-2], 4))
 

@@ -377,16 +377,24 @@ class Trajectory:
         ``duplicate_stamps``; a stamp going backwards is a :class:`LogError` naming the line,
         unless ``sort_stamps`` sorts the poses by stamp first (stable).
         """
+        from .posetext import numeric_table
+
         path = Path(path)
+        text = read_text(path)
+        fast = numeric_table(text, 8, stamps=True)
+        if fast is not None and fast[0] is not None:
+            fast_stamps, fast_values = fast[0], fast[1]
+            if sort_stamps or not (np.diff(fast_stamps) < 0).any():
+                return cls._from_rows(path, fast_stamps, fast_values, None, sort_stamps)
+        # line by line: what the fast path does not take, and the error naming the line
         stamps: list[int] = []
         rows: list[list[float]] = []
         linenos: list[int] = []
-        lines = read_text(path).splitlines()
-        for lineno, line in enumerate(lines, 1):
-            text = line.strip()
-            if not text or text.startswith("#"):
+        for lineno, line in enumerate(text.splitlines(), 1):
+            stripped = line.strip()
+            if not stripped or stripped.startswith("#"):
                 continue
-            fields = _SEPARATOR.split(text)
+            fields = _SEPARATOR.split(stripped)
             if len(fields) != 8:
                 msg = f"{path}:{lineno}: a TUM pose line has 8 fields (t x y z qx qy qz qw), found {len(fields)}"
                 raise LogError(msg)
@@ -394,18 +402,34 @@ class Trajectory:
                 stamp = seconds_text_to_ns(fields[0])
                 rows.append([float(v) for v in fields[1:]])
             except (ValueError, DataError):
-                msg = f"{path}:{lineno}: not a number in {text!r}"
+                msg = f"{path}:{lineno}: not a number in {stripped!r}"
                 raise LogError(msg) from None
             stamps.append(stamp)
             linenos.append(lineno)
         if not rows:
             msg = f"{path}: no poses in this TUM file"
             raise LogError(msg)
-        values = np.asarray(rows, dtype=np.float64)
-        stamp_array = np.asarray(stamps, dtype=np.int64)
-        keep, dropped = _stamp_order(
-            stamp_array, np.asarray(linenos, dtype=np.int64), path, sort_stamps
+        return cls._from_rows(
+            path,
+            np.asarray(stamps, dtype=np.int64),
+            np.asarray(rows, dtype=np.float64),
+            np.asarray(linenos, dtype=np.int64),
+            sort_stamps,
         )
+
+    @classmethod
+    def _from_rows(
+        cls,
+        path: Path,
+        stamp_array: NDArray[np.int64],
+        values: F64,
+        linenos: NDArray[np.int64] | None,
+        sort_stamps: bool,
+    ) -> Trajectory:
+        """The trajectory of parsed TUM rows (``linenos``: their line numbers, for errors;
+        ``None`` when the stamps are known to need none)."""
+        lines = np.arange(1, stamp_array.shape[0] + 1) if linenos is None else linenos
+        keep, dropped = _stamp_order(stamp_array, lines, path, sort_stamps)
         try:
             return cls(
                 stamp_array[keep],
@@ -437,8 +461,20 @@ class Trajectory:
         Given stamps are treated as in :meth:`read_tum`: repeated ones keep the first pose
         (counted in ``duplicate_stamps``), backwards ones are an error unless ``sort_stamps``.
         """
+        from .posetext import numeric_table
+
         path = Path(path)
-        numbered = [(n, ln) for n, ln in enumerate(read_text(path).splitlines(), 1) if ln.strip()]
+        text = read_text(path)
+        fast = None if "#" in text else numeric_table(text, 12, stamps=False)
+        if fast is not None:
+            flat = fast[1]
+            poses = np.tile(np.eye(4), (flat.shape[0], 1, 1))
+            poses[:, :3, :] = flat.reshape(-1, 3, 4)
+            line_numbers = np.asarray(
+                [n for n, ln in enumerate(text.splitlines(), 1) if ln.strip()], dtype=np.int64
+            )
+            return cls._from_kitti(path, poses, line_numbers, stamps_ns, sort_stamps)
+        numbered = [(n, ln) for n, ln in enumerate(text.splitlines(), 1) if ln.strip()]
         lines = [ln for _, ln in numbered]
         poses = np.tile(np.eye(4), (len(lines), 1, 1))
         for i, (lineno, line) in enumerate(numbered):
@@ -454,22 +490,39 @@ class Trajectory:
         if not lines:
             msg = f"{path}: no poses in this KITTI file"
             raise LogError(msg)
+        return cls._from_kitti(
+            path,
+            poses,
+            np.asarray([n for n, _ in numbered], dtype=np.int64),
+            stamps_ns,
+            sort_stamps,
+        )
+
+    @classmethod
+    def _from_kitti(
+        cls,
+        path: Path,
+        poses: F64,
+        line_numbers: NDArray[np.int64],
+        stamps_ns: ArrayLike | None,
+        sort_stamps: bool,
+    ) -> Trajectory:
+        """The trajectory of parsed KITTI rows ``poses`` (N, 4, 4) from lines ``line_numbers``."""
+        n = poses.shape[0]
         stamps = (
-            np.arange(len(lines), dtype=np.int64) * 1_000_000_000
+            np.arange(n, dtype=np.int64) * 1_000_000_000
             if stamps_ns is None
             else np.asarray(stamps_ns, dtype=np.int64)
         )
-        if stamps.shape[0] != len(lines):
-            msg = f"{path}: {len(lines)} poses but {stamps.shape[0]} stamps"
+        if stamps.shape[0] != n:
+            msg = f"{path}: {n} poses but {stamps.shape[0]} stamps"
             raise LogError(msg)
         R = poses[:, :3, :3]
         err = np.abs(np.einsum("nij,nkj->nik", R, R) - np.eye(3)).max(axis=(1, 2))
         if not np.isfinite(err).all() or (err > 1e-3).any():
             msg = f"{path}: pose {int(np.argmax(np.nan_to_num(err, nan=np.inf)))} is not a rotation"
             raise LogError(msg)
-        keep, dropped = _stamp_order(
-            stamps, np.asarray([n for n, _ in numbered], dtype=np.int64), path, sort_stamps
-        )
+        keep, dropped = _stamp_order(stamps, line_numbers, path, sort_stamps)
         try:
             p, q = poses_to_pq(poses[keep])
             return cls(stamps[keep], p, q, duplicate_stamps=dropped)
