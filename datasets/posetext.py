@@ -111,6 +111,15 @@ def stamps_text_to_ns(column: NDArray[np.bytes_]) -> NDArray[np.int64] | None:
     simple = (((is_digit | is_dot) & inside).sum(axis=1) == length) & (is_dot.sum(axis=1) <= 1)
     simple &= (is_digit & inside).any(axis=1) & (decimals <= 9) & (dot <= 10)
     digits = np.where(is_digit & inside, chars - ord("0"), 0).astype(np.int64)
+    if simple.all() and (length == length[0]).all() and (dot == dot[0]).all():
+        # every stamp written the same way (the usual file): one weight vector for all rows
+        d, size = int(dot[0]), int(length[0])
+        j = np.arange(used)
+        sec_w = np.where(j < d, _POW10[np.clip(d - 1 - j, 0, 18)], 0)
+        ns_w = np.where((j > d) & (j <= d + 9) & (j < size), _POW10[np.clip(9 - (j - d), 0, 18)], 0)
+        uniform_seconds = digits @ sec_w
+        if (uniform_seconds < _MAX_SECONDS).all():
+            return uniform_seconds * 1_000_000_000 + digits @ ns_w
     # seconds: digit j weighs 10^(dot - 1 - j) for j < dot; nanoseconds: 10^(9 - (j - dot))
     # for dot < j <= dot + 9
     offset = dot[:, None] - position  # > 0 before the point
