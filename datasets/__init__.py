@@ -1,4 +1,13 @@
-"""vico.datasets: core types, log readers and writers, synthetic logs."""
+"""vico.datasets: core types, log readers and writers, synthetic logs.
+
+The names below are imported on first use (PEP 562), so importing ``vico.datasets.errors``
+(what every command's error handling needs) does not import NumPy and the readers.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 from .errors import (
     ConfigError,
@@ -11,17 +20,43 @@ from .errors import (
     ScenarioError,
     VicoError,
 )
-from .logs import Log, LogOptions, open_log
-from .types import (
-    CameraIntrinsics,
-    ImuSample,
-    Marker,
-    MarkerMap,
-    PoseEstimate,
-    RGBDFrame,
-    Status,
-    Trajectory,
-)
+
+if TYPE_CHECKING:
+    from .logs import Log, LogOptions, open_log
+    from .types import (
+        CameraIntrinsics,
+        ImuSample,
+        Marker,
+        MarkerMap,
+        PoseEstimate,
+        RGBDFrame,
+        Status,
+        Trajectory,
+    )
+
+_LAZY = {
+    "Log": "logs",
+    "LogOptions": "logs",
+    "open_log": "logs",
+    "CameraIntrinsics": "types",
+    "ImuSample": "types",
+    "Marker": "types",
+    "MarkerMap": "types",
+    "PoseEstimate": "types",
+    "RGBDFrame": "types",
+    "Status": "types",
+    "Trajectory": "types",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        msg = f"module {__name__!r} has no attribute {name!r}"
+        raise AttributeError(msg)
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
 
 __all__ = [
     "CameraIntrinsics",
