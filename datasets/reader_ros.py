@@ -3,6 +3,14 @@
 A backend lists its topics and yields decoded messages in log-time order; this class picks
 the colour, depth, camera_info, IMU and ground-truth streams (by type and name, for the common
 RealSense, Azure Kinect and TUM layouts), turns messages into vico items, and reads poses.
+
+librealsense recorder bags (``realsense-viewer`` / ``rs2::recorder``) have a layout of their own,
+detected from their topics and read through :mod:`vico.datasets.librealsense`: colour, depth
+and their camera_info from the per-stream topics, the separate accelerometer and gyroscope as
+one IMU, ``T_color_depth`` and ``T_cam_imu`` from the recorded stream extrinsics, and the depth
+sensor's ``Depth Units`` as the depth scale. Their frames are stamped by their headers (the
+device's frame timestamps) while the bag's log time is the capture time since the recording
+started; time-range reads are shifted between the two.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import codecs
+from . import librealsense as rs
 from .errors import DataError, LogError, VicoError
 from .logs import (
     Item,
@@ -45,6 +54,7 @@ from .rosmsg import (
     image_from_msg,
     imu_to_sample,
     pose_records,
+    stamp_ns,
 )
 from .types import CameraIntrinsics, ImuSample, Trajectory
 
@@ -114,6 +124,7 @@ class RosLog(Log):
     def _detected(self) -> dict[StreamKind, str | None]:
         o = self.options
         types = self._types
+        layout = self._rs_layout
         images = [n for n, t in types.items() if t in IMAGE_TYPES or t in COMPRESSED_TYPES]
         result: dict[StreamKind, str | None] = {}
 
@@ -134,6 +145,9 @@ class RosLog(Log):
             if option is not None:
                 result[kind] = explicit(option, image_types, "image")
                 continue
+            if layout is not None:
+                result[kind] = layout.color_topic if kind is StreamKind.RGB else layout.depth_topic
+                continue
             ranked = [
                 (image_topic_rank(n, kind, types[n] in COMPRESSED_TYPES), n)
                 for n in images
@@ -148,6 +162,15 @@ class RosLog(Log):
             result[StreamKind.CAMERA_INFO] = explicit(
                 o.camera_info_topic, CAMERA_INFO_TYPES, "camera_info"
             )
+        elif layout is not None:
+            # the colour stream's camera_info (the depth stream's own is read for registration)
+            rgb = result[StreamKind.RGB]
+            if rgb is not None and rgb == layout.color_topic:
+                result[StreamKind.CAMERA_INFO] = layout.color_info_topic
+            elif rgb is None and result[StreamKind.DEPTH] == layout.depth_topic:
+                result[StreamKind.CAMERA_INFO] = layout.depth_info_topic
+            else:
+                result[StreamKind.CAMERA_INFO] = None
         else:
             camera = result[StreamKind.RGB] or result[StreamKind.DEPTH]
             chosen = None
@@ -167,6 +190,8 @@ class RosLog(Log):
             result[StreamKind.IMU] = explicit(o.imu_topic, IMU_TYPES, "IMU")
         elif self._split_imu is not None:
             result[StreamKind.IMU] = self._split_imu[1]  # the gyroscope sets the stamps
+        elif layout is not None:
+            result[StreamKind.IMU] = None  # an accelerometer or gyroscope alone is half an IMU
         else:
             ranked_imu = [
                 (0.0 if n.rstrip("/").split("/")[-1] in ("imu", "data") else 1.0, n) for n in imus
@@ -186,7 +211,13 @@ class RosLog(Log):
     def _split_imu(self) -> tuple[str, str] | None:
         """``(accelerometer topic, gyroscope topic)`` when the log's IMU is two topics, as
         realsense-ros publishes it by default (``<ns>/accel/sample``, ``<ns>/gyro/sample``)
-        and there is no single IMU topic of the usual names to prefer; else ``None``."""
+        and there is no single IMU topic of the usual names to prefer, or a librealsense
+        recorder bag's ``Accel_<i>/imu/data`` and ``Gyro_<i>/imu/data``; else ``None``."""
+        layout = self._rs_layout
+        if layout is not None:
+            if layout.accel_topic is None or layout.gyro_topic is None:
+                return None
+            return layout.accel_topic, layout.gyro_topic
         imus = [n for n, t in self._types.items() if t in IMU_TYPES]
         if any(n.rstrip("/").split("/")[-1] in ("imu", "data") for n in imus):
             return None
@@ -225,6 +256,98 @@ class RosLog(Log):
         chosen = {v: k for k, v in self._detected.items() if v is not None}
         chosen.update(dict.fromkeys(self.imu_topics(), StreamKind.IMU))
         return [TopicInfo(n, t, c, chosen.get(n)) for n, t, c in self._raw_topics()]
+
+    # -- librealsense recorder bags
+    @cached_property
+    def _rs_layout(self) -> rs.Layout | None:
+        """The streams of a librealsense recorder bag; ``None`` for any other layout."""
+        if not rs.is_librealsense(self._types):
+            return None
+        layout = rs.map_layout(self.path, self._types)
+        _ = self._rs_file_version  # a legacy (version 1) file is refused here
+        return layout
+
+    @cached_property
+    def _rs_file_version(self) -> int:
+        for _, _, _, msg in self._iter_decoded([rs.FILE_VERSION_TOPIC]):
+            return rs.file_version(self.path, msg)
+        raise self._error(f"{rs.FILE_VERSION_TOPIC} holds no message")
+
+    @cached_property
+    def _rs_transforms(self) -> dict[str, Any]:
+        """The first message of each extrinsics topic of the streams vico reads."""
+        layout = self._rs_layout
+        topics = [] if layout is None else layout.extrinsics_topics()
+        out: dict[str, Any] = {}
+        if topics:
+            for topic, _, _, msg in self._iter_decoded(topics):
+                out.setdefault(topic, msg)
+        return out
+
+    @cached_property
+    def _rs_depth_units(self) -> float:
+        layout = self._rs_layout
+        assert layout is not None
+        topic = layout.depth_units_topic
+        values = (
+            []
+            if topic is None
+            else [float(msg.data) for _, _, _, msg in self._iter_decoded([topic])]
+        )
+        return rs.depth_units(self.path, layout, values)
+
+    @cached_property
+    def _rs_stamp_offset_ns(self) -> int:
+        """Header stamp minus log time of the first frame of a librealsense bag (which logs
+        frames at their capture time since the recording started)."""
+        layout = self._rs_layout
+        assert layout is not None
+        topic = layout.color_topic or layout.depth_topic or layout.gyro_topic
+        if topic is None:
+            return 0
+        for _, _, log_time, msg in self._iter_decoded([topic]):
+            stamp = getattr(msg, "stamp_ns", None)
+            if stamp is None:
+                stamp = stamp_ns(msg.header.stamp)
+            return int(stamp) - int(log_time)
+        return 0
+
+    def _depth_scale(self) -> float:
+        """Metres per unit of integer depth images: ``--depth-scale``, else a librealsense bag's
+        ``Depth Units`` (an error when it has none), else millimetres."""
+        if self.options.depth_scale_m is not None:
+            return self.options.depth_scale_m
+        layout = self._rs_layout
+        if layout is not None and layout.depth is not None:
+            return self._rs_depth_units
+        return 0.001
+
+    def _depth_scale_source(self) -> str:
+        scale = self._depth_scale()
+        layout = self._rs_layout
+        if self.options.depth_scale_m is not None:
+            return f"depth units {scale:g} m (--depth-scale)"
+        if layout is not None and layout.depth_units_topic is not None:
+            return f"depth units {scale:g} m from {layout.depth_units_topic}"
+        return f"depth units {scale:g} m"
+
+    def _camera_info_intrinsics(self, topic: str, msg: Any) -> CameraIntrinsics:
+        if self._rs_layout is not None:  # librealsense's distortion model names
+            return rs.intrinsics_from_camera_info(self.path, topic, msg)
+        try:
+            return camera_info_to_intrinsics(msg)
+        except (LogError, DataError) as exc:
+            raise self._error(f"{topic}: {exc}") from None
+
+    def summary(self) -> dict[str, Any]:
+        out = super().summary()
+        layout = self._rs_layout
+        if layout is not None:
+            out["format"] = (
+                f"{out['format']}, {rs.LAYOUT_NAME} (file version {self._rs_file_version})"
+            )
+            out["layout"] = layout.describe()
+        return out
 
     # -- tf
     @cached_property
@@ -344,10 +467,7 @@ class RosLog(Log):
         if topic is None:
             return None
         for _, _, _, msg in self._iter_decoded([topic]):
-            try:
-                return camera_info_to_intrinsics(msg)
-            except (LogError, DataError) as exc:
-                raise self._error(f"{topic}: {exc}") from None
+            return self._camera_info_intrinsics(topic, msg)
         raise self._error(f"{topic} holds no messages")
 
     def intrinsics(self) -> CameraIntrinsics | None:
@@ -386,6 +506,9 @@ class RosLog(Log):
         return out
 
     def frame_id(self) -> str:
+        layout = self._rs_layout
+        if layout is not None and layout.color is not None:
+            return layout.color.prefix  # its header frame_id is a version marker, not a frame
         first = self._first_images.get(StreamKind.RGB) or self._first_images.get(StreamKind.DEPTH)
         return first.frame_id if first is not None else ""
 
@@ -429,12 +552,25 @@ class RosLog(Log):
             return None
         return tree.lookup(camera, imu), f"/tf_static ({camera} <- {imu})"
 
+    def _rs_T_cam_imu(self) -> tuple[NDArray[np.float64], str] | None:
+        """A librealsense bag's colour-from-gyroscope extrinsics, if it recorded them."""
+        layout = self._rs_layout
+        if layout is None:
+            return None
+        T = rs.T_color_imu(self.path, layout, self._rs_transforms)
+        if T is None or layout.color is None or layout.gyro is None:
+            return None
+        return T, f"librealsense extrinsics ({layout.color}/tf <- {layout.gyro}/tf)"
+
     def T_cam_imu(self) -> NDArray[np.float64] | None:
         """The log's metadata record if it has one, else ``/tf_static`` between the colour
         image's frame and the IMU message's frame (as realsense-ros publishes them)."""
         found = super().T_cam_imu()
         if found is not None:
             return found
+        recorded = self._rs_T_cam_imu()
+        if recorded is not None:
+            return recorded[0]
         from_tf = self._tf_T_cam_imu()
         return None if from_tf is None else from_tf[0]
 
@@ -442,6 +578,9 @@ class RosLog(Log):
         source = super().T_cam_imu_source()
         if source is not None:
             return source
+        recorded = self._rs_T_cam_imu()
+        if recorded is not None:
+            return recorded[1]
         from_tf = self._tf_T_cam_imu()
         return None if from_tf is None else from_tf[1]
 
@@ -452,6 +591,9 @@ class RosLog(Log):
         depth = self._detected[StreamKind.DEPTH]
         if depth is None:
             return None
+        layout = self._rs_layout
+        if layout is not None and depth == layout.depth_topic:
+            return layout.depth_info_topic
         colour_info = self._detected[StreamKind.CAMERA_INFO]
         ns = namespace(depth)
         same = [
@@ -463,10 +605,7 @@ class RosLog(Log):
 
     def _first_camera_info(self, topic: str) -> CameraIntrinsics:
         for _, _, _, msg in self._iter_decoded([topic]):
-            try:
-                return camera_info_to_intrinsics(msg)
-            except (LogError, DataError) as exc:
-                raise self._error(f"{topic}: {exc}") from None
+            return self._camera_info_intrinsics(topic, msg)
         raise self._error(f"{topic} holds no messages")
 
     @cached_property
@@ -502,6 +641,10 @@ class RosLog(Log):
     ) -> tuple[NDArray[np.float64], str]:
         """``T_color_depth`` and where it came from; an error naming both frames when no
         transform relates them."""
+        layout = self._rs_layout
+        if layout is not None:
+            T = rs.T_color_depth(self.path, layout, self._rs_transforms)
+            return T, f"librealsense extrinsics ({layout.color}/tf <- {layout.depth}/tf)"
         static = self.static_tf
         if static is not None and static.can_transform(colour_frame, depth_frame):
             return static.lookup(colour_frame, depth_frame), (
@@ -540,6 +683,11 @@ class RosLog(Log):
         colour_frame = normalize_frame_id(rgb_msg.frame_id)
         depth_msg = self._first_images[StreamKind.DEPTH]
         depth_frame = normalize_frame_id(depth_msg.frame_id)
+        layout = self._rs_layout
+        if layout is not None and layout.color is not None and layout.depth is not None:
+            # the header frame_id of a librealsense bag is a version marker ("0", "1"): the
+            # streams are the frames, related by the recorded extrinsics
+            colour_frame, depth_frame = str(layout.color), str(layout.depth)
         same_frame = not colour_frame or not depth_frame or colour_frame == depth_frame
         info_topic = self._depth_info_topic
         depth_K = self._first_camera_info(info_topic) if info_topic is not None else None
@@ -550,7 +698,11 @@ class RosLog(Log):
         ):
             # Registered by the driver: it gives depth the colour camera's frame or intrinsics.
             return None
-        look = f"{namespace(depth_topic)}/camera_info"
+        look = (
+            f"{layout.depth.prefix}/info/camera_info"
+            if layout is not None and layout.depth is not None
+            else f"{namespace(depth_topic)}/camera_info"
+        )
         if depth_K is None:
             if size != colour_size:
                 why = (
@@ -596,8 +748,12 @@ class RosLog(Log):
     def depth_registration_source(self) -> str:
         plan = self.depth_plan()
         if plan is None:
-            return "registered in the log" if self._detected[StreamKind.DEPTH] else "no depth"
-        return plan.describe()
+            text = "registered in the log" if self._detected[StreamKind.DEPTH] else "no depth"
+        else:
+            text = plan.describe()
+        if self._rs_layout is not None and self._detected[StreamKind.DEPTH] is not None:
+            text += f"; {self._depth_scale_source()}"
+        return text
 
     def _registration(self) -> DepthRegistration:
         """The registration of this thread (it holds buffers: one per decoding thread)."""
@@ -645,6 +801,7 @@ class RosLog(Log):
     ) -> Iterator[Item]:
         if StreamKind.DEPTH in kinds:
             self.depth_plan()  # a depth stream that cannot be registered fails before any frame
+            self._depth_scale()  # so do unknown depth units
         topic_kind: dict[str, StreamKind] = {}
         for k in kinds:
             name = self._detected[k]
@@ -663,6 +820,12 @@ class RosLog(Log):
         )
         lo = None if start_ns is None else start_ns - margin
         hi = None if end_ns is None else end_ns + margin
+        if self._rs_layout is not None and (lo is not None or hi is not None):
+            # stamps are device time, log times the capture time since recording started: shift
+            # by the first frame's difference, with 2 s of slack for latency and clock drift
+            shift, slack = self._rs_stamp_offset_ns, 2_000_000_000
+            lo = None if lo is None else max(0, lo - shift - slack)
+            hi = None if hi is None else max(0, hi - shift + slack)
         united = None
         accel_topic = None
         if StreamKind.IMU in kinds and len(self.imu_topics()) == 2:
@@ -723,6 +886,9 @@ class RosLog(Log):
         try:
             if isinstance(m, CompressedImageMsg):
                 return codecs.decode_compressed_color(m.format, m.data)
+            if self._rs_layout is not None and m.encoding in ("YUYV", "yuv422"):
+                # packed 4:2:2 colour, as librealsense records its YUYV and UYVY formats
+                return rs.decode_yuv422(m.encoding, m.height, m.width, m.step, m.data)
             rgb = codecs.decode_color(m.encoding, m.height, m.width, m.step, m.data, m.is_bigendian)
             # a zero-copy view would keep the whole message buffer (a decompressed chunk) alive
             return rgb if rgb.flags.owndata else rgb.copy()
@@ -741,7 +907,7 @@ class RosLog(Log):
     def _raw_depth(self, item: Item) -> NDArray[np.float32]:
         """The depth image [m] as recorded."""
         m = item.payload
-        scale = self.options.depth_scale_m or 0.001
+        scale = self._depth_scale()
         try:
             if isinstance(m, CompressedImageMsg):
                 return codecs.decode_compressed_depth(m.format, m.data, depth_scale_m=scale)

@@ -162,12 +162,31 @@ class RealsenseBag:
             out.setdefault(topic, msgtype)
         return out
 
-    def write(self, path: Path) -> Path:
+    def write(self, path: Path, container: Literal["bag1", "mcap-ros1"] = "bag1") -> Path:
+        """A ROS 1 bag (what librealsense writes), or the same messages in a ROS 1 MCAP."""
         from rosbags.rosbag1 import Writer
 
         store = self.store
         msgs = sorted(self.messages, key=lambda m: m[2])  # stable: ties keep the writer's order
         path.unlink(missing_ok=True)  # rewritten after a test changed some messages
+        if container == "mcap-ros1":
+            from mcap.writer import Writer as McapWriter
+
+            with path.open("wb") as f:
+                mw = McapWriter(f)
+                mw.start(profile="ros1", library="test")
+                channels = {}
+                for topic, msgtype in self.topics().items():
+                    text, _ = store.generate_msgdef(msgtype, ros_version=1)
+                    sid = mw.register_schema(
+                        msgtype.replace("/msg/", "/"), "ros1msg", text.encode()
+                    )
+                    channels[topic] = mw.register_channel(topic, "ros1", sid)
+                for topic, msgtype, t, m in msgs:
+                    raw = m if isinstance(m, bytes) else bytes(store.serialize_ros1(m, msgtype))
+                    mw.add_message(channels[topic], t, raw, t)
+                mw.finish()
+            return path
         with Writer(path) as w:
             conns = {t: w.add_connection(t, mt, typestore=store) for t, mt in self.topics().items()}
             for topic, msgtype, t, m in msgs:

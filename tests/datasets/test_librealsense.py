@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import struct
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -429,3 +429,282 @@ def test_packed_422_colour_decodes_to_rgb(encoding: str) -> None:
     np.testing.assert_allclose(out.astype(int), rgb.astype(int), atol=3)
     with pytest.raises(LogError, match="malformed"):
         rs.decode_yuv422(encoding, 4, 5, 10, packed.tobytes())
+
+
+# ----------------------------------------------------------------------------- end to end
+
+#: a wall in front of the colour camera, tilted about its y axis (n . p = d, colour frame)
+WALL_N = np.array([np.sin(0.25), 0.0, np.cos(0.25)])
+WALL_D = 1.1
+
+
+def wall_depth(k: CameraIntrinsics, T_color_cam: np.ndarray) -> np.ndarray:
+    """Depth [m] along the optical axis of camera ``k`` (at ``T_color_cam``) of the wall."""
+    v, u = np.mgrid[0 : k.height, 0 : k.width].astype(float)
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1)
+    R, t = T_color_cam[:3, :3], T_color_cam[:3, 3]
+    return (WALL_D - WALL_N @ t) / (rays @ (R.T @ WALL_N))
+
+
+T0_NS = 1_700_000_000_000_000_000
+
+
+def accel_at(t_ns: int) -> tuple[float, float, float]:
+    """A linear ramp: what interpolation to the gyroscope stamps must give back exactly."""
+    s = (t_ns - T0_NS) * 1e-9
+    return (0.1 + 2.0 * s, -9.81 + 0.5 * s, 0.3 - s)
+
+
+def wall_recording(
+    tmp_path: Path,
+    *,
+    n: int = 4,
+    units: float | None = 0.0001,
+    container: Literal["bag1", "mcap-ros1"] = "bag1",
+    **kwargs: Any,
+) -> tuple[Path, list[np.ndarray], list[int], list[int]]:
+    """A librealsense bag of a wall: colour noise, depth of the wall in ``units``; returns the
+    path, the raw depth images (in units), the colour stamps and the gyroscope stamps (the
+    same messages in a ROS 1 MCAP with ``container="mcap-ros1"``)."""
+    rng = np.random.default_rng(1)
+    color = [rng.integers(0, 256, (COLOR_K.height, COLOR_K.width, 3), np.uint8) for _ in range(n)]
+    metres = wall_depth(DEPTH_K, T_COLOR_DEPTH)
+    raw = np.round(metres / (units or 0.001)).astype(np.uint16)
+    raw[:2, :5] = 0  # invalid pixels
+    depth = [raw.copy() for _ in range(n)]
+    cs = [T0_NS + i * 33_333_333 for i in range(n)]
+    ds = [t + 700_000 for t in cs]
+    end = cs[-1] + 10_000_000
+    accel = imu_samples(T0_NS - 20_000_000, end + 20_000_000, 63, accel_at)
+    gyro = imu_samples(
+        T0_NS + 1_000_000, end, 200, lambda t: (0.01 * (t - T0_NS) * 1e-9, 0.2, -0.1)
+    )
+    b = realsense_bag(color, cs, depth, ds, accel=accel, gyro=gyro, depth_units=units, **kwargs)
+    name = "recording.bag" if container == "bag1" else "recording.mcap"
+    return b.write(tmp_path / name, container), depth, cs, [t for t, _ in gyro]
+
+
+@pytest.mark.parametrize(
+    ("pin", "container"), [("Depth", "bag1"), ("Color", "bag1"), ("Depth", "mcap-ros1")]
+)
+def test_frames_have_depth_registered_to_colour_with_the_recorded_units(
+    tmp_path: Path, pin: str, container: Literal["bag1", "mcap-ros1"]
+) -> None:
+    from vico.datasets.depth_registration import register_depth
+    from vico.datasets.logs import StreamKind, open_log
+    from vico.datasets.types import RGBDFrame
+
+    path, depth, cs, _ = wall_recording(tmp_path, pin=pin, units=0.0001, container=container)
+    with open_log(path) as log:
+        assert log.streams()[StreamKind.RGB] == f"{COLOR}/image/data"
+        assert log.streams()[StreamKind.DEPTH] == f"{DEPTH}/image/data"
+        plan = log.depth_plan()  # type: ignore[attr-defined]
+        assert plan is not None and plan.depth_info_topic == f"{DEPTH}/info/camera_info"
+        np.testing.assert_allclose(plan.T_color_depth, T_COLOR_DEPTH, atol=2e-6)
+        frames = [e for e in log.events(imu=False) if isinstance(e, RGBDFrame)]
+        colour_K = log.intrinsics()
+    assert [f.stamp_ns for f in frames] == cs  # header stamps, not the bag's log times
+    assert colour_K is not None and (colour_K.width, colour_K.height) == (
+        COLOR_K.width,
+        COLOR_K.height,
+    )
+    raw_m = np.where(depth[0] > 0, depth[0] * 0.0001, np.nan).astype(np.float32)
+    expected = register_depth(raw_m, plan.depth_K, colour_K, plan.T_color_depth)
+    for f in frames:
+        assert f.depth_m is not None and f.depth_m.shape == (COLOR_K.height, COLOR_K.width)
+        np.testing.assert_array_equal(np.isnan(f.depth_m), np.isnan(expected))
+        np.testing.assert_allclose(f.depth_m, expected, atol=1e-6)
+    # the wall where the colour camera sees it: 0.1 mm units were applied, not 1 mm
+    truth = wall_depth(COLOR_K, np.eye(4))
+    seen = np.isfinite(frames[0].depth_m)
+    assert seen.mean() > 0.85
+    step = float(np.nanmax(np.abs(np.diff(raw_m, axis=1))))
+    assert np.max(np.abs(frames[0].depth_m[seen] - truth[seen])) < step + 0.0002
+
+
+def test_stamp_windows_select_frames_by_their_header_stamps(tmp_path: Path) -> None:
+    from vico.datasets.logs import open_log
+    from vico.datasets.types import RGBDFrame
+
+    path, _, cs, _ = wall_recording(tmp_path)
+    with open_log(path) as log:
+        start, end = log.time_range_ns()
+        assert end - start < 1_000_000_000  # the bag's log times: since the recording started
+        frames = [e for e in log.events(cs[1], cs[2], imu=False) if isinstance(e, RGBDFrame)]
+    assert [f.stamp_ns for f in frames] == cs[1:3]
+
+
+def test_accelerometer_and_gyroscope_are_one_imu_stream(tmp_path: Path) -> None:
+    from vico.datasets.logs import StreamKind, open_log
+    from vico.datasets.types import ImuSample
+
+    path, _, _, gyro_stamps = wall_recording(tmp_path)
+    with open_log(path) as log:
+        assert log.streams()[StreamKind.IMU] == f"{GYRO}/imu/data"
+        assert log.imu_topics() == (f"{ACCEL}/imu/data", f"{GYRO}/imu/data")  # type: ignore[attr-defined]
+        used = {t.name: t.kind for t in log.topics()}
+        assert used[f"{ACCEL}/imu/data"] is StreamKind.IMU
+        assert used[f"{GYRO}/imu/data"] is StreamKind.IMU
+        samples = [e for e in log.events(rgb=False, depth=False) if isinstance(e, ImuSample)]
+        T = log.T_cam_imu()
+        assert log.T_cam_imu_source() == f"librealsense extrinsics ({COLOR}/tf <- {GYRO}/tf)"
+    assert [s.stamp_ns for s in samples] == gyro_stamps
+    for s in samples:
+        np.testing.assert_allclose(s.accel_m_s2, accel_at(s.stamp_ns), atol=2e-5)  # float32
+        assert s.gyro_rad_s[1] == pytest.approx(0.2)
+    assert T is not None
+    np.testing.assert_allclose(T, T_COLOR_IMU, atol=2e-6)
+
+
+def test_inspect_json_shows_the_layout_imu_and_registration(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from vico.replay.cli import main
+
+    path, _, _, _ = wall_recording(tmp_path)
+    assert main(["inspect", str(path), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["format"] == "ROS 1 bag, librealsense recorder bag (file version 3)"
+    assert summary["layout"].startswith("librealsense recorder bag: colour Color_0 of sensor 1")
+    kinds = {t["name"]: t["kind"] for t in summary["topics"]}
+    assert kinds[f"{ACCEL}/imu/data"] == kinds[f"{GYRO}/imu/data"] == "imu"
+    assert kinds[f"{COLOR}/image/data"] == "rgb" and kinds[f"{DEPTH}/image/data"] == "depth"
+    assert summary["detected"]["camera_info"] == f"{COLOR}/info/camera_info"
+    reg = summary["depth_registration"]
+    assert reg.startswith("registered to colour by vico: depth camera 106x60 fx 53.00")
+    assert f"T_color_depth from librealsense extrinsics ({COLOR}/tf <- {DEPTH}/tf)" in reg
+    assert "t = [0.0148, 0.0002, 0.0003] m" in reg
+    assert reg.endswith("depth units 0.0001 m from /device_0/sensor_0/option/Depth Units/value")
+    np.testing.assert_allclose(summary["T_cam_imu"], T_COLOR_IMU, atol=2e-6)
+    assert summary["intrinsics"]["width"] == COLOR_K.width
+    # and the table says it too
+    assert main(["inspect", str(path)]) == 0
+    assert "librealsense recorder bag (file version 3)" in capsys.readouterr().out
+
+
+def test_replay_runs_on_a_recorder_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from vico.replay.cli import main
+
+    path, _, _, _ = wall_recording(tmp_path, n=5)
+    out = tmp_path / "out"
+    code = main(
+        [
+            "replay",
+            str(path),
+            "--localizer",
+            "p2plane",
+            "--initial",
+            "identity",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 0, err
+    written = list(out.rglob("*"))
+    assert any(p.name == "poses.mcap" for p in written), written
+
+
+@pytest.mark.parametrize(
+    ("case", "message"),
+    [
+        (
+            "no depth units",
+            "unknown depth units: the recording has no /device_0/sensor_0/option/Depth Units/value topic",
+        ),
+        (
+            "no depth extrinsics",
+            "no extrinsics between depth and colour (no extrinsics recorded for /device_0/sensor_0/Depth_0",
+        ),
+        (
+            "no depth camera_info",
+            "there is no camera_info for the depth images (looked for /device_0/sensor_0/Depth_0/info/camera_info)",
+        ),
+    ],
+)
+def test_what_is_missing_is_one_error_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str, message: str
+) -> None:
+    from vico.replay.cli import main
+
+    if case == "no depth units":
+        path, _, _, _ = wall_recording(tmp_path, units=None)
+    else:
+        path, _, _, _ = wall_recording(tmp_path)
+        from rosbags.highlevel import AnyReader
+
+        dropped = f"{DEPTH}/tf/0" if case == "no depth extrinsics" else f"{DEPTH}/info/camera_info"
+        rewritten = tmp_path / "cut.bag"
+        _copy_without(path, rewritten, dropped)
+        path = rewritten
+        with AnyReader([path], default_typestore=realsense_store()) as r:
+            assert dropped not in {c.topic for c in r.connections}
+    out = tmp_path / "out"
+    code = main(
+        [
+            "replay",
+            str(path),
+            "--localizer",
+            "p2plane",
+            "--initial",
+            "identity",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2
+    assert message in err and str(path) in err
+    assert len(err.strip().splitlines()) == 1
+    if case == "no depth units":  # the user can give the scale
+        code = main(
+            [
+                "replay",
+                str(path),
+                "--localizer",
+                "p2plane",
+                "--initial",
+                "identity",
+                "--out",
+                str(out),
+                "--quiet",
+                "--depth-scale",
+                "0.001",
+            ]
+        )
+        assert code == 0, capsys.readouterr().err
+
+
+def _copy_without(src: Path, dst: Path, topic: str) -> None:
+    """``src`` rewritten without ``topic`` (raw bytes copied as recorded)."""
+    from rosbags.rosbag1 import Reader, Writer
+
+    store = realsense_store()
+    with Reader(src) as reader, Writer(dst) as writer:
+        conns = {}
+        for c in reader.connections:
+            if c.topic != topic:
+                conns[c.id] = writer.add_connection(c.topic, c.msgtype, typestore=store)
+        for c, t, raw in reader.messages():
+            if c.id in conns:
+                writer.write(conns[c.id], t, raw)
+
+
+def test_yuyv_colour_is_decoded(tmp_path: Path) -> None:
+    from vico.datasets.logs import open_log
+    from vico.datasets.types import RGBDFrame
+
+    rgb = np.zeros((COLOR_K.height, COLOR_K.width, 3), np.uint8)
+    rgb[:, : COLOR_K.width // 2] = (200, 40, 10)  # two flat halves: 4:2:2 loses nothing
+    rgb[:, COLOR_K.width // 2 :] = (20, 90, 220)
+    _, _, depth, ds = synthetic_frames(1, t0_ns=T0_NS)
+    b = realsense_bag([rgb], [T0_NS], depth, ds, color_encoding="YUYV")
+    path = b.write(tmp_path / "yuyv.bag")
+    with open_log(path) as log:
+        frames = [e for e in log.events(imu=False) if isinstance(e, RGBDFrame)]
+    assert len(frames) == 1
+    np.testing.assert_allclose(frames[0].rgb.astype(int), rgb.astype(int), atol=3)
