@@ -122,6 +122,8 @@ def _options_json(options: ReplayOptions) -> str:
     for name in ("markers", "T_cam_imu"):
         if data[name] is not None:
             data[name] = _file_digest(Path(data[name]))
+    if not data["estimate_T_body_cam"]:  # the keys of benchmarks from before the option stay
+        del data["estimate_T_body_cam"]
     return json.dumps(data, sort_keys=True, default=str)
 
 
@@ -226,6 +228,13 @@ def _row(cell: Cell, metrics: dict[str, Any] | None, error: str | None) -> dict[
         row[column] = None if metrics is None else _get(metrics, path)
     row["report"] = f"{cell.folder}/report.html" if error is None else None
     row["error"] = error
+    if cell.options.estimate_T_body_cam and metrics is not None:
+        # each run's estimates give their own T_body_cam: the line vico benchmark prints for
+        # it (not a column of benchmark.csv; kept in cell.json for resumed benchmarks)
+        from vico.reports.handeye import describe_T_body_cam
+
+        reference = metrics.get("reference")
+        row["T_body_cam"] = describe_T_body_cam(reference) if isinstance(reference, dict) else None
     return row
 
 

@@ -11,6 +11,7 @@ if TYPE_CHECKING:
     from vico.datasets.logs import LogOptions
 
 __all__ = [
+    "ESTIMATE",
     "CameraInfoTopic",
     "DepthScale",
     "DepthTopic",
@@ -23,6 +24,7 @@ __all__ = [
     "PairTolerance",
     "RgbTopic",
     "TOffset",
+    "estimates_T_body_cam",
     "make_log_options",
 ]
 
@@ -59,12 +61,19 @@ DepthScale = Annotated[
     ),
 ]
 
+#: The value of ``--gt-T-body-cam`` that asks for hand-eye calibration instead of a file.
+ESTIMATE = "estimate"
+
 GtTBodyCam = Annotated[
-    Path | None,
+    str | None,
     typer.Option(
         "--gt-T-body-cam",
         help="YAML with T_body_cam (4x4, or translation + quaternion_xyzw): the camera in the "
-        "motion-capture body frame; the ground truth becomes T_world_body T_body_cam.",
+        "motion-capture body frame; the ground truth becomes T_world_body T_body_cam. The "
+        "literal 'estimate' solves T_body_cam from the estimates and the (time-shifted) ground "
+        "truth by hand-eye calibration (AX = XB over pose pairs 1 s apart; the motion must turn "
+        "about two non-parallel axes), prints it and evaluates with it.",
+        metavar="FILE.yaml|estimate",
     ),
 ]
 TOffset = Annotated[
@@ -91,6 +100,11 @@ Intrinsics = Annotated[
 ]
 
 
+def estimates_T_body_cam(gt_T_body_cam: str | Path | None) -> bool:
+    """Whether ``--gt-T-body-cam`` asks for hand-eye calibration (the literal ``estimate``)."""
+    return gt_T_body_cam is not None and str(gt_T_body_cam) == ESTIMATE
+
+
 def make_log_options(
     rgb_topic: str | None = None,
     depth_topic: str | None = None,
@@ -102,12 +116,13 @@ def make_log_options(
     pair_tolerance: float = 0.02,
     depth_scale: float | None = None,
     intrinsics: str | None = None,
-    gt_T_body_cam: Path | None = None,
+    gt_T_body_cam: str | Path | None = None,
     t_offset: float = 0.0,
 ) -> LogOptions:
     """:class:`LogOptions` from the shared command-line options (bad values raise ``LogError``;
     ``intrinsics`` and ``gt_T_body_cam`` are read here, so a bad preset or file fails before
-    any work)."""
+    any work). ``gt_T_body_cam`` = ``estimate`` leaves the ground truth on the body (see
+    :func:`estimates_T_body_cam`): the command solves ``T_body_cam`` after localization."""
     from vico.datasets.errors import DataError, LogError
     from vico.datasets.logs import LogOptions
 
@@ -123,7 +138,7 @@ def make_log_options(
         "depth_scale_m": depth_scale,
         "gt_time_offset_s": t_offset,
     }
-    if gt_T_body_cam is not None:
+    if gt_T_body_cam is not None and not estimates_T_body_cam(gt_T_body_cam):
         from vico.datasets.calibration import load_transform
 
         kwargs["gt_T_body_cam"] = tuple(map(tuple, load_transform(gt_T_body_cam, "T_body_cam")))

@@ -184,7 +184,7 @@ def evaluate_command(
     from vico.reports.results import metrics_to_json, write_metrics_json
     from vico.reports.sources import load_pair
 
-    from .cli_common import make_log_options
+    from .cli_common import estimates_T_body_cam, make_log_options
 
     fields: dict[str, Any] = {
         "association": association,
@@ -203,7 +203,9 @@ def evaluate_command(
     options = build_config(EvalOptions, fields, error=ConfigError, source="vico evaluate")
     log_options = make_log_options(intrinsics=intrinsics)
     T_body_cam = None
-    if gt_T_body_cam is not None:  # read before any work: a bad file fails at once
+    estimated = estimates_T_body_cam(gt_T_body_cam)
+    # a file is read before any work: a bad one fails at once
+    if gt_T_body_cam is not None and not estimated:
         from vico.datasets.calibration import load_transform
 
         T_body_cam = load_transform(gt_T_body_cam, "T_body_cam")
@@ -219,6 +221,19 @@ def evaluate_command(
             sort_stamps=sort_stamps,
         )
     reference_poses = ref.trajectory
+    estimate_poses = est.estimates if est.estimates is not None else est.trajectory
+    reference_keys: dict[str, Any] = {}
+    if estimated:  # hand-eye calibration: T_body_cam from the estimate's motion and the body's
+        from vico.reports.handeye import estimate_T_body_cam
+
+        handeye = estimate_T_body_cam(reference_poses, estimate_poses, options)
+        err_console.print(handeye.describe(), markup=False)
+        T_body_cam = handeye.T_body_cam
+        reference_keys = handeye.to_metrics()
+    elif T_body_cam is not None:
+        from vico.reports.handeye import given_T_body_cam_metrics
+
+        reference_keys = given_T_body_cam_metrics(T_body_cam, gt_T_body_cam)
     if T_body_cam is not None:  # the reference tracked a marker body: move it onto the camera
         moved = Trajectory.from_poses(
             reference_poses.stamps_ns, reference_poses.poses() @ T_body_cam
@@ -226,10 +241,9 @@ def evaluate_command(
         reference_poses = dataclasses.replace(
             moved, duplicate_stamps=reference_poses.duplicate_stamps
         )
-    result = evaluate(
-        reference_poses, est.estimates if est.estimates is not None else est.trajectory, options
-    )
+    result = evaluate(reference_poses, estimate_poses, options)
     metrics = result.to_metrics()
+    metrics["reference"].update(reference_keys)
     if out is not None:
         write_metrics_json(out, metrics)
     if as_json:

@@ -22,6 +22,7 @@ from .cli_common import (
     PairTolerance,
     RgbTopic,
     TOffset,
+    estimates_T_body_cam,
     make_log_options,
 )
 
@@ -92,6 +93,7 @@ def _replay_options(
     end: float | None,
     no_mcap: bool,
     log_options: Any,
+    estimate_T_body_cam: bool = False,
 ) -> Any:
     from vico.datasets.config import load_config_file, parse_assignments
     from vico.datasets.errors import LogError
@@ -123,6 +125,7 @@ def _replay_options(
         end_s=end,
         log_options=log_options,
         write_mcap=not no_mcap,
+        estimate_T_body_cam=estimate_T_body_cam,
     )
 
 
@@ -234,6 +237,7 @@ def replay_command(
     from rich.text import Text
 
     from vico.datasets.logs import open_log
+    from vico.reports.handeye import describe_T_body_cam
 
     from .cli import err_console, out_console
     from .run import replay
@@ -267,6 +271,7 @@ def replay_command(
         end,
         no_mcap,
         log_options,
+        estimates_T_body_cam(gt_T_body_cam),
     )
     total = None
     with open_log(log, log_options) as opened:
@@ -309,6 +314,10 @@ def replay_command(
     for name, value in headline(result.metrics):
         table.add_row(name, Text(value))
     out_console.print(Text(f"{result.metrics['log']} / {localizer}", style="bold"))
+    if options.estimate_T_body_cam:
+        line = describe_T_body_cam(result.metrics.get("reference") or {})
+        if line is not None:
+            out_console.print(Text(line))
     out_console.print(table)
     out_console.print(Text(f"report: {result.out_dir / 'report.html'}"))
     return 0
@@ -420,6 +429,7 @@ def benchmark_command(
             gt_T_body_cam,
             t_offset,
         ),
+        estimates_T_body_cam(gt_T_body_cam),
     )
     # the config file and --set items are sorted out per localizer
     configs = localizer_configs(names, shared.localizer_config)
@@ -461,6 +471,8 @@ def benchmark_command(
     for row in result.rows:
         if row["status"] != "ok":
             out_console.print(Text(f"  failed {row['log']}/{row['localizer']}: {row['error']}"))
+        elif shared.estimate_T_body_cam and row.get("T_body_cam"):
+            out_console.print(Text(f"  {row['log']}/{row['localizer']}: {row['T_body_cam']}"))
     out_console.print(Text(f"index: {result.out / 'index.html'}"))
     return EXIT_FAILED if result.failed else 0
 

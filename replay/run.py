@@ -17,20 +17,23 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from vico.datasets.config import config_to_dict
 from vico.datasets.errors import EvaluationError, LocalizerError, ReportError
 from vico.datasets.fileio import atomic_directory
-from vico.datasets.geometry import pose_to_pq
-from vico.datasets.logs import Log, LogOptions, open_log
+from vico.datasets.geometry import invert_pose, pose_to_pq
+from vico.datasets.logs import Log, LogOptions, StreamKind, open_log
 from vico.datasets.types import PoseEstimate, RGBDFrame, Status, Trajectory
 from vico.localizers.base import LocalizerContext, ReportFrame
 from vico.localizers.registry import build_localizer
 
 from .pipeline import LocalizerRun, first_frame_stamp, ground_truth_near, pose_at, run_localizer
+
+if TYPE_CHECKING:
+    from vico.reports.handeye import HandEyeResult
 
 __all__ = ["ReplayOptions", "ReplayResult", "log_name", "replay", "results_path"]
 
@@ -59,6 +62,9 @@ class ReplayOptions:
     log_options: LogOptions = field(default_factory=LogOptions)
     write_mcap: bool = True
     write_report: bool = True
+    #: solve ``T_body_cam`` by hand-eye calibration from the estimates and the ground truth
+    #: (``--gt-T-body-cam estimate``) and evaluate against ``T_world_body T_body_cam``
+    estimate_T_body_cam: bool = False
 
     def __post_init__(self) -> None:
         if self.initial not in ("ground-truth", "first-marker", "identity"):
@@ -74,6 +80,9 @@ class ReplayOptions:
                 raise ReportError(msg)
         if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
             msg = f"end time {self.end_s} s is not after start time {self.start_s} s"
+            raise ReportError(msg)
+        if self.estimate_T_body_cam and self.log_options.gt_T_body_cam is not None:
+            msg = "T_body_cam is both given and to be estimated; choose one"
             raise ReportError(msg)
 
 
@@ -222,6 +231,60 @@ def _availability_only(reference: Trajectory, estimates: list[PoseEstimate]) -> 
     }
 
 
+def _moved_estimate(estimate: PoseEstimate, D: np.ndarray) -> PoseEstimate:
+    """``estimate`` of an odometry started at ``D T0`` instead of ``T0``: ``D T``, the position
+    covariance and the velocity turned by ``D``'s rotation (the body rotation error stays)."""
+    if estimate.status is Status.LOST:
+        return estimate
+    R = D[:3, :3]
+    cov = estimate.covariance
+    if cov is not None:
+        A = np.eye(6)
+        A[:3, :3] = R
+        cov = A @ np.asarray(cov, dtype=np.float64) @ A.T
+    velocity = estimate.velocity
+    if velocity is not None:
+        velocity = (R @ velocity[0], R @ velocity[1])
+    return PoseEstimate(estimate.stamp_ns, D @ estimate.T_world_cam, cov, estimate.status, velocity)
+
+
+def _hand_eye(
+    log_path: Path,
+    window: Trajectory | None,
+    estimates: list[PoseEstimate],
+    initial: PoseEstimate | None,
+    options: ReplayOptions,
+    eval_options: Any,
+) -> tuple[HandEyeResult, Trajectory, list[PoseEstimate], PoseEstimate | None]:
+    """``T_body_cam`` solved from the estimates and the body ground truth ``window``; returns
+    it, the ground truth on the camera (``T_world_body T_body_cam``), and the estimates and the
+    initial pose of an odometry that was started at the body's true pose, now started at the
+    camera's (``T_world_body(t0) T_body_cam``: what the run would have been given had
+    ``T_body_cam`` been known; the relative motion, hence the calibration, is the same)."""
+    from vico.reports.handeye import estimate_T_body_cam
+
+    if not estimates:
+        msg = f"{log_path}: cannot estimate T_body_cam: the localizer gave no estimates"
+        raise EvaluationError(msg)
+    if window is None or eval_options is None:
+        msg = (
+            f"{log_path}: cannot estimate T_body_cam: no ground truth over the estimates' time span"
+        )
+        raise EvaluationError(msg)
+    result = estimate_T_body_cam(window, estimates, eval_options)
+    X = result.T_body_cam
+    moved = dataclasses.replace(
+        Trajectory.from_poses(window.stamps_ns, window.poses() @ X),
+        duplicate_stamps=window.duplicate_stamps,
+    )
+    if initial is not None and options.initial == "ground-truth":
+        start = initial.T_world_cam @ X
+        D = start @ invert_pose(initial.T_world_cam)
+        estimates = [_moved_estimate(e, D) for e in estimates]
+        initial = dataclasses.replace(initial, T_world_cam=start)
+    return result, moved, estimates, initial
+
+
 def replay(
     log_path: str | Path,
     out_root: str | Path,
@@ -257,6 +320,9 @@ def replay(
         else None
     )
     with open_log(log_path, opts.log_options) as log:
+        if opts.estimate_T_body_cam and log.streams().get(StreamKind.GROUND_TRUTH) is None:
+            msg = f"{log_path}: cannot estimate T_body_cam: the log has no ground truth"
+            raise EvaluationError(msg)
         context = LocalizerContext.from_log(log, marker_map=opts.markers, T_cam_imu=opts.T_cam_imu)
         localizer = build_localizer(opts.localizer, dict(opts.localizer_config), context)
         reports_in = ReportFrame(localizer.reports_in)
@@ -293,6 +359,16 @@ def replay(
         window = reference.between(span[0] - margin, span[1] + margin)
         if len(window) == 0:
             window = None
+    handeye: HandEyeResult | None = None
+    if opts.estimate_T_body_cam:
+        note("hand-eye calibration")
+        anchored = initial is not None and opts.initial == "ground-truth"
+        handeye, window, estimates, initial = _hand_eye(
+            log_path, window, estimates, initial, opts, eval_options
+        )
+        run.estimates = estimates
+        if anchored:
+            frame_note += ", moved onto the camera by the estimated T_body_cam"
     if window is not None and eval_options is not None:
         note("evaluation")
         usable = [e for e in estimates if e.status is not Status.LOST]
@@ -305,6 +381,14 @@ def replay(
         )
         if reference is not None:  # the window is a slice: the count of the whole file
             metrics["reference"] = {"duplicate_stamps": int(reference.duplicate_stamps)}
+            if handeye is not None:
+                metrics["reference"].update(handeye.to_metrics())
+            elif opts.log_options.gt_T_body_cam is not None:
+                from vico.reports.handeye import given_T_body_cam_metrics
+
+                metrics["reference"].update(
+                    given_T_body_cam_metrics(opts.log_options.gt_T_body_cam)
+                )
     seconds["evaluate"] = clock() - t1
     metrics["timing"] = {
         "frames": run.frames,
@@ -350,6 +434,8 @@ def replay(
         "evaluation": config_to_dict(eval_options) if eval_options is not None else None,
         "versions": _versions(),
     }
+    if handeye is not None:
+        config["T_body_cam"] = handeye.to_metrics()
     t3 = clock()
     note("writing")
     try:

@@ -21,6 +21,7 @@ from vico.datasets.errors import ReportError
 from vico.datasets.types import Status
 
 from . import figures as figs
+from .handeye import describe_T_body_cam
 from .html_index import render_benchmark, render_index
 from .html_page import (
     figure_data,
@@ -446,6 +447,11 @@ def _localization_rows(metrics: Mapping[str, Any]) -> list[tuple[str, str]]:
         if a["method"] != "none" and "n_poses" in a:
             text += f" on {fmt(a.get('n_poses'))} poses, scale {fmt(a.get('scale'), digits=6)}"
         rows.append(("alignment", text))
+    reference = metrics.get("reference")
+    if isinstance(reference, Mapping):  # the motion-capture body moved onto the camera
+        body = describe_T_body_cam(reference)
+        if body is not None:
+            rows.append(("ground truth", body))
     av = metrics.get("availability")
     if isinstance(av, Mapping):
         rows.append(
