@@ -25,6 +25,7 @@ from mcap.records import Channel, ChunkIndex, Schema
 from mcap.summary import Summary
 
 from .errors import LogError, VicoError, describe_exception
+from .librealsense import split_ros1_image
 from .logs import LogOptions
 from .reader_ros import RawMessage, RosLog
 from .rosmsg import (
@@ -135,11 +136,13 @@ class McapLog(RosLog):
     def time_range_ns(self) -> tuple[int, int]:
         stats = self._summary.statistics
         if stats is not None and stats.message_count:
-            return int(stats.message_start_time), int(stats.message_end_time)
+            return self._log_range_to_stamps(
+                int(stats.message_start_time), int(stats.message_end_time)
+            )
         chunks = self._summary.chunk_indexes
         if chunks:
-            return min(c.message_start_time for c in chunks), max(
-                c.message_end_time for c in chunks
+            return self._log_range_to_stamps(
+                min(c.message_start_time for c in chunks), max(c.message_end_time for c in chunks)
             )
         return 0, 0
 
@@ -212,6 +215,8 @@ class McapLog(RosLog):
             raise self._error(
                 f"cannot parse the ROS 1 schema of {schema.name!r} ({describe_exception(exc)})"
             ) from None
+        if msgtype in IMAGE_TYPES and self._rs_images:  # newer librealsense writers' trailer
+            return lambda data: store.deserialize_ros1(bytes(split_ros1_image(data)[0]), msgtype)
         return lambda data: store.deserialize_ros1(bytes(data), msgtype)
 
     def _iter_decoded(

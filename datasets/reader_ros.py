@@ -268,6 +268,36 @@ class RosLog(Log):
         return layout
 
     @cached_property
+    def _rs_images(self) -> bool:
+        """Whether ROS 1 images need :func:`~vico.datasets.librealsense.split_ros1_image` (a
+        librealsense recorder bag, whose newer writers append the depth units to each image);
+        from the topic names alone, so decoding can ask it."""
+        return rs.is_librealsense(self._types)
+
+    def _log_range_to_stamps(self, start_ns: int, end_ns: int) -> tuple[int, int]:
+        """A backend's log-time range as header stamps: a librealsense bag logs its frames at
+        the capture time since the recording started, and stamps them with the device clock."""
+        if self._rs_layout is None:
+            return start_ns, end_ns
+        shift = self._rs_stamp_offset_ns
+        return max(start_ns, self._rs_first_data_log_ns) + shift, end_ns + shift
+
+    @cached_property
+    def _rs_first_data_log_ns(self) -> int:
+        """Log time of a librealsense bag's first image or IMU message (the description of the
+        device before it, logged at 1 ns, is not part of the recording's time span)."""
+        layout = self._rs_layout
+        assert layout is not None
+        topics = [
+            t
+            for t in (layout.color_topic, layout.depth_topic, layout.accel_topic, layout.gyro_topic)
+            if t is not None
+        ]
+        for _, _, log_time, _ in self._iter_decoded(topics):
+            return int(log_time)
+        return 0
+
+    @cached_property
     def _rs_file_version(self) -> int:
         for _, _, _, msg in self._iter_decoded([rs.FILE_VERSION_TOPIC]):
             return rs.file_version(self.path, msg)

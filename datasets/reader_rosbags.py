@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import VicoError, describe_exception
+from .librealsense import split_ros1_image
 from .logs import LogOptions
 from .reader_ros import RawMessage, RosLog
 from .rosmsg import (
@@ -57,7 +58,7 @@ class RosbagLog(RosLog):
         return out
 
     def time_range_ns(self) -> tuple[int, int]:
-        return int(self._reader.start_time), int(self._reader.end_time)
+        return self._log_range_to_stamps(int(self._reader.start_time), int(self._reader.end_time))
 
     def _iter_decoded(
         self, topics: list[str], start_ns: int | None = None, end_ns: int | None = None
@@ -80,6 +81,9 @@ class RosbagLog(RosLog):
                         decoded = parse_cdr_compressed_image(raw)
                     elif self._ros2 and msgtype in IMU_TYPES:
                         decoded = parse_cdr_imu(raw)
+                    elif msgtype in IMAGE_TYPES and self._rs_images:
+                        body = split_ros1_image(raw)[0]  # newer writers append depth units
+                        decoded = self._reader.deserialize(bytes(body), msgtype)
                     else:
                         decoded = self._reader.deserialize(raw, msgtype)
                 except VicoError as exc:

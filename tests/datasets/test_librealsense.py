@@ -485,16 +485,25 @@ def wall_recording(
 
 
 @pytest.mark.parametrize(
-    ("pin", "container"), [("Depth", "bag1"), ("Color", "bag1"), ("Depth", "mcap-ros1")]
+    ("pin", "container", "framing"),
+    [
+        ("Depth", "bag1", "legacy"),
+        ("Color", "bag1", "legacy"),
+        ("Depth", "bag1", "current"),
+        ("Depth", "mcap-ros1", "legacy"),
+        ("Depth", "mcap-ros1", "current"),
+    ],
 )
 def test_frames_have_depth_registered_to_colour_with_the_recorded_units(
-    tmp_path: Path, pin: str, container: Literal["bag1", "mcap-ros1"]
+    tmp_path: Path, pin: str, container: Literal["bag1", "mcap-ros1"], framing: str
 ) -> None:
     from vico.datasets.depth_registration import register_depth
     from vico.datasets.logs import StreamKind, open_log
     from vico.datasets.types import RGBDFrame
 
-    path, depth, cs, _ = wall_recording(tmp_path, pin=pin, units=0.0001, container=container)
+    path, depth, cs, _ = wall_recording(
+        tmp_path, pin=pin, units=0.0001, container=container, framing=framing
+    )
     with open_log(path) as log:
         assert log.streams()[StreamKind.RGB] == f"{COLOR}/image/data"
         assert log.streams()[StreamKind.DEPTH] == f"{DEPTH}/image/data"
@@ -529,7 +538,8 @@ def test_stamp_windows_select_frames_by_their_header_stamps(tmp_path: Path) -> N
     path, _, cs, _ = wall_recording(tmp_path)
     with open_log(path) as log:
         start, end = log.time_range_ns()
-        assert end - start < 1_000_000_000  # the bag's log times: since the recording started
+        # the bag logs since the recording started; the range is given in header stamps
+        assert abs(start - cs[0]) < 100_000_000 and abs(end - cs[-1]) < 100_000_000
         frames = [e for e in log.events(cs[1], cs[2], imu=False) if isinstance(e, RGBDFrame)]
     assert [f.stamp_ns for f in frames] == cs[1:3]
 
@@ -585,10 +595,15 @@ def test_inspect_json_shows_the_layout_imu_and_registration(
 
 
 def test_replay_runs_on_a_recorder_bag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from vico.datasets.logs import open_log
     from vico.replay.cli import main
 
-    path, _, _, _ = wall_recording(tmp_path, n=5)
+    path, _, cs, _ = wall_recording(tmp_path, n=6, framing="current")
     out = tmp_path / "out"
+    with open_log(path) as log:
+        first = log.time_range_ns()[0]  # in header stamps, like the frames
+    assert cs[0] - 100_000_000 < first <= cs[0]
+    start = (cs[1] - first) * 1e-9  # --start / --end are seconds from the log's start
     code = main(
         [
             "replay",
@@ -597,6 +612,10 @@ def test_replay_runs_on_a_recorder_bag(tmp_path: Path, capsys: pytest.CaptureFix
             "p2plane",
             "--initial",
             "identity",
+            "--start",
+            f"{start - 0.005:.3f}",
+            "--end",
+            f"{(cs[4] - first) * 1e-9 + 0.005:.3f}",
             "--out",
             str(out),
             "--quiet",
@@ -606,6 +625,11 @@ def test_replay_runs_on_a_recorder_bag(tmp_path: Path, capsys: pytest.CaptureFix
     assert code == 0, err
     written = list(out.rglob("*"))
     assert any(p.name == "poses.mcap" for p in written), written
+    estimates = next(p for p in written if p.name == "estimates.parquet")
+    import pandas as pd
+
+    # p2plane reads depth alone: its frames carry the depth stamps, 0.7 ms after colour's
+    assert pd.read_parquet(estimates)["stamp_ns"].tolist() == [t + 700_000 for t in cs[1:5]]
 
 
 @pytest.mark.parametrize(
