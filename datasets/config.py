@@ -16,8 +16,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-import yaml
-
 from .errors import ConfigError, VicoError
 
 __all__ = [
@@ -197,6 +195,8 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
     except OSError as exc:
         msg = f"{path}: cannot read ({exc.strerror})"
         raise ConfigError(msg) from None
+    import yaml
+
     try:
         if path.suffix == ".toml":
             data: Any = tomllib.loads(raw.decode("utf-8"))
@@ -218,6 +218,8 @@ def load_config_file(path: str | Path) -> dict[str, Any]:
 
 def parse_assignments(items: list[str] | tuple[str, ...]) -> dict[str, Any]:
     """``["gain=2", "mode=best", "ids=[1, 2]"]`` -> ``{"gain": 2, "mode": "best", "ids": [1, 2]}`` (YAML values)."""
+    import yaml
+
     out: dict[str, Any] = {}
     for item in items:
         key, sep, text = item.partition("=")

@@ -63,12 +63,13 @@ def numeric_table(
         return None
     if table.shape[0] == 0:
         return None
-    from numpy.lib.recfunctions import structured_to_unstructured
-
     names = list(dtype.names or ())
+    numbers = names if not stamps else names[1:]
+    values = np.empty((table.shape[0], len(numbers)))
+    for k, name in enumerate(numbers):
+        values[:, k] = table[name]
     if not stamps:
-        return None, structured_to_unstructured(table[names], dtype=np.float64)
-    values = structured_to_unstructured(table[names[1:]], dtype=np.float64)
+        return None, values
     stamp_ns = stamps_text_to_ns(table["t"])
     if stamp_ns is None:
         return None

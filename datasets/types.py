@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import yaml
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import DataError, LogError
@@ -202,7 +201,7 @@ _SEPARATOR = re.compile(r"[\s,]+")
 
 
 def _normalized_quats(quats: F64, what: str) -> F64:
-    norms = np.linalg.norm(quats, axis=1)
+    norms = np.sqrt(np.einsum("ij,ij->i", quats, quats))
     bad = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOLERANCE)
     if bad.size:
         i = int(bad[0])
@@ -270,8 +269,8 @@ class Trajectory:
         if positions.shape != (n, 3) or quats.shape != (n, 4):
             msg = f"trajectory shapes disagree: stamps {stamps.shape}, positions {positions.shape}, quaternions {quats.shape}"
             raise DataError(msg)
-        finite = np.isfinite(positions).all(axis=1) & np.isfinite(quats).all(axis=1)
-        if not finite.all():
+        if not (np.isfinite(positions).all() and np.isfinite(quats).all()):
+            finite = np.isfinite(positions).all(axis=1) & np.isfinite(quats).all(axis=1)
             msg = f"trajectory: NaN or infinite pose at index {int(np.flatnonzero(~finite)[0])}"
             raise DataError(msg)
         if n > 1:
@@ -314,7 +313,25 @@ class Trajectory:
         return int(self.stamps_ns.shape[0])
 
     def __getitem__(self, index: slice | NDArray[np.bool_] | NDArray[np.intp]) -> Trajectory:
-        return Trajectory(self.stamps_ns[index], self.positions[index], self.quats_xyzw[index])
+        stamps = self.stamps_ns[index]
+        ordered = (isinstance(index, slice) and (index.step is None or index.step > 0)) or (
+            isinstance(index, np.ndarray) and index.dtype == np.bool_
+        )
+        if not ordered:
+            return Trajectory(stamps, self.positions[index], self.quats_xyzw[index])
+        # a forward slice or a mask of a valid trajectory is valid: no checks, no copies twice
+        out = object.__new__(Trajectory)
+        parts: tuple[tuple[str, NDArray[Any]], ...] = (
+            ("stamps_ns", stamps),
+            ("positions", self.positions[index]),
+            ("quats_xyzw", self.quats_xyzw[index]),
+        )
+        for name, part in parts:
+            owned = np.array(part, copy=True)
+            owned.setflags(write=False)
+            object.__setattr__(out, name, owned)
+        object.__setattr__(out, "duplicate_stamps", 0)
+        return out
 
     def poses(self) -> F64:
         """``(N, 4, 4)`` transforms ``T_world_body``."""
@@ -659,6 +676,8 @@ class MarkerMap:
         return {"dictionary": self.dictionary, "markers": out}
 
     def to_yaml(self) -> str:
+        import yaml
+
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
 
     @classmethod
@@ -706,6 +725,8 @@ class MarkerMap:
 
     @classmethod
     def from_yaml(cls, text: str, source: str = "marker map") -> MarkerMap:
+        import yaml
+
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:

@@ -7,19 +7,22 @@ covariance entries ``cov_00 cov_01 ... cov_55`` (row-major, NaN when there is no
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from vico.datasets.errors import DataError, LogError
 from vico.datasets.fileio import atomic_open
 from vico.datasets.geometry import poses_from_pq, rotmat_to_quat
 from vico.datasets.types import QUAT_NORM_TOLERANCE, PoseEstimate, Status, Trajectory
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "COVARIANCE_COLUMNS",
@@ -247,9 +250,10 @@ class EstimateTable:
             return estimates
         if isinstance(estimates, Trajectory):
             return cls.from_trajectory(estimates)
-        if isinstance(estimates, pd.DataFrame):
+        pandas = sys.modules.get("pandas")  # not imported: nothing can be a DataFrame
+        if pandas is not None and isinstance(estimates, pandas.DataFrame):
             return cls.from_dataframe(estimates)
-        return cls.from_estimates(estimates)
+        return cls.from_estimates(cast("Iterable[PoseEstimate]", estimates))
 
     # -- views
     @property
@@ -278,6 +282,8 @@ class EstimateTable:
     # -- conversion
     def to_dataframe(self) -> pd.DataFrame:
         """The estimates DataFrame with the columns of :data:`ESTIMATE_COLUMNS`."""
+        import pandas as pd
+
         data: dict[str, Any] = {
             "stamp_ns": self.stamps_ns.copy(),
             "status": pd.Series(self.status.astype(object), dtype=object),

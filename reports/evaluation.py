@@ -9,9 +9,10 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
+from numpy.typing import NDArray
 
 from vico.datasets.config import doc
 from vico.datasets.errors import ConfigError
@@ -33,6 +34,9 @@ from .metrics import (
     statistics,
 )
 from .results import EvalResult
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["EvalOptions", "evaluate"]
 
@@ -151,7 +155,7 @@ def evaluate(
     est_m = alignment.apply(assoc.estimate)
     rows = usable[assoc.est_index]
 
-    epochs: dict[str, object] = {
+    epochs: dict[str, NDArray[Any]] = {
         "stamp_ns": est_m.stamps_ns.copy(),
         "ref_stamp_ns": ref_m.stamps_ns.copy(),
         "status": table.status[rows].astype(object),
@@ -174,7 +178,7 @@ def evaluate(
         epochs[f"ape_{relation.value}"] = ape_all[relation]
 
     rpe_stats = {}
-    pair_frame: dict[str, object] = {}
+    pair_frame: dict[str, NDArray[Any]] = {}
     n_pairs = 0
     if len(est_m) >= 2:
         source = ref_m if opts.pairs_from_reference else est_m
@@ -245,7 +249,7 @@ def evaluate(
         jumps=steps,
         outliers=int(flags.sum()),
         nees=nees_result,
-        epochs=pd.DataFrame(epochs),
-        rpe_pairs=pd.DataFrame(pair_frame),
+        epoch_columns=epochs,
+        rpe_pair_columns=pair_frame,
         reference_duplicate_stamps=reference.duplicate_stamps,
     )

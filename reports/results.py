@@ -11,11 +11,12 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
+from numpy.typing import NDArray
 
 from vico.datasets.errors import ReportError
 from vico.datasets.fileio import atomic_write_text, read_json_object
@@ -27,6 +28,8 @@ from .consistency import NeesResult
 from .metrics import PoseRelation, Statistic
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from .evaluation import EvalOptions
 
 __all__ = [
@@ -63,9 +66,23 @@ class EvalResult:
     jumps: Jumps | None
     outliers: int
     nees: NeesResult | None
-    epochs: pd.DataFrame
-    rpe_pairs: pd.DataFrame
+    epoch_columns: dict[str, NDArray[Any]]
+    rpe_pair_columns: dict[str, NDArray[Any]]
     reference_duplicate_stamps: int = 0
+
+    @cached_property
+    def epochs(self) -> pd.DataFrame:
+        """One row per matched estimate (pandas is imported only when a table is asked for)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.epoch_columns)
+
+    @cached_property
+    def rpe_pairs(self) -> pd.DataFrame:
+        """One row per RPE pose pair."""
+        import pandas as pd
+
+        return pd.DataFrame(self.rpe_pair_columns)
 
     @property
     def n_matched(self) -> int:
