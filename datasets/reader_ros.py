@@ -16,7 +16,6 @@ started; time-range reads are shifted between the two.
 from __future__ import annotations
 
 import abc
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
@@ -785,24 +784,17 @@ class RosLog(Log):
             text += f"; {self._depth_scale_source()}"
         return text
 
-    def _registration(self) -> DepthRegistration:
-        """The registration of this thread (it holds buffers: one per decoding thread)."""
-        local = self._registrations
-        reg: DepthRegistration | None = getattr(local, "reg", None)
-        if reg is None:
-            from .depth_registration import DepthRegistration
-
-            plan = self._depth_plan
-            colour_K = self._intrinsics
-            assert plan is not None
-            assert colour_K is not None
-            reg = DepthRegistration(plan.depth_K, colour_K, plan.T_color_depth)
-            local.reg = reg
-        return reg
-
     @cached_property
-    def _registrations(self) -> threading.local:
-        return threading.local()
+    def _registration(self) -> DepthRegistration:
+        """The registration of this log's depth to colour (read-only: shared by every decoding
+        thread)."""
+        from .depth_registration import DepthRegistration
+
+        plan = self._depth_plan
+        colour_K = self._intrinsics
+        assert plan is not None
+        assert colour_K is not None
+        return DepthRegistration(plan.depth_K, colour_K, plan.T_color_depth)
 
     def _image_details(self) -> dict[str, dict[str, Any]]:
         out: dict[str, dict[str, Any]] = {}
@@ -930,7 +922,7 @@ class RosLog(Log):
         if self._depth_plan is None:
             return depth
         try:
-            return self._registration()(depth)
+            return self._registration(depth)
         except DataError as exc:
             raise self._error(f"{item.topic} at {item.stamp_ns} ns: {exc}") from None
 
