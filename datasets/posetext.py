@@ -17,7 +17,7 @@ import warnings
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["numeric_table", "stamps_text_to_ns"]
+__all__ = ["euroc_table", "numeric_table", "stamps_text_to_ns"]
 
 _COMMENT_LINE = re.compile(r"^[ \t]*#", re.MULTILINE)
 _STAMP_WIDTH = 40  # characters kept of a stamp token; longer ones take the exact slow path
@@ -136,3 +136,32 @@ def stamps_text_to_ns(column: NDArray[np.bytes_]) -> NDArray[np.int64] | None:
         except (DataError, OverflowError):
             return None
     return out
+
+
+def euroc_table(text: str) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
+    """``(stamps_ns, values)`` of an EuRoC CSV: integer nanosecond stamps and the seven pose
+    columns after them (``x y z qw qx qy qz``; any further columns are skipped), or ``None``
+    when the line parser must read it (a row with fewer than 8 fields, a token that is not a
+    number, a ``#`` after data)."""
+    if "#" in text and not _comments_only_at_line_starts(text):
+        return None
+    dtype = np.dtype([("t", "i8")] + [(f"v{i}", "f8") for i in range(1, 8)])
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            table = np.loadtxt(
+                io.StringIO(text),
+                comments="#",
+                delimiter=",",
+                usecols=range(8),
+                ndmin=1,
+                dtype=dtype,
+            )
+    except ValueError:
+        return None
+    if table.shape[0] == 0:
+        return None
+    values = np.empty((table.shape[0], 7))
+    for k in range(7):
+        values[:, k] = table[f"v{k + 1}"]
+    return np.ascontiguousarray(table["t"]), values

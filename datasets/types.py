@@ -215,6 +215,11 @@ def _normalized_quats(quats: F64, what: str) -> F64:
     return out
 
 
+def _euroc_to_tum(values: F64) -> F64:
+    """EuRoC's ``x y z qw qx qy qz`` columns as TUM's ``x y z qx qy qz qw``."""
+    return np.ascontiguousarray(values[:, [0, 1, 2, 4, 5, 6, 3]])
+
+
 def _stamp_order(
     stamps: NDArray[np.int64], lines: NDArray[np.int64], path: Path, sort_stamps: bool
 ) -> tuple[NDArray[np.intp], int]:
@@ -457,6 +462,50 @@ class Trajectory:
         except DataError as exc:
             msg = f"{path}: {exc}"
             raise LogError(msg) from None
+
+    # -- EuRoC CSV: "#timestamp [ns], p_RS_R_x [m], p_RS_R_y, p_RS_R_z, q_RS_w, q_RS_x, q_RS_y, q_RS_z, ..."
+    @classmethod
+    def read_euroc(cls, path: str | Path, *, sort_stamps: bool = False) -> Trajectory:
+        """Read an EuRoC / ASL CSV trajectory (``state_groundtruth_estimate0/data.csv``): integer
+        nanosecond stamps, position, quaternion ``(w, x, y, z)``; further columns (velocity,
+        biases) are ignored, as evo does. Duplicate and backwards stamps as :meth:`read_tum`."""
+        from .posetext import euroc_table
+
+        path = Path(path)
+        text = read_text(path)
+        fast = euroc_table(text)
+        if fast is not None:
+            stamps_ns, values = fast
+            if sort_stamps or not (np.diff(stamps_ns) < 0).any():
+                return cls._from_rows(path, stamps_ns, _euroc_to_tum(values), None, sort_stamps)
+        stamps: list[int] = []
+        rows: list[list[float]] = []
+        linenos: list[int] = []
+        for lineno, line in enumerate(text.splitlines(), 1):
+            stripped = line.strip()
+            if not stripped or stripped.startswith("#"):
+                continue
+            fields = [f.strip() for f in stripped.split(",")]
+            if len(fields) < 8:
+                msg = f"{path}:{lineno}: an EuRoC pose line has at least 8 comma-separated fields (t[ns] x y z qw qx qy qz), found {len(fields)}"
+                raise LogError(msg)
+            try:
+                stamps.append(int(fields[0]))
+                rows.append([float(v) for v in fields[1:8]])
+            except ValueError:
+                msg = f"{path}:{lineno}: not a number in {stripped!r}"
+                raise LogError(msg) from None
+            linenos.append(lineno)
+        if not rows:
+            msg = f"{path}: no poses in this EuRoC CSV file"
+            raise LogError(msg)
+        return cls._from_rows(
+            path,
+            np.asarray(stamps, dtype=np.int64),
+            _euroc_to_tum(np.asarray(rows, dtype=np.float64)),
+            np.asarray(linenos, dtype=np.int64),
+            sort_stamps,
+        )
 
     def write_tum(self, path: str | Path) -> None:
         """Write a TUM trajectory file atomically (stamps exact, 12 decimals for the pose)."""

@@ -96,10 +96,11 @@ def _print_tables(metrics: dict[str, Any], ref: str, est: str) -> None:
 
 def evaluate_command(
     reference: Annotated[
-        Path, typer.Argument(help="Reference: TUM/KITTI file, estimates.parquet or log.")
+        Path,
+        typer.Argument(help="Reference: TUM/KITTI file, EuRoC .csv, estimates.parquet or log."),
     ],
     estimate: Annotated[
-        Path, typer.Argument(help="Estimate: TUM/KITTI file, estimates.parquet or log.")
+        Path, typer.Argument(help="Estimate: TUM/KITTI file, EuRoC .csv, estimates.parquet or log.")
     ],
     ref_topic: Annotated[
         str | None,
@@ -164,7 +165,7 @@ def evaluate_command(
         bool,
         typer.Option(
             "--sort-stamps",
-            help="Sort a reference TUM/KITTI file's poses by stamp (stable) instead of refusing a stamp that goes backwards.",
+            help="Sort a reference TUM/KITTI/EuRoC file's poses by stamp (stable) instead of refusing a stamp that goes backwards.",
         ),
     ] = False,
     out: Annotated[Path | None, typer.Option("--out", help="Write metrics.json here.")] = None,

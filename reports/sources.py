@@ -29,6 +29,7 @@ _LOG_SUFFIXES = (".mcap", ".bag", ".db3")
 class SourceKind(enum.StrEnum):
     TUM = "tum"  # "stamp_s x y z qx qy qz qw" lines
     KITTI = "kitti"  # 12 values of the 3x4 matrix per line, no stamps
+    EUROC = "euroc"  # EuRoC / ASL CSV: "t_ns, x, y, z, qw, qx, qy, qz[, ...]"
     ESTIMATES = "estimates"  # estimates.parquet written by vico
     LOG = "log"  # any log vico reads (MCAP, ROS 1 bag, ROS 2 bag folder, TUM RGB-D folder)
 
@@ -60,6 +61,8 @@ def detect_kind(path: str | Path) -> SourceKind:
         return SourceKind.LOG
     if p.suffix.lower() == ".parquet":
         return SourceKind.ESTIMATES
+    if p.suffix.lower() == ".csv":
+        return SourceKind.EUROC
     try:
         with p.open(encoding="utf-8") as handle:
             for line in handle:
@@ -124,6 +127,8 @@ def load_source(
         return Source(p, kind, Trajectory.read_tum(p, sort_stamps=sort_stamps))
     if kind is SourceKind.KITTI:
         return Source(p, kind, Trajectory.read_kitti(p, sort_stamps=sort_stamps))
+    if kind is SourceKind.EUROC:
+        return Source(p, kind, Trajectory.read_euroc(p, sort_stamps=sort_stamps))
     if kind is SourceKind.ESTIMATES:
         table = EstimateTable.from_dataframe(read_estimates_parquet(p), str(p))
         return Source(p, kind, table.trajectory(), table)

@@ -170,3 +170,81 @@ def test_fast_kitti_reading_equals_the_line_parser(
     backwards[20] = 0
     with pytest.raises(LogError, match=r"poses.txt:21: stamp 0.000000000 s is earlier"):
         Trajectory.read_kitti(path, backwards)
+
+
+def euroc_text(stamps_ns: np.ndarray, p: np.ndarray, q_xyzw: np.ndarray) -> str:
+    """An EuRoC ``state_groundtruth_estimate0/data.csv`` (17 columns: pose, velocity, biases)."""
+    header = (
+        "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], "
+        "q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], "
+        "b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], "
+        "b_a_RS_S_z [m s^-2]"
+    )
+    lines = [header]
+    for t, pi, qi in zip(stamps_ns, p, q_xyzw, strict=True):
+        w = [qi[3], qi[0], qi[1], qi[2]]
+        values = [*pi, *w, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.01, 0.02, 0.03]
+        lines.append(",".join([str(int(t)), *(repr(float(v)) for v in values)]))
+    return "\n".join(lines) + "\n"
+
+
+def test_euroc_csv_reads_as_its_tum_twin_and_as_evo_reads_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from evo.tools import file_interface
+
+    rng = np.random.default_rng(5)
+    n = 200
+    stamps = 1_403_636_579_758_555_392 + np.arange(n, dtype=np.int64) * 5_000_000
+    p, q = rng.normal(size=(n, 3)), random_quats(rng, n)
+    csv = tmp_path / "data.csv"
+    csv.write_text(euroc_text(stamps, p, q))
+    traj = Trajectory.read_euroc(csv)
+    np.testing.assert_array_equal(traj.stamps_ns, stamps)  # exact: 19 digits, beyond a float
+    np.testing.assert_allclose(traj.positions, p, rtol=0, atol=0)
+    np.testing.assert_allclose(traj.quats_xyzw, q, rtol=0, atol=1e-15)
+    with monkeypatch.context() as m:
+        m.setattr(posetext, "euroc_table", lambda *a, **k: None)
+        assert_same(traj, Trajectory.read_euroc(csv))
+    evo_traj = file_interface.read_euroc_csv_trajectory(str(csv))
+    np.testing.assert_allclose(traj.positions, evo_traj.positions_xyz, atol=0)
+    np.testing.assert_allclose(
+        traj.quats_xyzw, np.roll(evo_traj.orientations_quat_wxyz, -1, axis=1), atol=1e-15
+    )
+    np.testing.assert_allclose(traj.timestamps_s, evo_traj.timestamps, rtol=1e-15)
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ("#t,x\n1,0,0,0,1,0,0\n", "data.csv:2: an EuRoC pose line has at least 8"),
+        ("#t,x\n1,0,0,0,1,0,0,0\n2,0,0,0,1,0,0,x\n", "data.csv:3: not a number"),
+        ("1.5,0,0,0,1,0,0,0\n", "data.csv:1: not a number"),  # stamps are integer ns
+        ("2,0,0,0,1,0,0,0\n1,0,0,0,1,0,0,0\n", "data.csv:2: stamp 0.000000001 s is earlier"),
+    ],
+)
+def test_bad_euroc_files_name_the_line(body: str, message: str, tmp_path: Path) -> None:
+    path = tmp_path / "data.csv"
+    path.write_text(body)
+    with pytest.raises(LogError, match=message):
+        Trajectory.read_euroc(path)
+
+
+def test_vico_evaluate_takes_euroc_csv(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from vico.replay.cli import main
+
+    rng = np.random.default_rng(6)
+    n = 120
+    stamps = 1_403_636_579_758_555_392 + np.arange(n, dtype=np.int64) * 50_000_000
+    p = np.cumsum(rng.normal(0, 0.01, (n, 3)), axis=0)
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+    ref = tmp_path / "data.csv"
+    ref.write_text(euroc_text(stamps, p, q))
+    est = tmp_path / "est.txt"
+    Trajectory(stamps, p + np.array([0.01, 0.0, 0.0]), q).write_tum(est)
+    assert main(["evaluate", str(ref), str(est), "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["n_matched"] == n
+    assert metrics["ape"]["trans_part"]["rmse"] == pytest.approx(0.01, abs=1e-12)
