@@ -108,7 +108,7 @@ def experiment() -> None:
     with open_log(path) as log:
         localizer = build_localizer("marker-ekf", {}, LocalizerContext.from_log(log))
         run = run_localizer(log, localizer, ground_truth=True)
-        truth = log.pass_ground_truth()
+        truth = run.ground_truth
     gains = gains_from({"K_P": 1.5, "k_rp": 1.5})
     print(
         "experiment (section V-B): handheld, 640x480, 40 s, TA with K_P = 1.5 I, k_rp = 1.5; paper: max||e_P|| ~ 0.14 m, max e_rp ~ 0.04"

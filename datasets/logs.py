@@ -296,6 +296,12 @@ class Log(abc.ABC):
         out = Trajectory.from_poses(stamps, poses)
         return dataclasses.replace(out, duplicate_stamps=recorded.duplicate_stamps)
 
+    def decoding_is_heavy(self) -> bool:
+        """Whether decoding a frame costs enough (PNG or JPEG images, depth registration) that
+        a reader process on another core pays for the hand-over (see
+        :class:`~vico.datasets.shm_events.ProcessEvents`); raw images are not."""
+        return False
+
     def depth_registration_source(self) -> str:
         """How the depth images relate to colour: registered in the log, or registered by vico
         (with which depth camera and extrinsic). Raises ``LogError`` when they cannot be."""

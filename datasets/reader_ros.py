@@ -774,6 +774,15 @@ class RosLog(Log):
         self._check_open()
         return self._depth_plan
 
+    def decoding_is_heavy(self) -> bool:
+        chosen = [self._detected[StreamKind.RGB], self._detected[StreamKind.DEPTH]]
+        if any(t is not None and self._types[t] in COMPRESSED_TYPES for t in chosen):
+            return True
+        try:
+            return self._depth_plan is not None
+        except LogError:
+            return False  # events() reports it
+
     def depth_registration_source(self) -> str:
         plan = self.depth_plan()
         if plan is None:

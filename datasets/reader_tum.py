@@ -271,6 +271,9 @@ class TumLog(Log):
             return None
         return Trajectory.read_tum(gt)
 
+    def decoding_is_heavy(self) -> bool:
+        return True  # PNG files
+
     def depth_registration_source(self) -> str:
         return "registered in the log (a TUM RGB-D folder's depth is registered to colour)"
 

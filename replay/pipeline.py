@@ -2,10 +2,11 @@
 
 This is the inner loop of ``vico replay`` and ``vico benchmark``: it decodes only the streams
 the localizer needs, times the localizer's own calls separately from reading, and can start an
-odometry localizer at the true pose of the first frame. Reading stays in the localizer's
-thread: a reader thread running ahead was measured slower (the GIL hand-overs between it and
-the localizer's many short OpenCV calls cost more than the overlap gained; the MCAP reader
-already decompresses the next chunk in a worker thread).
+odometry localizer at the true pose of the first frame. Where decoding is heavy, a reader
+process decodes on the other core (:func:`run_localizer`'s ``reader``); otherwise reading
+stays in the localizer's thread: a reader thread running ahead was measured slower (the GIL
+hand-overs between it and the localizer's many short OpenCV calls cost more than the overlap
+gained; the MCAP reader already decompresses the next chunk in a worker thread).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class LocalizerRun:
     localizer_seconds: float = 0.0  # inside update_frame / update_imu
     wall_seconds: float = 0.0  # the whole loop, reading and decoding included
     stats: EventStats = field(default_factory=EventStats)
+    ground_truth: Trajectory | None = None  # gathered in the same pass (``ground_truth=True``)
 
     @property
     def fps(self) -> float:
@@ -106,27 +108,45 @@ def run_localizer(
     initial: PoseEstimate | None = None,
     progress: Callable[[RGBDFrame], None] | None = None,
     ground_truth: bool = False,
+    reader: str = "auto",
 ) -> LocalizerRun:
     """Reset ``localizer`` (at ``initial`` when given), feed it the log, collect its estimates.
 
     Only the streams in ``localizer.needs`` are decoded. ``progress`` is called after each
     frame. With ``ground_truth`` the same pass gathers the ground truth
-    (``log.pass_ground_truth()`` afterwards).
+    (``log.pass_ground_truth()`` afterwards, or :attr:`LocalizerRun.ground_truth`).
+    ``reader``: ``"process"`` reads and decodes the log in a child process that hands frames
+    over through shared memory (:class:`~vico.datasets.shm_events.ProcessEvents`), so the
+    localizer does not wait for decoding; ``"thread"`` reads in the localizer's thread;
+    ``"auto"`` takes the process when there are two cores or more and decoding is heavy
+    (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration). Both give the same
+    events. Measured (``benchmarks/replay_overhead.py``): on a TUM folder the process cuts
+    orb-vo's reading overhead from about 50 % to 17 %; on a zstd MCAP of raw images, where the
+    MCAP reader already decompresses in a worker thread, the copies and hand-over cost more
+    than the overlap gains on two cores, so ``auto`` reads in the thread there.
     """
+    from vico.datasets.shm_events import ProcessEvents, process_reader_available
+
+    if reader not in ("auto", "process", "thread"):
+        msg = f"reader must be auto, process or thread, not {reader!r}"
+        raise EvaluationError(msg)
+    use_process = reader == "process" or (
+        reader == "auto" and process_reader_available() and log.decoding_is_heavy()
+    )
     needs = frozenset(localizer.needs)
     run = LocalizerRun()
     localizer.reset(initial)
     clock = time.perf_counter
     t_start = clock()
     in_localizer = 0.0
-    events = log.events(
-        start_ns,
-        end_ns,
-        rgb=Need.RGB in needs,
-        depth=Need.DEPTH in needs,
-        imu=Need.IMU in needs,
-        ground_truth=ground_truth,
-    )
+    streams = {
+        "rgb": Need.RGB in needs,
+        "depth": Need.DEPTH in needs,
+        "imu": Need.IMU in needs,
+        "ground_truth": ground_truth,
+    }
+    source = ProcessEvents(log, start_ns, end_ns, **streams) if use_process else None
+    events = source if source is not None else log.events(start_ns, end_ns, **streams)
     for event in events:
         if isinstance(event, ImuSample):
             t0 = clock()
@@ -143,5 +163,11 @@ def run_localizer(
             progress(event)
     run.wall_seconds = clock() - t_start
     run.localizer_seconds = in_localizer
-    run.stats = log.stats
+    if source is not None:
+        assert source.stats is not None
+        run.stats = source.stats
+        run.ground_truth = source.pass_ground_truth()
+    else:
+        run.stats = log.stats
+        run.ground_truth = log.pass_ground_truth() if ground_truth else None
     return run

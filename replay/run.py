@@ -342,7 +342,7 @@ def replay(
             ground_truth=reference is None,
         )
         if reference is None:
-            reference = log.pass_ground_truth()  # read in the same pass as the frames
+            reference = run.ground_truth  # read in the same pass as the frames
         eval_options = (
             _evaluation_options(opts, reports_in, initial) if reference is not None else None
         )

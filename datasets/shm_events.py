@@ -1,0 +1,320 @@
+"""A log's events read and decoded in another process, handed over through shared memory.
+
+``ProcessEvents(log, start_ns, end_ns, rgb=..., depth=..., imu=..., ground_truth=...)`` yields
+what ``log.events(...)`` yields, in the same order and with the same values, but the reading,
+decompression, image conversion, depth scaling and registration, and colour/depth pairing run
+in a child process, on another core, while the caller's thread runs the localizer.
+
+How frames travel:
+
+* the parent allocates one ``multiprocessing.shared_memory`` segment holding a ring of
+  ``slots`` frame buffers, each large enough for one colour image (``H x W x 3`` bytes) and one
+  depth image (``H x W`` float32) at the log's resolution;
+* the child takes a free slot (a queue of slot numbers), writes the frame's pixels into it and
+  sends a small message (slot, stamp, which images); IMU samples travel in the messages
+  themselves, in batches flushed before every frame, so the order of events is kept;
+* the parent copies the images out of the slot (one ``memcpy`` each: a localizer may keep a
+  frame as its keyframe, so the frame must not alias a buffer that is about to be reused),
+  returns the slot and yields the frame. No image is pickled; memory stays flat in the log's
+  length (``slots`` frames in flight).
+
+Failures: an error in the child (a corrupt log, a bad message) is sent over and raised in the
+parent as the same :class:`~vico.datasets.errors.VicoError` type with the same message; a child
+that dies without a word (killed, crashed) is a :class:`~vico.datasets.errors.LogError` naming
+the log and the exit code. The parent unlinks the segment and ends the child in every case
+(``close()``, also when the caller stops iterating early), so no process or segment outlives a
+run.
+
+The child is forked where the platform allows it (it reopens the log by path and options;
+nothing of the parent's open log is used), else spawned.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import sys
+import traceback
+from collections.abc import Iterator
+from multiprocessing.connection import Connection
+from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from . import errors
+from .errors import LogError, VicoError
+from .types import ImuSample, RGBDFrame
+
+if TYPE_CHECKING:
+    from multiprocessing.process import BaseProcess
+    from multiprocessing.queues import Queue
+
+    from .logs import EventStats, Log, LogOptions
+    from .types import CameraIntrinsics, Trajectory
+
+__all__ = ["ProcessEvents", "process_reader_available"]
+
+_IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame anyway)
+_POLL_S = 0.5  # how often a waiting parent checks that the child is alive
+
+
+def process_reader_available() -> bool:
+    """Whether a reader process can run beside the caller on a core of its own."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return cores >= 2
+
+
+def _context() -> Any:
+    methods = mp.get_all_start_methods()
+    return mp.get_context("fork" if "fork" in methods else "spawn")
+
+
+def _slot_bytes(K: CameraIntrinsics) -> tuple[int, int]:
+    """Bytes of the colour and of the depth image of one frame."""
+    pixels = K.width * K.height
+    return pixels * 3, pixels * 4
+
+
+def _child(
+    path: str,
+    options: LogOptions,
+    window: tuple[int | None, int | None],
+    streams: tuple[bool, bool, bool, bool],
+    shm_name: str,
+    slot_size: int,
+    rgb_bytes: int,
+    conn: Connection,
+    free: Queue[int],
+) -> None:
+    """The reader process: ``log.events(...)`` into the ring, messages to ``conn``."""
+    shm: SharedMemory | None = None
+    try:
+        from .logs import open_log
+
+        # Attaching registers the name with the resource tracker, which this process shares
+        # with the parent (fork and spawn alike): the parent's unlink unregisters it once.
+        shm = SharedMemory(name=shm_name)
+        buf = shm.buf
+        assert buf is not None
+        rgb, depth, imu, ground_truth = streams
+        view = dview = None
+        with open_log(Path(path), options) as log:
+            batch: list[ImuSample] = []
+            for event in log.events(
+                window[0], window[1], rgb=rgb, depth=depth, imu=imu, ground_truth=ground_truth
+            ):
+                if isinstance(event, ImuSample):
+                    batch.append(event)
+                    if len(batch) >= _IMU_BATCH:
+                        conn.send(("imu", batch))
+                        batch = []
+                    continue
+                if batch:
+                    conn.send(("imu", batch))
+                    batch = []
+                slot = free.get()
+                base = slot * slot_size
+                if event.rgb is not None:
+                    view = np.frombuffer(buf, np.uint8, event.rgb.size, base)
+                    view[:] = event.rgb.reshape(-1)
+                if event.depth_m is not None:
+                    dview = np.frombuffer(buf, np.float32, event.depth_m.size, base + rgb_bytes)
+                    dview[:] = event.depth_m.reshape(-1)
+                conn.send(
+                    (
+                        "frame",
+                        slot,
+                        event.stamp_ns,
+                        event.rgb is not None,
+                        event.depth_m is not None,
+                        event.frame_id,
+                    )
+                )
+                del event
+            if batch:
+                conn.send(("imu", batch))
+            view = dview = buf = None  # no export of the segment left: close works
+            truth = log.pass_ground_truth() if ground_truth else None
+            conn.send(("end", log.stats, truth))
+    except VicoError as exc:
+        with contextlib.suppress(Exception):
+            conn.send(("error", type(exc).__name__, str(exc)))
+    except BaseException as exc:  # report anything; the parent decides how loud
+        with contextlib.suppress(Exception):
+            text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+            conn.send(("crash", type(exc).__name__, text))
+    finally:
+        view = dview = buf = None
+        if shm is not None:
+            with contextlib.suppress(Exception):
+                shm.close()
+        with contextlib.suppress(Exception):
+            conn.close()
+
+
+class ProcessEvents:
+    """Iterate ``log.events(start_ns, end_ns, ...)`` decoded in a child process (see the module).
+
+    After the iteration :attr:`stats` is the log's :class:`EventStats` of the pass and
+    :meth:`pass_ground_truth` what ``log.pass_ground_truth()`` gives after it.
+    """
+
+    def __init__(
+        self,
+        log: Log,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        *,
+        rgb: bool = True,
+        depth: bool = True,
+        imu: bool = True,
+        ground_truth: bool = False,
+        slots: int = 6,
+    ) -> None:
+        self.path = log.path
+        streams = log.sensor_streams()
+        from .logs import StreamKind
+
+        want_images = (rgb and streams.get(StreamKind.RGB) is not None) or (
+            depth and streams.get(StreamKind.DEPTH) is not None
+        )
+        K = log.intrinsics() if want_images else None
+        if want_images and K is None:
+            raise log._error(
+                "no camera_info for the image stream; vico needs the camera intrinsics"
+            )
+        self.intrinsics = K
+        self._rgb_bytes, depth_bytes = _slot_bytes(K) if K is not None else (0, 0)
+        self._slot_size = max(1, self._rgb_bytes + depth_bytes)
+        self.stats: EventStats | None = None
+        self._truth: Trajectory | None = None
+        self._shm = SharedMemory(create=True, size=self._slot_size * max(1, slots))
+        ctx = _context()
+        self._free: Queue[int] = ctx.Queue()
+        for i in range(max(1, slots)):
+            self._free.put(i)
+        receive, send = ctx.Pipe(duplex=False)
+        self._conn: Connection = receive
+        self._proc: BaseProcess = ctx.Process(
+            target=_child,
+            args=(
+                str(log.path),
+                log.options,
+                (start_ns, end_ns),
+                (rgb, depth, imu, ground_truth),
+                self._shm.name,
+                self._slot_size,
+                self._rgb_bytes,
+                send,
+                self._free,
+            ),
+            daemon=True,
+            name="vico-reader",
+        )
+        try:
+            self._proc.start()
+        except BaseException:
+            self._release()
+            raise
+        send.close()
+        self._done = False
+
+    def pass_ground_truth(self) -> Trajectory | None:
+        return self._truth
+
+    def __iter__(self) -> Iterator[RGBDFrame | ImuSample]:
+        try:
+            yield from self._events()
+        finally:
+            self.close()
+
+    def _receive(self) -> Any:
+        while not self._conn.poll(_POLL_S):
+            if not self._proc.is_alive():
+                # it may have sent its last words just before exiting
+                if self._conn.poll(0):
+                    break
+                code = self._proc.exitcode
+                raise LogError(f"{self.path}: the reader process died (exit code {code})")
+        try:
+            return self._conn.recv()
+        except EOFError:
+            self._proc.join(timeout=5.0)
+            code = self._proc.exitcode
+            raise LogError(f"{self.path}: the reader process died (exit code {code})") from None
+
+    def _events(self) -> Iterator[RGBDFrame | ImuSample]:
+        K = self.intrinsics
+        buf = self._shm.buf
+        assert buf is not None
+        while True:
+            msg = self._receive()
+            kind = msg[0]
+            if kind == "imu":
+                yield from msg[1]
+            elif kind == "frame":
+                _, slot, stamp, has_rgb, has_depth, frame_id = msg
+                assert K is not None
+                base = slot * self._slot_size
+                h, w = K.height, K.width
+                rgb = (
+                    np.frombuffer(buf, np.uint8, h * w * 3, base).reshape(h, w, 3).copy()
+                    if has_rgb
+                    else None
+                )
+                depth = (
+                    np.frombuffer(buf, np.float32, h * w, base + self._rgb_bytes)
+                    .reshape(h, w)
+                    .copy()
+                    if has_depth
+                    else None
+                )
+                self._free.put(slot)
+                yield RGBDFrame(stamp, rgb, depth, K, frame_id)
+            elif kind == "end":
+                self.stats, self._truth = msg[1], msg[2]
+                self._done = True
+                return
+            elif kind == "error":
+                cls = getattr(errors, msg[1], None)
+                if not (isinstance(cls, type) and issubclass(cls, VicoError)):
+                    cls = LogError
+                raise cls(msg[2])
+            else:
+                raise LogError(f"{self.path}: the reader process failed: {msg[2]}")
+
+    def close(self) -> None:
+        """End the child and free the ring (idempotent)."""
+        if self._proc.is_alive():
+            if not self._done:
+                self._proc.terminate()
+            self._proc.join(timeout=5.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(timeout=5.0)
+        self._release()
+
+    def _release(self) -> None:
+        with contextlib.suppress(Exception):
+            self._conn.close()
+        with contextlib.suppress(Exception):
+            self._free.close()
+            self._free.join_thread()
+        shm = getattr(self, "_shm", None)
+        if shm is not None:
+            with contextlib.suppress(Exception):
+                shm.close()
+            with contextlib.suppress(FileNotFoundError):
+                shm.unlink()
+            self._shm = None  # type: ignore[assignment]
+
+    def __del__(self) -> None:
+        with contextlib.suppress(Exception):
+            if getattr(self, "_shm", None) is not None and sys is not None:
+                self.close()

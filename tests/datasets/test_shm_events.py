@@ -1,0 +1,175 @@
+"""The reader process: the same events as the in-thread reader, errors that name the log, and
+nothing left behind (no child process, no shared-memory segment)."""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rosfixtures import log_path, sensor_log
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_unregistered_depth import realsense_ros_log
+
+from vico.datasets.errors import LogError
+from vico.datasets.logs import Log, open_log
+from vico.datasets.reader_tum import write_frame_subset
+from vico.datasets.shm_events import ProcessEvents
+from vico.datasets.types import ImuSample, RGBDFrame
+
+TUM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "tum"
+SHM = Path("/dev/shm")
+
+
+def segments() -> set[str]:
+    return {p.name for p in SHM.iterdir()} if SHM.is_dir() else set()
+
+
+def assert_same_events(a: list[Any], b: list[Any]) -> None:
+    assert len(a) == len(b) and len(a) > 0
+    for x, y in zip(a, b, strict=True):
+        assert type(x) is type(y)
+        assert x.stamp_ns == y.stamp_ns
+        if isinstance(x, RGBDFrame):
+            assert x.intrinsics == y.intrinsics and x.frame_id == y.frame_id
+            for u, v in ((x.rgb, y.rgb), (x.depth_m, y.depth_m)):
+                assert (u is None) == (v is None)
+                if u is not None:
+                    assert u.dtype == v.dtype and u.shape == v.shape
+                    assert u.tobytes() == v.tobytes()  # bit for bit, NaN included
+        else:
+            assert isinstance(x, ImuSample)
+            assert x.gyro_rad_s.tobytes() == y.gyro_rad_s.tobytes()
+            assert x.accel_m_s2.tobytes() == y.accel_m_s2.tobytes()
+            assert x.frame_id == y.frame_id
+
+
+def both(log: Log, *window: int | None, **streams: bool) -> tuple[list[Any], list[Any]]:
+    in_thread = list(log.events(*window, **streams))
+    stats = log.stats
+    truth = log.pass_ground_truth() if streams.get("ground_truth") else None
+    before = segments()
+    source = ProcessEvents(log, *window, **streams)
+    in_process = list(source)
+    assert source.stats == stats
+    if truth is not None:
+        other = source.pass_ground_truth()
+        assert other is not None
+        np.testing.assert_array_equal(other.stamps_ns, truth.stamps_ns)
+        np.testing.assert_array_equal(other.positions, truth.positions)
+    assert segments() <= before  # the ring is gone
+    return in_thread, in_process
+
+
+@pytest.mark.parametrize("container", ["mcap-ros2", "bag1"])
+def test_same_events_as_the_in_thread_reader(container: str, tmp_path: Path) -> None:
+    b, _, _ = sensor_log(container, n=6)
+    path = b.write(log_path(tmp_path, container))
+    with open_log(path) as log:
+        assert_same_events(*both(log, ground_truth=True))
+        start, end = log.time_range_ns()
+        assert_same_events(*both(log, start + 40_000_000, end - 40_000_000))
+        assert_same_events(*both(log, depth=False))
+        assert_same_events(*both(log, rgb=False, imu=False))
+
+
+def test_same_registered_depth_as_the_in_thread_reader(tmp_path: Path) -> None:
+    path, _ = realsense_ros_log(tmp_path, n=4)
+    with open_log(path) as log:
+        assert log.decoding_is_heavy()  # registration: the reader process pays
+        assert_same_events(*both(log))
+
+
+@pytest.mark.skipif(not TUM.is_dir(), reason=f"the real TUM RGB-D subsets are not at {TUM}")
+def test_same_events_on_a_real_tum_folder(tmp_path: Path) -> None:
+    folder = write_frame_subset(TUM / "rgbd_dataset_freiburg1_xyz_first150", tmp_path / "s", 1, 12)
+    with open_log(folder) as log:
+        assert log.decoding_is_heavy()
+        assert_same_events(*both(log, ground_truth=True))
+
+
+def _poison(monkeypatch: pytest.MonkeyPatch, action: str) -> None:
+    """Make the reader fail at its third colour image (the child is forked: it inherits this)."""
+    from vico.datasets.reader_ros import RosLog
+
+    original = RosLog._decode_rgb
+    calls = {"n": 0}
+    parent = os.getpid()
+
+    def decode(self: RosLog, item: Any) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 3 and os.getpid() != parent:
+            if action == "die":
+                os._exit(7)
+            raise LogError(f"{self.path}: a malformed image at {item.stamp_ns} ns")
+        return original(self, item)
+
+    monkeypatch.setattr(RosLog, "_decode_rgb", decode)
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        ("die", "the reader process died (exit code 7)"),
+        ("raise", "a malformed image at"),
+    ],
+)
+def test_a_failing_reader_is_one_clear_error_and_leaves_nothing(
+    action: str, message: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    b, _, _ = sensor_log("mcap-ros2", n=6)
+    path = b.write(log_path(tmp_path, "mcap-ros2"))
+    _poison(monkeypatch, action)
+    before = segments()
+    with open_log(path) as log:
+        source = ProcessEvents(log)
+        delivered: list[Any] = []
+
+        def drain() -> None:
+            delivered.extend(e for e in source if isinstance(e, RGBDFrame))
+
+        with pytest.raises(LogError, match=re.escape(message)) as caught:
+            drain()
+        assert str(path) in str(caught.value)
+        assert len(delivered) == 2  # what came before the failure was delivered
+        assert not source._proc.is_alive()
+    assert segments() <= before
+
+
+def test_stopping_early_ends_the_reader(tmp_path: Path) -> None:
+    b, _, _ = sensor_log("mcap-ros2", n=8)
+    path = b.write(log_path(tmp_path, "mcap-ros2"))
+    before = segments()
+    with open_log(path) as log:
+        source = ProcessEvents(log, slots=2)
+        events = iter(source)
+        first = next(e for e in events if isinstance(e, RGBDFrame))
+        assert first.rgb is not None
+        events.close()  # what a `break` out of the loop does
+        assert not source._proc.is_alive()
+        first.rgb[:] = 0  # the frame owns its pixels: the ring is gone, the frame is not
+    assert segments() <= before
+
+
+def test_run_localizer_gives_the_same_estimates_with_either_reader(tmp_path: Path) -> None:
+    from vico.localizers import LocalizerContext, build_localizer
+    from vico.replay.pipeline import run_localizer
+
+    path, _ = realsense_ros_log(tmp_path, n=4)
+    with open_log(path) as log:
+        runs = []
+        for reader in ("thread", "process"):
+            localizer = build_localizer("p2plane", {}, LocalizerContext.from_log(log))
+            runs.append(run_localizer(log, localizer, reader=reader))
+    a, b = runs
+    assert a.frames == b.frames == 4 and a.stats == b.stats
+    for x, y in zip(a.estimates, b.estimates, strict=True):
+        assert x.status is y.status and x.stamp_ns == y.stamp_ns
+        np.testing.assert_array_equal(x.T_world_cam, y.T_world_cam)
+    with pytest.raises(Exception, match="reader must be auto, process or thread"):
+        run_localizer(log, localizer, reader="fiber")
