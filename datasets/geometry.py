@@ -248,6 +248,24 @@ def quat_angle(q: ArrayLike) -> F64:
     return 2.0 * np.arctan2(quat_vector_norm(q), np.abs(q[..., 3]))
 
 
+def quat_to_rotvec(q: ArrayLike) -> F64:
+    """Rotation vectors ``(..., 3)`` [rad] of quaternions ``(..., 4)`` ``(x, y, z, w)``, angles in
+    ``[0, pi]`` (normalized first; as scipy's ``Rotation.as_rotvec``, series near zero)."""
+    q = np.asarray(q, dtype=float)
+    flat = q.reshape(-1, 4)
+    flat = flat / np.linalg.norm(flat, axis=1, keepdims=True)
+    flat = np.where(flat[:, 3:4] < 0, -flat, flat)
+    v, w = flat[:, :3], flat[:, 3]
+    angle = 2.0 * np.arctan2(np.linalg.norm(v, axis=1), w)
+    small = angle <= 1e-3
+    scale = np.empty_like(angle)
+    a = angle[small]
+    scale[small] = 2.0 + a**2 / 12.0 + 7.0 * a**4 / 2880.0
+    big = angle[~small]
+    scale[~small] = big / np.sin(big / 2.0)
+    return (scale[:, None] * v).reshape((*q.shape[:-1], 3))
+
+
 def quat_slerp(q0: ArrayLike, q1: ArrayLike, fraction: ArrayLike) -> F64:
     """Spherical linear interpolation along the shorter arc: ``q0 ⊗ (q0^-1 ⊗ q1)^fraction``.
 

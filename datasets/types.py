@@ -777,7 +777,8 @@ class MarkerMap:
         import yaml
 
         try:
-            data = yaml.safe_load(text)
+            # libyaml's parser when PyYAML has it (same safe schema, about 10x faster)
+            data = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
         except yaml.YAMLError as exc:
             msg = f"{source}: not valid YAML ({str(exc).splitlines()[0]})"
             raise DataError(msg) from None

@@ -169,7 +169,7 @@ class MarkerFilterLocalizer(abc.ABC):
     reports_in: ClassVar[ReportFrame] = ReportFrame.WORLD
 
     def __init__(self, config: FilterConfig, context: LocalizerContext) -> None:
-        from scipy.stats import chi2
+        from vico.datasets.chi2 import chi2_ppf
 
         if context.marker_map is None or context.intrinsics is None:
             msg = f"{context.source}: a marker localizer needs a marker map and camera intrinsics"
@@ -177,7 +177,7 @@ class MarkerFilterLocalizer(abc.ABC):
         self.config = config
         self.context = context
         self.solver = MarkerPoseSolver(config, context.marker_map, context.intrinsics)
-        self.gate_d2 = float(chi2.ppf(config.gate_probability, 6))
+        self.gate_d2 = chi2_ppf(config.gate_probability, 6)
         self.last_detections: list[Detection] = []
         self.last_regions: list[object] | None = None
         self.reset()

@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from vico.datasets.chi2 import chi2_ppf
 from vico.datasets.errors import EvaluationError
-from vico.datasets.geometry import quat_conjugate, quat_multiply
+from vico.datasets.geometry import quat_conjugate, quat_multiply, quat_to_rotvec
 from vico.datasets.types import Trajectory
 
 __all__ = ["NeesBlock", "NeesResult", "NeesStats", "anees_bounds", "nees", "nees_errors"]
@@ -43,25 +44,21 @@ class NeesBlock(enum.StrEnum):
 
 def nees_errors(reference: Trajectory, estimate: Trajectory) -> F64:
     """Errors ``(N, 6)``: ``[p_true - p_est, log(R_est^T R_true)]`` of matched poses."""
-    from scipy.spatial.transform import Rotation
-
     if len(reference) != len(estimate):
         msg = f"{len(reference)} reference poses but {len(estimate)} estimate poses (associate them first)"
         raise EvaluationError(msg)
     q = quat_multiply(quat_conjugate(estimate.quats_xyzw), reference.quats_xyzw)
     e = np.empty((len(estimate), 6))
     e[:, :3] = reference.positions - estimate.positions
-    e[:, 3:] = Rotation.from_quat(q).as_rotvec() if len(estimate) else np.zeros((0, 3))
+    e[:, 3:] = quat_to_rotvec(q) if len(estimate) else np.zeros((0, 3))
     return e
 
 
 def anees_bounds(dof: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided ``confidence`` bounds of ANEES ``= mean of n NEES`` of ``dof`` each: ``chi2(n dof) / n``."""
-    from scipy.stats import chi2
-
     alpha = 1.0 - confidence
     k = n * dof
-    return float(chi2.ppf(alpha / 2, k) / n), float(chi2.ppf(1 - alpha / 2, k) / n)
+    return chi2_ppf(alpha / 2, k) / n, chi2_ppf(1 - alpha / 2, k) / n
 
 
 @dataclass(frozen=True, eq=False)
@@ -120,8 +117,6 @@ def nees(
     rows = np.flatnonzero(have)
     if rows.size == 0:
         return None
-    from scipy.stats import chi2
-
     e = nees_errors(reference[rows], estimate[rows])
     stats = []
     for block in NeesBlock:
@@ -143,8 +138,8 @@ def nees(
         v = values[rows]
         lower, upper = anees_bounds(block.dof, rows.size, confidence)
         alpha = 1.0 - confidence
-        lo1 = chi2.ppf(alpha / 2, block.dof)
-        hi1 = chi2.ppf(1 - alpha / 2, block.dof)
+        lo1 = chi2_ppf(alpha / 2, block.dof)
+        hi1 = chi2_ppf(1 - alpha / 2, block.dof)
         inside = float(np.mean((v >= lo1) & (v <= hi1)))
         anees = float(np.mean(v))
         if not math.isfinite(anees):

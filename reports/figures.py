@@ -618,7 +618,8 @@ def nees_figure(
     per-epoch two-sided chi-square band ``[chi2(a/2, dof), chi2(1 - a/2, dof)]`` shaded."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
-    from scipy.stats import chi2
+
+    from vico.datasets.chi2 import chi2_ppf
 
     names = list(blocks)
     fig = make_subplots(rows=len(names), cols=1, shared_xaxes=True, vertical_spacing=0.06)
@@ -633,7 +634,7 @@ def nees_figure(
     for row, name in enumerate(names, 1):
         _, dof, anees = blocks[name]
         values = cols[:, row - 1]
-        lo, hi = float(chi2.ppf(alpha / 2, dof)), float(chi2.ppf(1 - alpha / 2, dof))
+        lo, hi = chi2_ppf(alpha / 2, dof), chi2_ppf(1 - alpha / 2, dof)
         first = row == 1
         fig.add_trace(
             go.Scatter(

@@ -27,10 +27,9 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 from vico.datasets.errors import EvaluationError
@@ -40,6 +39,9 @@ from vico.datasets.types import PoseEstimate, Status, Trajectory
 from .association import associate
 from .estimates import EstimateTable
 from .evaluation import EvalOptions
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "HandEyeResult",
