@@ -109,10 +109,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sizes", nargs="*", type=int, default=[20_000, 200_000])
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument(
+        "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
+    )
     args = parser.parse_args()
     print(
         f"{'poses':>8} {'evo_ape+evo_rpe [s]':>20} {'vico evaluate [s]':>18} {'ratio':>7}  target"
     )
+    table = [
+        "| poses | evo_ape + evo_rpe [s] | vico evaluate [s] | ratio | target |",
+        "| ---: | ---: | ---: | ---: | --- |",
+    ]
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
             r = measure(n, Path(tmp), args.repeat)
@@ -121,7 +128,29 @@ def main() -> None:
                 f">= {target:.0f}x {'met' if r['ratio'] >= target else 'NOT met'}"
             )  # fmt: skip
             print(f"{n:>8} {r['evo_s']:>20.3f} {r['vico_s']:>18.3f} {r['ratio']:>7.1f}  {verdict}")
+            table.append(
+                f"| {n} | {r['evo_s']:.3f} | {r['vico_s']:.3f} | {r['ratio']:.1f} | {verdict} |"
+            )
     print("APE and RPE RMSE agree with evo's to the six decimals it prints, at every size.")
+    if not args.no_write:
+        from results_md import update_section
+
+        body = [
+            "## `vico evaluate` against `evo_ape` + `evo_rpe`, as commands "
+            "(`benchmarks/evaluate_cli_vs_evo.py`)",
+            "",
+            "TUM files of N poses (a 100 Hz random walk and an estimate in another frame with noise "
+            "and stamp jitter); each command a fresh process on one core (`taskset -c 0`), best of "
+            f"{args.repeat}: `vico evaluate REF EST --align se3 --json` against `evo_ape tum REF EST "
+            "-a` plus `evo_rpe tum REF EST -a --delta 1 --delta_unit f`. APE and RPE RMSE agree to "
+            "the six decimals evo prints. Targets: >= 5x at 20k poses, >= 10x at 200k.",
+            "",
+            *table,
+            "",
+            f"`.venv/bin/python benchmarks/evaluate_cli_vs_evo.py "
+            f"{' '.join(map(str, args.sizes))} --repeat {args.repeat}`",
+        ]
+        update_section("evaluate_cli_vs_evo", "\n".join(body))
 
 
 if __name__ == "__main__":

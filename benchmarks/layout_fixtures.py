@@ -83,8 +83,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--localizers", default="p2plane,marker-ekf-imu")
     parser.add_argument("--keep", type=Path, default=None, help="keep the logs in this folder")
+    parser.add_argument(
+        "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
+    )
     args = parser.parse_args()
     sys.path.insert(0, str(TESTS))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from layout_fixtures import read_original, small_log, write_layout
 
     width, height = (int(v) for v in args.size.lower().split("x"))
@@ -130,14 +134,34 @@ def main() -> None:
             "| layout | container | localizer | ATE original [cm] | ATE fixture [cm] | ratio "
             "| frames/s original | frames/s fixture |"
         )
-        print(header)
-        print("|---|---|---|---:|---:|---:|---:|---:|")
+        table = [header, "|---|---|---|---:|---:|---:|---:|---:|"]
         for layout, container, localizer, ref, m in rows:
             a, b = ate_cm(ref), ate_cm(m)
-            print(
+            table.append(
                 f"| {layout} | {container} | {localizer} | {a:.3f} | {b:.3f} | {b / a:.2f} "
                 f"| {fps(ref):.1f} | {fps(m):.1f} |"
             )
+        print("\n".join(table))
+        if not args.no_write:
+            from results_md import update_section
+
+            body = [
+                "## Recording layouts rewritten from a synthetic log (`benchmarks/layout_fixtures.py`)",
+                "",
+                f"A {width}x{height}, {args.duration:g} s `handheld` log (seed {args.seed}, "
+                f"{len(original.stamps_ns)} frames) rewritten with rosbags' writers as a realsense-ros "
+                "recording at its default settings (depth rendered anew from its own optical frame at "
+                "another size and field of view, accel and gyro as two topics at 250 / 400 Hz, extrinsics "
+                "only on /tf_static, Vicon TransformStamped ground truth), the Azure Kinect ROS driver "
+                "layout and a librealsense recorder bag; each replayed with no flags by `vico replay` "
+                "(a fresh process). Target: fixture ATE within 1.5x (+5 mm) of the original's.",
+                "",
+                *table,
+                "",
+                f"`.venv/bin/python benchmarks/layout_fixtures.py --size {width}x{height} "
+                f"--duration {args.duration:g}`",
+            ]
+            update_section("layout_fixtures", "\n".join(body))
 
 
 if __name__ == "__main__":
