@@ -88,7 +88,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     sys.path.insert(0, str(TESTS))
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    sys.path.append(str(Path(__file__).resolve().parent))  # results_md, after the tests' modules
     from layout_fixtures import read_original, small_log, write_layout
 
     width, height = (int(v) for v in args.size.lower().split("x"))

@@ -118,22 +118,27 @@ def run_localizer(
     ``reader``: ``"process"`` reads and decodes the log in a child process that hands frames
     over through shared memory (:class:`~vico.datasets.shm_events.ProcessEvents`), so the
     localizer does not wait for decoding; ``"thread"`` reads in the localizer's thread;
-    ``"auto"`` takes the process when there are two cores or more and decoding is heavy
-    (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration). Both give the same
-    events. Measured (``benchmarks/replay_overhead.py``): on a TUM folder the process cuts
-    orb-vo's reading overhead from about 50 % to 17 %; on a zstd MCAP of raw images, where the
-    MCAP reader already decompresses in a worker thread, the copies and hand-over cost more
-    than the overlap gains on two cores, so ``auto`` reads in the thread there.
+    ``"auto"`` takes the process when there are two cores or more, decoding is heavy
+    (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration) and the localizer
+    reads colour. Both give the same events. Measured (``benchmarks/reader_process.py``, TUM
+    fr1_xyz, 2 cores): the process cuts the reading overhead of rgbd-odometry from 28 % to 2 %
+    and of orb-vo from 45 % to 26 %; p2plane, which reads only the cheaper 16-bit depth PNGs and
+    runs Open3D on every core, lost time to it (7 % -> 22 %); on a zstd MCAP of raw images, where
+    the MCAP reader already decompresses in a worker thread, the process is no faster, so
+    ``auto`` reads in the thread there.
     """
     from vico.datasets.shm_events import ProcessEvents, process_reader_available
 
     if reader not in ("auto", "process", "thread"):
         msg = f"reader must be auto, process or thread, not {reader!r}"
         raise EvaluationError(msg)
-    use_process = reader == "process" or (
-        reader == "auto" and process_reader_available() and log.decoding_is_heavy()
-    )
     needs = frozenset(localizer.needs)
+    use_process = reader == "process" or (
+        reader == "auto"
+        and Need.RGB in needs
+        and process_reader_available()
+        and log.decoding_is_heavy()
+    )
     run = LocalizerRun()
     localizer.reset(initial)
     clock = time.perf_counter
