@@ -1,4 +1,4 @@
-"""Error-state EKF core on SE(3): filterpy's Kalman filter for the error covariance, the nominal state on the manifold.
+"""Error-state EKF core on SE(3): the Kalman equations for the error covariance, the nominal state on the manifold.
 
 Two motion models share it: a constant-velocity model of the camera (``marker-ekf``) and IMU
 propagation with gyro and accelerometer biases and gravity (``marker-ekf-imu``). The error
@@ -81,49 +81,45 @@ class GatedUpdate:
 
 
 class ErrorStateFilter:
-    """The error-state covariance algebra on filterpy's ``KalmanFilter``.
+    """The error-state covariance algebra: filterpy's ``KalmanFilter`` equations, in NumPy.
 
-    The filter's ``x`` is the error state, zero between updates; ``predict(F, Q)`` moves the
-    covariance, ``update(r, H, R, gate_d2)`` applies a residual ``r`` unless its squared
-    Mahalanobis distance (filterpy's) exceeds ``gate_d2``, and returns the error to inject.
+    ``predict(F, Q)`` moves the covariance (``P <- F P F^T + Q``); ``update(r, H, R, gate_d2)``
+    applies a residual ``r`` unless its squared Mahalanobis distance ``r^T S^-1 r`` exceeds
+    ``gate_d2``, with the Joseph-form covariance update, and returns the error to inject. The
+    error state is zero between updates, so the residual is the innovation. The operations are
+    filterpy's, in its order (``tests/localizers/test_ekf.py`` compares the two); importing
+    filterpy would cost a replay about a second (``filterpy.kalman`` imports ``scipy.stats``).
     """
 
     def __init__(self, dim: int, P0: F64) -> None:
-        from filterpy.kalman import KalmanFilter
-
         self.dim = dim
-        self.kf = KalmanFilter(dim_x=dim, dim_z=6)
-        self.kf.x = np.zeros((dim, 1))
-        self.kf.P = np.array(P0, dtype=float)
-
-    @property
-    def P(self) -> F64:
-        return np.asarray(self.kf.P)
-
-    @P.setter
-    def P(self, value: F64) -> None:
-        self.kf.P = value
+        self.P = np.array(P0, dtype=float)
+        self._I = np.eye(dim)
 
     def predict(self, F: F64, Q: F64) -> None:
         """``P <- F P F^T + Q`` (the error state stays zero)."""
-        self.kf.predict(F=F, Q=Q)
+        self.P = F @ self.P @ F.T + Q
 
     def update(self, residual: F64, H: F64, R: F64, gate_d2: float = np.inf) -> GatedUpdate:
         """Kalman update with the residual ``z - h(x_hat)``; rejected (state unchanged) beyond the gate."""
-        kf = self.kf
         m = residual.shape[0]
-        if kf.dim_z != m:
-            kf.dim_z = m
-        x0, P0 = kf.x, kf.P
-        kf.update(residual.reshape(m, 1), R=R, H=H)
-        d2 = float(kf.mahalanobis) ** 2
+        y = np.asarray(residual, dtype=float).reshape(m, 1)  # z - H x, with x = 0
+        P = self.P
+        PHT = P @ H.T
+        S = H @ PHT + R
+        try:
+            SI = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            return GatedUpdate(False, float("inf"), np.zeros(self.dim))
+        d2 = float((y.T @ SI @ y)[0, 0])
         if not np.isfinite(d2) or d2 > gate_d2:
-            kf.x, kf.P = x0, P0
             return GatedUpdate(False, d2, np.zeros(self.dim))
-        dx = np.asarray(kf.x).reshape(-1).copy()
-        kf.x = np.zeros((self.dim, 1))
+        K = PHT @ SI
+        dx = (K @ y).reshape(-1)
+        I_KH = self._I - K @ H
+        P = I_KH @ P @ I_KH.T + K @ R @ K.T
         G = reset_jacobian(dx)
-        kf.P = G @ kf.P @ G.T
+        self.P = G @ P @ G.T
         return GatedUpdate(True, d2, dx)
 
 
@@ -177,20 +173,17 @@ def cv_transition(state: CvState, dt: float) -> F64:
 def cv_process_noise(dt: float, accel_psd: float, angular_accel_psd: float) -> F64:
     """Process noise (12x12) of white linear [m^2/s^3] and angular [rad^2/s^3] acceleration over ``dt``.
 
-    Each pair (position, velocity) and (rotation, body rate) gets filterpy's continuous
-    white-noise block ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis.
+    Each pair (position, velocity) and (rotation, body rate) gets the continuous white-noise
+    block ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis (filterpy's
+    ``Q_continuous_white_noise(dim=2)``; the tests compare the two).
     """
-    from filterpy.common import Q_continuous_white_noise
-
     Q = np.zeros((12, 12))
+    eye = np.eye(3)
     for (a, b), q in (((P_, V_), accel_psd), ((TH, W_), angular_accel_psd)):
-        block = Q_continuous_white_noise(
-            dim=2, dt=dt, spectral_density=q, block_size=3, order_by_dim=False
-        )
-        Q[a, a] = block[:3, :3]
-        Q[a, b] = block[:3, 3:]
-        Q[b, a] = block[3:, :3]
-        Q[b, b] = block[3:, 3:]
+        Q[a, a] = eye * (dt**3 / 3.0 * q)
+        Q[a, b] = eye * (dt**2 / 2.0 * q)
+        Q[b, a] = eye * (dt**2 / 2.0 * q)
+        Q[b, b] = eye * (dt * q)
     return Q
 
 

@@ -177,7 +177,8 @@ def test_gated_update_rejects_and_restores() -> None:
     assert ok.d2 == pytest.approx(d2)
     np.testing.assert_allclose(ok.dx[:6], 0.5 * r)  # equal prior and measurement variances
     assert np.all(np.diag(f.P)[:6] < 0.01)
-    np.testing.assert_array_equal(f.kf.x, 0.0)  # the error state is reset
+    # the error state was reset: a zero residual moves nothing
+    np.testing.assert_array_equal(f.update(np.zeros(6), H, R).dx, 0.0)
 
 
 # ----------------------------------------------------------------------------- consistency
@@ -275,3 +276,49 @@ def test_marker_ekf_imu_is_consistent_on_a_synthetic_imu() -> None:
         final.append(est)
     anees, lower, upper = _anees_inside(truth, final)
     assert lower <= anees <= upper, (anees, lower, upper)
+
+
+def test_error_state_filter_equals_filterpys_kalman_filter() -> None:
+    """The covariance algebra is filterpy's ``KalmanFilter`` (predict, Joseph-form update,
+    Mahalanobis distance) and its continuous white-noise block, run side by side."""
+    from filterpy.common import Q_continuous_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    from vico.localizers.ekf import ErrorStateFilter, cv_process_noise, reset_jacobian
+
+    rng = np.random.default_rng(11)
+    dim = 12
+    A = rng.normal(size=(dim, dim))
+    P0 = A @ A.T + dim * np.eye(dim)
+    ours = ErrorStateFilter(dim, P0)
+    theirs = KalmanFilter(dim_x=dim, dim_z=6)
+    theirs.x = np.zeros((dim, 1))
+    theirs.P = P0.copy()
+    for _ in range(20):
+        F = np.eye(dim) + 0.05 * rng.normal(size=(dim, dim))
+        Q = cv_process_noise(0.033, 2.0, 3.0)
+        ours.predict(F, Q)
+        theirs.predict(F=F, Q=Q)
+        np.testing.assert_allclose(ours.P, theirs.P, rtol=1e-12, atol=1e-12)
+        H = rng.normal(size=(6, dim))
+        B = rng.normal(size=(6, 6))
+        R = B @ B.T + np.eye(6)
+        r = rng.normal(size=6)
+        result = ours.update(r, H, R)
+        theirs.update(r.reshape(6, 1), R=R, H=H)
+        assert result.accepted
+        assert result.d2 == pytest.approx(float(theirs.mahalanobis) ** 2, rel=1e-10)
+        np.testing.assert_allclose(result.dx, theirs.x.reshape(-1), rtol=1e-10, atol=1e-12)
+        G = reset_jacobian(theirs.x.reshape(-1))
+        theirs.P = G @ theirs.P @ G.T  # the error-state reset, as ours does
+        theirs.x = np.zeros((dim, 1))
+        np.testing.assert_allclose(ours.P, theirs.P, rtol=1e-10, atol=1e-12)
+    dt, q = 0.02, 1.7
+    block = Q_continuous_white_noise(
+        dim=2, dt=dt, spectral_density=q, block_size=3, order_by_dim=False
+    )
+    Q = cv_process_noise(dt, q, 2 * q)
+    np.testing.assert_allclose(Q[:3, :3], block[:3, :3], rtol=1e-15)
+    np.testing.assert_allclose(Q[:3, 6:9], block[:3, 3:], rtol=1e-15)
+    np.testing.assert_allclose(Q[6:9, 6:9], block[3:, 3:], rtol=1e-15)
+    np.testing.assert_allclose(Q[3:6, 3:6], 2 * block[:3, :3], rtol=1e-15)
