@@ -5,8 +5,7 @@ only), then ``run_localizer`` with ``reader="thread"`` (decoding in the localize
 MCAP reader decompresses chunks in a worker thread) and with ``reader="process"`` (decoding in
 a child process, frames handed over through shared memory); wall seconds, best of ``--repeat``
 interleaved runs, and each one's overhead over the localizer alone. ``reader="auto"`` picks
-the process where :meth:`Log.decoding_is_heavy` (PNG / JPEG images, depth registration) and
-the localizer reads colour.
+the process where :meth:`Log.decoding_is_heavy` (PNG / JPEG images, depth registration).
 
     .venv/bin/python benchmarks/reader_process.py [--repeat 3] [--mcap PATH] [--tum FOLDER]
 """
@@ -60,7 +59,7 @@ def measure(path: Path, name: str, repeat: int) -> dict[str, Any]:
             "log": path.name,
             "localizer": name,
             "frames": frames,
-            "heavy": Need.RGB in needs and log.decoding_is_heavy(),  # run_localizer's auto
+            "heavy": log.decoding_is_heavy(),  # run_localizer's auto on 2 cores
             **best,
         }
 
@@ -104,8 +103,7 @@ def main() -> None:
         "Wall seconds of the localizer alone on events decoded beforehand, and of `run_localizer` "
         "reading the log in the localizer's thread or in a child process that hands frames over "
         f"through shared memory; best of {args.repeat} interleaved runs, 2 cores. `auto` takes the "
-        "process where decoding is heavy (PNG / JPEG, depth registration) and the localizer "
-        "reads colour.",
+        "process where decoding is heavy (PNG / JPEG, depth registration).",
         "",
         "| log | localizer | frames | alone [s] | thread [s] | process [s] | thread overhead | process overhead | auto |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",

@@ -118,14 +118,13 @@ def run_localizer(
     ``reader``: ``"process"`` reads and decodes the log in a child process that hands frames
     over through shared memory (:class:`~vico.datasets.shm_events.ProcessEvents`), so the
     localizer does not wait for decoding; ``"thread"`` reads in the localizer's thread;
-    ``"auto"`` takes the process when there are two cores or more, decoding is heavy
-    (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration) and the localizer
-    reads colour. Both give the same events. Measured (``benchmarks/reader_process.py``, TUM
-    fr1_xyz, 2 cores): the process cuts the reading overhead of rgbd-odometry from 28 % to 2 %
-    and of orb-vo from 45 % to 26 %; p2plane, which reads only the cheaper 16-bit depth PNGs and
-    runs Open3D on every core, lost time to it (7 % -> 22 %); on a zstd MCAP of raw images, where
-    the MCAP reader already decompresses in a worker thread, the process is no faster, so
-    ``auto`` reads in the thread there.
+    ``"auto"`` takes the process when there are two cores or more and decoding is heavy
+    (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration). Both give the same
+    events. Measured (``benchmarks/reader_process.py``, TUM fr1_xyz, 2 cores, four runs): the
+    process cuts the reading overhead of rgbd-odometry from about 30 % to 0-2 % and of orb-vo
+    from about 50 % to 11-26 %, and p2plane's (depth PNGs only) from 11-20 % to 5-10 % in three
+    runs of four; on a zstd MCAP of raw images, where the MCAP reader already decompresses in a
+    worker thread, the process is no faster, so ``auto`` reads in the thread there.
     """
     from vico.datasets.shm_events import ProcessEvents, process_reader_available
 
@@ -134,10 +133,7 @@ def run_localizer(
         raise EvaluationError(msg)
     needs = frozenset(localizer.needs)
     use_process = reader == "process" or (
-        reader == "auto"
-        and Need.RGB in needs
-        and process_reader_available()
-        and log.decoding_is_heavy()
+        reader == "auto" and process_reader_available() and log.decoding_is_heavy()
     )
     run = LocalizerRun()
     localizer.reset(initial)
