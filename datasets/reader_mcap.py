@@ -307,10 +307,18 @@ class McapLog(RosLog):
             yield cid, log_time, data
 
     def _prefetch_chunks(self, chunks: list[ChunkIndex]) -> Iterator[tuple[ChunkIndex, memoryview]]:
-        """The decompressed records of ``chunks`` in order, loaded up to two ahead."""
+        """The decompressed records of ``chunks`` in order, loaded up to two ahead.
+
+        The first chunk is loaded in the caller's thread and the worker starts only when a
+        second is asked for: a read of a stream's first message (``vico inspect``, the first
+        frame) decompresses one chunk, not three."""
+        upcoming = iter(chunks)
+        first = next(upcoming, None)
+        if first is None:
+            return
+        yield self._load_chunk(first)
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vico-mcap")
         pending: deque[Future[tuple[ChunkIndex, memoryview]]] = deque()
-        upcoming = iter(chunks)
         try:
             for index in islice(upcoming, 2):
                 pending.append(pool.submit(self._load_chunk, index))
