@@ -62,7 +62,11 @@ _POLL_S = 0.5  # how often a waiting parent checks that the child is alive
 
 
 def process_reader_available() -> bool:
-    """Whether a reader process can run beside the caller on a core of its own."""
+    """Whether a reader process can run beside the caller on a core of its own: two cores or
+    more, and a caller that may have children (a daemonic process, such as a worker of
+    ``multiprocessing.Pool`` or of a dask cluster, may not)."""
+    if mp.current_process().daemon:
+        return False
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
@@ -178,6 +182,12 @@ class ProcessEvents:
         slots: int = 6,
     ) -> None:
         self.path = log.path
+        if mp.current_process().daemon:
+            msg = (
+                f"{log.path}: a daemonic process (a multiprocessing.Pool or dask worker) cannot "
+                "start a reader process; read in the thread"
+            )
+            raise LogError(msg)
         streams = log.sensor_streams()
         from .logs import StreamKind
 

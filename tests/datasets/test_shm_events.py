@@ -173,3 +173,29 @@ def test_run_localizer_gives_the_same_estimates_with_either_reader(tmp_path: Pat
         np.testing.assert_array_equal(x.T_world_cam, y.T_world_cam)
     with pytest.raises(Exception, match="reader must be auto, process or thread"):
         run_localizer(log, localizer, reader="fiber")
+
+
+def _in_daemonic_worker(path: str) -> tuple[bool, int, str]:
+    from vico.datasets.shm_events import process_reader_available
+
+    with open_log(Path(path)) as log:
+        available = process_reader_available()
+        frames = sum(isinstance(e, RGBDFrame) for e in log.events())
+        try:
+            ProcessEvents(log)
+        except LogError as exc:
+            return available, frames, str(exc)
+    return available, frames, ""
+
+
+def test_a_daemonic_worker_reads_in_its_thread(tmp_path: Path) -> None:
+    """Workers of multiprocessing.Pool and dask are daemonic and may not have children: the
+    reader process is not offered there, and asking for it is a clear error."""
+    import multiprocessing as mp
+
+    b, _, _ = sensor_log("mcap-ros2", n=3)
+    path = b.write(log_path(tmp_path, "mcap-ros2"))
+    with mp.get_context("spawn").Pool(1) as pool:
+        available, frames, error = pool.apply(_in_daemonic_worker, (str(path),))
+    assert not available and frames == 3
+    assert "a daemonic process" in error and str(path) in error
