@@ -23,6 +23,47 @@ HERE = Path(__file__).resolve().parent
 TUM = HERE.parents[1] / "shared" / "data" / "tum" / "rgbd_dataset_freiburg1_xyz_first150"
 
 
+def _decode_until_stopped(path: str, streams: dict[str, bool], stop: Any) -> None:
+    """A child that reads and decodes the log over and over, discarding the events."""
+    from vico.datasets.logs import open_log
+
+    with open_log(Path(path)) as log:
+        while not stop.is_set():
+            for _ in log.events(**streams):
+                if stop.is_set():
+                    return
+
+
+def alone_beside_a_decoder(
+    localizer: Any, initial: Any, events: list[Any], path: Path, streams: dict[str, bool]
+) -> float:
+    """Seconds of the localizer alone on decoded events while another process decodes the log
+    flat out: what sharing the two cores with decoding costs, with no hand-over at all."""
+    import multiprocessing as mp
+
+    from vico.datasets.types import RGBDFrame
+
+    ctx = mp.get_context("fork")
+    stop = ctx.Event()
+    child = ctx.Process(target=_decode_until_stopped, args=(str(path), streams, stop), daemon=True)
+    child.start()
+    try:
+        time.sleep(0.5)  # let it reach the steady state
+        localizer.reset(initial)
+        t0 = time.perf_counter()
+        for e in events:
+            if isinstance(e, RGBDFrame):
+                localizer.update_frame(e)
+            else:
+                localizer.update_imu(e)
+        return time.perf_counter() - t0
+    finally:
+        stop.set()
+        child.join(timeout=10)
+        if child.is_alive():
+            child.kill()
+
+
 def measure(path: Path, name: str, repeat: int) -> dict[str, Any]:
     from vico.datasets.logs import open_log
     from vico.datasets.types import RGBDFrame
@@ -41,8 +82,16 @@ def measure(path: Path, name: str, repeat: int) -> dict[str, Any]:
         events = list(
             log.events(rgb=Need.RGB in needs, depth=Need.DEPTH in needs, imu=Need.IMU in needs)
         )
-        best = {"alone": math.inf, "thread": math.inf, "process": math.inf}
+        best = {"alone": math.inf, "busy": math.inf, "thread": math.inf, "process": math.inf}
+        streams = {
+            "rgb": Need.RGB in needs,
+            "depth": Need.DEPTH in needs,
+            "imu": Need.IMU in needs,
+        }
         for _ in range(repeat):
+            best["busy"] = min(
+                best["busy"], alone_beside_a_decoder(localizer, initial, events, path, streams)
+            )
             localizer.reset(initial)
             t0 = time.perf_counter()
             for e in events:
@@ -87,7 +136,8 @@ def main() -> None:
         r = measure(path, name, args.repeat)
         rows.append(r)
         print(
-            f"{r['log']:40s} {name:15s} alone {r['alone']:6.2f} s  thread {r['thread']:6.2f} s "
+            f"{r['log']:40s} {name:15s} alone {r['alone']:6.2f} s  beside a decoder "
+            f"{r['busy']:6.2f} s (+{100 * (r['busy'] / r['alone'] - 1):5.1f} %)  thread {r['thread']:6.2f} s "
             f"(+{100 * (r['thread'] / r['alone'] - 1):5.1f} %)  process {r['process']:6.2f} s "
             f"(+{100 * (r['process'] / r['alone'] - 1):5.1f} %)  auto: "
             f"{'process' if r['heavy'] else 'thread'}",
@@ -103,14 +153,17 @@ def main() -> None:
         "Wall seconds of the localizer alone on events decoded beforehand, and of `run_localizer` "
         "reading the log in the localizer's thread or in a child process that hands frames over "
         f"through shared memory; best of {args.repeat} interleaved runs, 2 cores. `auto` takes the "
-        "process where decoding is heavy (PNG / JPEG, depth registration).",
+        'process where decoding is heavy (PNG / JPEG, depth registration). "Beside a decoder": the '
+        "localizer alone on its decoded events while another process decodes the same log flat "
+        "out, handing nothing over: what sharing the two cores with decoding costs by itself.",
         "",
-        "| log | localizer | frames | alone [s] | thread [s] | process [s] | thread overhead | process overhead | auto |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        "| log | localizer | frames | alone [s] | alone beside a decoder [s] | thread [s] | process [s] | beside a decoder | thread overhead | process overhead | auto |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     lines.extend(
-        f"| {r['log']} | {r['localizer']} | {r['frames']} | {r['alone']:.2f} | {r['thread']:.2f} "
-        f"| {r['process']:.2f} | +{100 * (r['thread'] / r['alone'] - 1):.1f} % "
+        f"| {r['log']} | {r['localizer']} | {r['frames']} | {r['alone']:.2f} | {r['busy']:.2f} "
+        f"| {r['thread']:.2f} | {r['process']:.2f} | +{100 * (r['busy'] / r['alone'] - 1):.1f} % "
+        f"| +{100 * (r['thread'] / r['alone'] - 1):.1f} % "
         f"| +{100 * (r['process'] / r['alone'] - 1):.1f} % "
         f"| {'process' if r['heavy'] else 'thread'} |"
         for r in rows
