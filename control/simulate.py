@@ -446,7 +446,7 @@ class TrackingResult:
         }
 
     def metrics(self) -> dict[str, Any]:
-        """The ``control.*`` keys of DESIGN.md's ``metrics.json``."""
+        """The ``control.*`` keys of ``metrics.json`` (the README's table)."""
         s = self.summary()
         keys = (
             "law",

@@ -48,8 +48,8 @@ headers of ``third-party/realsense-file/rosbag/msgs``):
   ``ros::TIME_MIN`` (1 ns) for the static description (info, stream info, camera_info,
   extrinsics, the initial option values, ``/file_version``). So vico stamps frames by their
   header, which is what librealsense's ``ros_reader`` does too.
-* ``header.frame_id`` is no frame name. Older writers put ``"0"`` there (a ``TODO_CORRECT_ME``
-  in ``ros_writer.cpp``). Newer ones reuse the field as a version marker (``header.version``
+* ``header.frame_id`` is no frame name. Older writers put ``"0"`` there (a placeholder that
+  ``ros_writer.cpp`` marks for correction). Newer ones reuse the field as a version marker (``header.version``
   in librealsense's ``std_msgs/Header.h``) and write ``"1"``; with ``"1"``, their
   ``sensor_msgs/Image`` serializer appends a ``float32 depth_units`` after ``data`` (the
   depth frame's metres per unit, 0 on other streams) while the connection still declares the

@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 import re
 import warnings
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,25 +50,15 @@ def numeric_table(
     ``values`` holds every column. One pass of NumPy's C ``loadtxt`` (the stamp column read as
     text, the others as float64).
     """
-    if "#" in text and not _comments_only_at_line_starts(text):
-        return None  # a '#' after data: the line parser decides what it is
     if "," in text:
         text = text.replace(",", " ")
     first = [("t", f"S{_STAMP_WIDTH}")] if stamps else [("t", "f8")]
     dtype = np.dtype(first + [(f"v{i}", "f8") for i in range(1, n_fields)])
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-            table = np.loadtxt(io.StringIO(text), comments="#", ndmin=1, dtype=dtype)
-    except ValueError:
-        return None
-    if table.shape[0] == 0:
+    table = _load(text, dtype)
+    if table is None:
         return None
     names = list(dtype.names or ())
-    numbers = names if not stamps else names[1:]
-    values = np.empty((table.shape[0], len(numbers)))
-    for k, name in enumerate(numbers):
-        values[:, k] = table[name]
+    values = _float_columns(table, names if not stamps else names[1:])
     if not stamps:
         return None, values
     stamp_ns = stamps_text_to_ns(table["t"])
@@ -143,25 +134,32 @@ def euroc_table(text: str) -> tuple[NDArray[np.int64], NDArray[np.float64]] | No
     columns after them (``x y z qw qx qy qz``; any further columns are skipped), or ``None``
     when the line parser must read it (a row with fewer than 8 fields, a token that is not a
     number, a ``#`` after data)."""
-    if "#" in text and not _comments_only_at_line_starts(text):
-        return None
     dtype = np.dtype([("t", "i8")] + [(f"v{i}", "f8") for i in range(1, 8)])
+    table = _load(text, dtype, delimiter=",", usecols=range(8))
+    if table is None:
+        return None
+    values = _float_columns(table, [f"v{k}" for k in range(1, 8)])
+    return np.ascontiguousarray(table["t"]), values
+
+
+def _load(text: str, dtype: np.dtype[Any], **options: Any) -> NDArray[Any] | None:
+    """One pass of NumPy's C ``loadtxt`` into the structured ``dtype`` (whole-line ``#``
+    comments and blank lines skipped), or ``None`` when the line parser must read the text:
+    a ``#`` after data, a row of another length, a token that is not a number, no rows."""
+    if "#" in text and not _comments_only_at_line_starts(text):
+        return None  # a '#' after data: the line parser decides what it is
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            table = np.loadtxt(
-                io.StringIO(text),
-                comments="#",
-                delimiter=",",
-                usecols=range(8),
-                ndmin=1,
-                dtype=dtype,
-            )
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+            table = np.loadtxt(io.StringIO(text), comments="#", ndmin=1, dtype=dtype, **options)
     except ValueError:
         return None
-    if table.shape[0] == 0:
-        return None
-    values = np.empty((table.shape[0], 7))
-    for k in range(7):
-        values[:, k] = table[f"v{k + 1}"]
-    return np.ascontiguousarray(table["t"]), values
+    return table if table.shape[0] else None
+
+
+def _float_columns(table: NDArray[Any], names: list[str]) -> NDArray[np.float64]:
+    """The fields ``names`` of a structured table as one ``(rows, len(names))`` float array."""
+    values = np.empty((table.shape[0], len(names)))
+    for k, name in enumerate(names):
+        values[:, k] = table[name]
+    return values

@@ -669,7 +669,7 @@ class Marker:
 
 @dataclass(frozen=True, eq=False)
 class MarkerMap:
-    """The markers of a scene, keyed by ``(dictionary, id)``; YAML as in DESIGN.md."""
+    """The markers of a scene, keyed by ``(dictionary, id)``; YAML as :meth:`to_dict` and :meth:`from_dict` write and read it."""
 
     markers: tuple[Marker, ...]
     dictionary: str = DEFAULT_DICTIONARY

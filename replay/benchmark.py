@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 
-#: The columns of ``benchmark.csv`` (DESIGN.md), then where the cell's report is and why it failed.
+#: The columns of ``benchmark.csv`` (the README), then where the cell's report is and why it failed.
 COLUMNS = (
     "log",
     "localizer",
