@@ -1,26 +1,28 @@
-"""What the replay pipeline adds to a localizer's own time, and the benchmark grid's speed-up with 2 workers.
+"""What the replay pipeline adds to a localizer's own time: per frame and fixed, end to end.
 
-1. Overhead: a 640x480 log is decoded into memory once; the localizer alone is timed on
-   those frames (its ``update_imu``/``update_frame`` calls only). Then ``vico replay`` runs end
-   to end on the same log (reading, localizer, evaluation, the TA controller on the estimates
-   and on the ground truth, every output file and the HTML report). Target (issue 8): the
-   pipeline adds at most 15 % to the localizer's time. CPU seconds (every thread) are measured
-   beside the wall time: the localizer alone keeps more than one core busy (OpenCV's pool), and
-   the replay adds decompression (the reader's thread), control and writing, so on N cores the
-   replay cannot end before its CPU seconds / N; that bound, as an overhead, is reported too.
-2. Grid: the ``vico benchmark`` command (a fresh process each time, as users run it) on 2 logs
-   x every localizer with ``--jobs 1`` and ``--jobs 2``. Target: at least 1.7x with 2 workers on
-   this 2-core machine. One worker lets OpenCV use every core (ArUco and ORB detection run in
-   its thread pool); two workers get one core each. So the speed-up is also given against one
-   worker held to one core (``OPENCV_FOR_THREADS_NUM=1``): how well the workers themselves scale,
-   and with the ceiling N x (one worker's wall time) / (two workers' CPU seconds).
+1. Per localizer, on two lengths of the same 640x480 zstd log (``handheld``, 5 s and 20 s):
+   - **alone**: the log decoded into memory first, then the localizer's own calls timed
+     (``update_imu``/``update_frame`` only), as ``benchmarks/localizer_speed.py`` does;
+   - **replay**: the ``vico replay LOG --localizer NAME --controller ta`` command in a fresh
+     process, from process start to exit (reading, decoding, localizer, evaluation, the TA
+     controller on the estimates and on the ground truth, every output file, the HTML report).
+   The per-frame cost of each is the slope between the two lengths; the replay's **fixed cost**
+   is its line's value at zero frames. Targets: per-frame overhead (replay slope over alone
+   slope) <= 15 %; fixed cost <= 1.5 s; the ``timing.fps`` the replay records within 10 % of
+   the localizer alone (frames over its time on the 20 s log).
+2. ``vico --help`` and ``vico inspect LOG`` from process start to exit (target < 0.5 s).
+3. Grid: the ``vico benchmark`` command (a fresh process) on 2 logs x every localizer with
+   ``--jobs 1`` and ``--jobs 2``. Target: at least 1.8x with 2 workers on 2 cores.
 
-    .venv/bin/python benchmarks/replay_overhead.py [--seconds 20] [--localizers marker-ekf,p2plane]
+Each timed command runs ``--repeat`` times (best taken: the machine is shared).
+
+    .venv/bin/python benchmarks/replay_overhead.py [--localizers marker-ekf,p2plane] [--repeat 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import shutil
@@ -32,6 +34,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 CACHE = HERE / "out"
+VICO = Path(sys.executable).with_name("vico")
+SECONDS = (5.0, 20.0)
 
 
 def cached_log(scenario: str, seconds: float, size: tuple[int, int]) -> Path:
@@ -50,9 +54,8 @@ def cached_log(scenario: str, seconds: float, size: tuple[int, int]) -> Path:
     return path
 
 
-def localizer_alone(log_path: Path, name: str) -> tuple[float, float, int]:
-    """Wall and CPU seconds (every thread) of the localizer's calls on frames decoded beforehand,
-    and the frame count."""
+def localizer_alone(log_path: Path, name: str) -> tuple[float, int]:
+    """Wall seconds of the localizer's calls on events decoded beforehand, and the frame count."""
     from vico.datasets.logs import open_log
     from vico.datasets.memory import retained_heap
     from vico.datasets.types import ImuSample
@@ -75,71 +78,86 @@ def localizer_alone(log_path: Path, name: str) -> tuple[float, float, int]:
     localizer.reset(initial)
     frames = 0
     with retained_heap():  # the allocator setting the pipeline's reading loop runs under
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0 = time.perf_counter()
         for event in events:
             if isinstance(event, ImuSample):
                 localizer.update_imu(event)
             else:
                 localizer.update_frame(event)
                 frames += 1
-        return time.perf_counter() - t0, time.process_time() - c0, frames
+        return time.perf_counter() - t0, frames
 
 
-def pipeline(log_path: Path, name: str) -> tuple[float, float, dict[str, float]]:
-    """Wall and CPU seconds (every thread) of one ``replay`` with the TA controller, and its stages."""
-    from vico.replay.run import ReplayOptions, replay
+def command(args: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
+    """Wall and CPU seconds (the process and its children) of one command, start to exit."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    done = subprocess.run(args, capture_output=True, text=True, check=False, env=env)
+    elapsed = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode != 0:
+        msg = f"{' '.join(args)} failed: {done.stderr.strip()}"
+        raise SystemExit(msg)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return elapsed, cpu
 
-    with tempfile.TemporaryDirectory() as tmp:
-        t0, c0 = time.perf_counter(), time.process_time()
-        result = replay(log_path, tmp, ReplayOptions(localizer=name, controller="ta"))
-        return time.perf_counter() - t0, time.process_time() - c0, result.seconds
+
+def replay_command(log_path: Path, name: str, repeat: int) -> tuple[float, float, float | None]:
+    """Best wall time of ``vico replay`` (fresh process), its CPU seconds, and ``timing.fps``."""
+    best: tuple[float, float, float | None] | None = None
+    for _ in range(repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            args = [str(VICO), "replay", str(log_path), "--localizer", name]
+            args += ["--controller", "ta", "--out", tmp, "--quiet"]
+            wall, cpu = command(args)
+            metrics = json.loads(next(Path(tmp).glob("*/*/metrics.json")).read_text())
+            fps = metrics.get("timing", {}).get("fps")
+        if best is None or wall < best[0]:
+            best = (wall, cpu, fps)
+    assert best is not None
+    return best
 
 
-def bare_read(log_path: Path) -> float:
-    """CPU seconds of a bare ``mcap`` iteration over every message of the file (nothing decoded)."""
-    from mcap.reader import make_reader
-
-    c0 = time.process_time()
-    with log_path.open("rb") as handle:
-        for _ in make_reader(handle).iter_messages():
-            pass
-    return time.process_time() - c0
+def best_command(args: list[str], repeat: int) -> float:
+    return min(command(args)[0] for _ in range(repeat))
 
 
 def grid(
     logs: list[Path], names: list[str], jobs: int, one_core: bool = False
-) -> tuple[float, float]:
+) -> tuple[float, float, str]:
     """Wall and CPU seconds (the command and its workers) of ``vico benchmark LOGS --localizers
-    NAMES --jobs JOBS`` in a fresh process."""
-    vico = Path(sys.executable).with_name("vico")
+    NAMES --jobs JOBS`` in a fresh process, and the line it printed about its workers."""
     with tempfile.TemporaryDirectory() as tmp:
-        command = [str(vico), "benchmark", *map(str, logs), "--localizers", ",".join(names)]
-        command += ["--jobs", str(jobs), "--out", str(Path(tmp) / "b"), "--quiet"]
+        args = [str(VICO), "benchmark", *map(str, logs), "--localizers", ",".join(names)]
+        args += ["--jobs", str(jobs), "--out", str(Path(tmp) / "b")]
         env = dict(os.environ, OPENCV_FOR_THREADS_NUM="1") if one_core else None
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        done = subprocess.run(command, capture_output=True, text=True, check=False, env=env)
+        done = subprocess.run(args, capture_output=True, text=True, check=False, env=env)
         elapsed = time.perf_counter() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if done.returncode != 0:
             print(f"  vico benchmark --jobs {jobs} failed: {done.stderr.strip()}", file=sys.stderr)
         cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        return elapsed, cpu
+        workers = next(
+            (line.strip() for line in (done.stdout + done.stderr).splitlines() if "worker" in line),
+            "",
+        )
+        return elapsed, cpu, workers
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
-        "--seconds", type=float, default=20.0, help="length of the overhead log [s]"
-    )
-    parser.add_argument(
         "--localizers",
-        default="marker-ekf,marker-ekf-imu,p2plane",
+        default="marker,marker-ekf,marker-ekf-imu,p2plane,kiss-icp,rgbd-odometry,orb-vo",
         help="localizers for the overhead",
     )
+    parser.add_argument("--repeat", type=int, default=2, help="runs of each command (best)")
     parser.add_argument(
         "--grid-seconds", type=float, default=20.0, help="length of each grid log [s]"
     )
+    parser.add_argument("--no-grid", action="store_true", help="skip the benchmark grid")
     parser.add_argument(
         "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
     )
@@ -147,71 +165,98 @@ def main() -> None:
     cores = (
         len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     )
-    log = cached_log("handheld", args.seconds, (640, 480))
+    short, long = (cached_log("handheld", s, (640, 480)) for s in SECONDS)
+    help_s = best_command([str(VICO), "--help"], 5)
+    inspect_s = best_command([str(VICO), "inspect", str(long)], 5)
+    print(f"vico --help {help_s:.2f} s, vico inspect {inspect_s:.2f} s", flush=True)
     rows = []
-    decompress = min(bare_read(log) for _ in range(3))
     for name in [n.strip() for n in args.localizers.split(",") if n.strip()]:
-        alone, alone_cpu, frames = localizer_alone(log, name)
-        total, total_cpu, stages = pipeline(log, name)
-        overhead = total / alone - 1.0
-        bound = max(alone, total_cpu / cores) / alone - 1.0
-        rows.append((name, frames, alone, alone_cpu, total, total_cpu, overhead, bound, stages))
-        stage_text = ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if k != "total")
+        alone = [
+            min(localizer_alone(path, name)[0] for _ in range(args.repeat))
+            for path in (short, long)
+        ]
+        frames = [localizer_alone(path, name)[1] for path in (short, long)]
+        runs = [replay_command(path, name, args.repeat) for path in (short, long)]
+        dn = frames[1] - frames[0]
+        slope_alone = (alone[1] - alone[0]) / dn
+        slope_replay = (runs[1][0] - runs[0][0]) / dn
+        fixed = runs[0][0] - slope_replay * frames[0]
+        overhead = slope_replay / slope_alone - 1.0
+        fps_alone = frames[1] / alone[1]
+        fps_replay = runs[1][2]
+        row = {
+            "name": name,
+            "frames": frames,
+            "alone": alone,
+            "replay": [r[0] for r in runs],
+            "cpu": [r[1] for r in runs],
+            "slope_alone_ms": 1e3 * slope_alone,
+            "slope_replay_ms": 1e3 * slope_replay,
+            "overhead": overhead,
+            "fixed": fixed,
+            "fps_alone": fps_alone,
+            "fps_replay": fps_replay,
+        }
+        rows.append(row)
         print(
-            f"{name:15s} {frames} frames  alone {alone:6.2f} s ({alone_cpu / alone:.2f} cores)"
-            f"  replay {total:6.2f} s (CPU {total_cpu:.2f} s)  overhead {overhead * 100:5.1f} %"
-            f"  least its CPU allows on {cores} cores {bound * 100:5.1f} %  ({stage_text})",
+            f"{name:15s} frames {frames[0]}/{frames[1]}  alone {alone[0]:.2f}/{alone[1]:.2f} s"
+            f"  replay {runs[0][0]:.2f}/{runs[1][0]:.2f} s  per frame {1e3 * slope_alone:.2f} ->"
+            f" {1e3 * slope_replay:.2f} ms ({overhead * 100:+.1f} %)  fixed {fixed:.2f} s"
+            f"  fps alone {fps_alone:.0f}, in the replay {fps_replay or float('nan'):.0f}",
             flush=True,
         )
-    grid_logs = [
-        cached_log(s, args.grid_seconds, (640, 480)) for s in ("handheld", "marker-dropout")
-    ]
-    from vico.localizers import available
+    grid_text: list[str] = []
+    if not args.no_grid:
+        grid_logs = [
+            cached_log(s, args.grid_seconds, (640, 480)) for s in ("handheld", "marker-dropout")
+        ]
+        from vico.localizers import available
 
-    grid_names = sorted(available())
-    one, one_cpu = grid(grid_logs, grid_names, 1)
-    single, _ = grid(grid_logs, grid_names, 1, one_core=True)
-    two, two_cpu = grid(grid_logs, grid_names, 2)
-    ceiling = cores * one / two_cpu
-    print(
-        f"grid 2 logs x {len(grid_names)} localizers: --jobs 1 {one:.1f} s (CPU {one_cpu:.1f} s, "
-        f"{one_cpu / one:.2f} cores; one core per cell: {single:.1f} s), --jobs 2 {two:.1f} s "
-        f"(CPU {two_cpu:.1f} s), speed-up {one / two:.2f}x ({single / two:.2f}x against one core; "
-        f"at most {ceiling:.2f}x with this CPU on {cores} cores)",
-        flush=True,
-    )
+        grid_names = sorted(available())
+        one, one_cpu, one_workers = grid(grid_logs, grid_names, 1)
+        two, two_cpu, two_workers = grid(grid_logs, grid_names, 2)
+        print(
+            f"grid 2 logs x {len(grid_names)} localizers: --jobs 1 {one:.1f} s (CPU {one_cpu:.1f} s,"
+            f" {one_cpu / one:.2f} cores), --jobs 2 {two:.1f} s (CPU {two_cpu:.1f} s), speed-up"
+            f" {one / two:.2f}x  [{one_workers} | {two_workers}]",
+            flush=True,
+        )
+        grid_text = [
+            "",
+            f"`vico benchmark` (the command, a fresh process each) on 2 logs ({args.grid_seconds:g} s, 640x480:"
+            f" handheld, marker-dropout) x {', '.join(grid_names)}:",
+            f"`--jobs 1` {one:.1f} s (CPU {one_cpu:.1f} s: {one_cpu / one:.2f} cores busy on average),"
+            f" `--jobs 2` {two:.1f} s (CPU {two_cpu:.1f} s), speed-up **{one / two:.2f}x** (target >= 1.8x).",
+            f"What the command said: `{one_workers}`; `{two_workers}`.",
+        ]
     if not args.no_write:
         from results_md import update_section
 
         lines = [
-            "## Replay overhead and benchmark grid (`benchmarks/replay_overhead.py`)",
+            "## Replay overhead and fixed cost (`benchmarks/replay_overhead.py`)",
             "",
-            "`vico replay` end to end (reading, localizer, evaluation, TA controller on the estimates and on the",
-            "ground truth, every output file, the HTML report) against the localizer alone on the same frames,",
-            f"decoded beforehand; `handheld`, 640x480, {args.seconds:g} s. Target: at most +15 %. CPU seconds count every",
-            "thread: OpenCV runs ArUco detection on both cores and the MCAP reader decompresses in its own thread, so the",
-            f"localizer alone already keeps more than one core busy. On {cores} cores no schedule of the replay's CPU work",
-            "can end before (replay CPU) / cores: the last column is the overhead that bound leaves. Decompression alone",
-            f"(a bare `mcap` iteration of the file) takes {decompress:.2f} s of CPU.",
+            "`vico replay LOG --localizer NAME --controller ta` from process start to exit (reading, decoding, localizer,",
+            "evaluation, the TA controller on the estimates and on the ground truth, every output file, the HTML report)",
+            f"on `handheld` 640x480 zstd logs of {SECONDS[0]:g} s and {SECONDS[1]:g} s, against the localizer alone on the",
+            "same frames decoded beforehand. Per frame: the slope between the two lengths; fixed cost: the replay's line",
+            f"at zero frames. Best of {args.repeat} runs each, {cores} cores. Targets: per-frame overhead <= +15 %, fixed cost",
+            "<= 1.5 s, the replay's `timing.fps` within 10 % of the localizer alone.",
             "",
-            "| localizer | frames | alone [s] | alone cores | replay [s] | replay CPU [s] | overhead | least overhead the CPU allows | stages [s] |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+            f"`vico --help` {help_s:.2f} s, `vico inspect` (the 20 s log) {inspect_s:.2f} s (target < 0.5 s, best of 5).",
+            "",
+            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | fixed cost [s] | fps alone | `timing.fps` |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
-        for name, frames, alone, alone_cpu, total, total_cpu, overhead, bound, stages in rows:
-            stage_text = ", ".join(f"{k} {v:.2f}" for k, v in stages.items() if k != "total")
+        for r in rows:
+            fps_replay = r["fps_replay"]
             lines.append(
-                f"| {name} | {frames} | {alone:.2f} | {alone_cpu / alone:.2f} | {total:.2f} | {total_cpu:.2f} "
-                f"| {overhead * 100:+.1f} % | {bound * 100:+.1f} % | {stage_text} |"
+                f"| {r['name']} | {r['frames'][0]} / {r['frames'][1]} | {r['alone'][0]:.2f} / {r['alone'][1]:.2f}"
+                f" | {r['replay'][0]:.2f} / {r['replay'][1]:.2f} | {r['cpu'][0]:.2f} / {r['cpu'][1]:.2f}"
+                f" | {r['slope_alone_ms']:.2f} | {r['slope_replay_ms']:.2f} | {r['overhead'] * 100:+.1f} %"
+                f" | {r['fixed']:.2f} | {r['fps_alone']:.0f} | {fps_replay or float('nan'):.0f} |"
             )
-        lines += [
-            "",
-            f"`vico benchmark` (the command, a fresh process each) on 2 logs ({args.grid_seconds:g} s, 640x480) x {', '.join(grid_names)}:",
-            f"`--jobs 1` {one:.1f} s (CPU {one_cpu:.1f} s: {one_cpu / one:.2f} cores busy on average), `--jobs 2` {two:.1f} s "
-            f"(CPU {two_cpu:.1f} s), speed-up **{one / two:.2f}x** (target >= 1.7x).",
-            f"Two workers cannot beat {cores} x (`--jobs 1` wall) / (`--jobs 2` CPU) = **{ceiling:.2f}x** on {cores} cores, because",
-            "one worker already uses the second core (OpenCV's pool, the reader's decompression thread). Held to one",
-            f"OpenCV thread (`OPENCV_FOR_THREADS_NUM=1`) `--jobs 1` takes {single:.1f} s, and two workers scale **{single / two:.2f}x** over it.",
-        ]
+        lines += grid_text
+        lines += ["", "`.venv/bin/python benchmarks/replay_overhead.py`"]
         update_section("replay_overhead", "\n".join(lines))
     shutil.rmtree(CACHE / "tmp", ignore_errors=True)
 
