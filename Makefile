@@ -33,6 +33,9 @@ $(PY):
 $(VENV)/.installed: $(PY) pyproject.toml $(PKG_FILES)
 	@echo "vico: installing vico (editable, strict) with the dev extra into $(VENV)"
 	$(PY) -m pip install --quiet -e '.[dev]' --config-settings editable_mode=strict
+	@# byte-compile vico's own modules once (pip does it for the other packages): where
+	@# PYTHONDONTWRITEBYTECODE is set, every command would otherwise compile them again (0.2 s)
+	$(PY) -m compileall -q build
 	@touch $@
 
 # Open3D needs libusb-1.0 at import time (Debian package libusb-1.0-0).
