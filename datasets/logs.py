@@ -158,6 +158,11 @@ class Item:
 _IMU_FIRST = 0
 _FRAME_NEXT = 1
 
+#: Metadata record names vico writes into its MCAP logs and reads back.
+METADATA_MARKER_MAP = "vico.marker_map"  # {"yaml": <MarkerMap YAML>}
+METADATA_T_CAM_IMU = "vico.T_cam_imu"  # {"matrix": <JSON 4x4 rows>}
+METADATA_INFO = "vico.info"  # free-form {str: str}
+
 
 _Ready = tuple[int, int, int, Callable[[], "RGBDFrame | ImuSample"]]  # stamp, order, seq, make
 
@@ -316,8 +321,6 @@ class Log(abc.ABC):
 
     def marker_map(self) -> MarkerMap | None:
         """The marker map the log carries (vico writes it into MCAP metadata), or ``None``."""
-        from .mcap_writer import METADATA_MARKER_MAP
-
         record = self.metadata().get(METADATA_MARKER_MAP)
         if record is None:
             return None
@@ -328,14 +331,10 @@ class Log(abc.ABC):
 
     def T_cam_imu_source(self) -> str | None:
         """Where :meth:`T_cam_imu` comes from (``None`` when the log carries none)."""
-        from .mcap_writer import METADATA_T_CAM_IMU
-
         return "metadata" if METADATA_T_CAM_IMU in self.metadata() else None
 
     def T_cam_imu(self) -> NDArray[np.float64] | None:
         """The camera-IMU extrinsics the log carries (maps IMU-frame points into the camera frame)."""
-        from .mcap_writer import METADATA_T_CAM_IMU
-
         record = self.metadata().get(METADATA_T_CAM_IMU)
         if record is None:
             return None

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from .codecs import encode_depth_16uc1
 from .errors import LogError
 from .geometry import pose_to_pq
+from .logs import METADATA_INFO, METADATA_MARKER_MAP, METADATA_T_CAM_IMU  # names vico writes
 from .rosmsg import encode_pose_stamped, encode_tf_message
 from .types import CameraIntrinsics, MarkerMap
 
@@ -35,11 +36,6 @@ __all__ = [
     "McapLogWriter",
     "ros2_msgdef",
 ]
-
-#: Metadata record names vico writes and reads.
-METADATA_MARKER_MAP = "vico.marker_map"  # {"yaml": <MarkerMap YAML>}
-METADATA_T_CAM_IMU = "vico.T_cam_imu"  # {"matrix": <JSON 4x4 rows>}
-METADATA_INFO = "vico.info"  # free-form {str: str}
 
 _COMPRESSION = {
     "zstd": CompressionType.ZSTD,

@@ -78,6 +78,9 @@ class McapLog(RosLog):
         self._summary: Summary = summary
         self._fd = self._file.fileno()
         self._decoders: dict[int, Callable[[bytes | memoryview], Any] | None] = {}
+        # the last chunk a pass opened with: the first-message reads of opening a log (camera
+        # info, first colour, first depth) usually all start in the same chunk
+        self._opening: tuple[int, tuple[ChunkIndex, memoryview]] | None = None
 
     def _scan_summary(self) -> Summary:
         """Build channel, schema and count tables by reading a file that has no summary section."""
@@ -116,6 +119,7 @@ class McapLog(RosLog):
     def close(self) -> None:
         if not self._closed:
             self._file.close()
+        self._opening = None
         super().close()
 
     # -- tables
@@ -311,12 +315,15 @@ class McapLog(RosLog):
 
         The first chunk is loaded in the caller's thread and the worker starts only when a
         second is asked for: a read of a stream's first message (``vico inspect``, the first
-        frame) decompresses one chunk, not three."""
+        frame) decompresses one chunk, not three. That first chunk is kept until a pass starts
+        from another one, so the reads of one stream's first message after another's reuse it."""
         upcoming = iter(chunks)
         first = next(upcoming, None)
         if first is None:
             return
-        yield self._load_chunk(first)
+        if self._opening is None or self._opening[0] != first.chunk_start_offset:
+            self._opening = (first.chunk_start_offset, self._load_chunk(first))
+        yield self._opening[1]
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vico-mcap")
         pending: deque[Future[tuple[ChunkIndex, memoryview]]] = deque()
         try:
