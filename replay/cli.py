@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -35,15 +36,16 @@ _COMMAND_MODULES = (
     "vico.replay.cli_synth",
 )
 
-app = typer.Typer(
-    name="vico",
-    help="Replay RGB-D camera logs through camera localizers, score them, drive the KUKA LWR IV controller.",
-    add_completion=False,
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    rich_markup_mode=None,
-    context_settings={"help_option_names": ["-h", "--help"]},
-)
+_APP_SETTINGS: dict[str, Any] = {
+    "name": "vico",
+    "help": "Replay RGB-D camera logs through camera localizers, score them, drive the KUKA LWR IV controller.",
+    "add_completion": False,
+    "no_args_is_help": True,
+    "pretty_exceptions_enable": False,
+    "rich_markup_mode": None,
+    "context_settings": {"help_option_names": ["-h", "--help"]},
+}
+app = typer.Typer(**_APP_SETTINGS)
 
 out_console = Console(highlight=False, soft_wrap=True)
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -67,6 +69,31 @@ def _error_line(message: str) -> None:
     err_console.print(f"vico: error: {text}", markup=False)
 
 
+def _app_for(args: Sequence[str]) -> typer.Typer:
+    """``app`` with only the command ``args`` name, when it names one.
+
+    Typer builds the click command of every registered command on each call (their signatures,
+    types and help texts: 0.06 s for all of them); a command line runs one. ``vico --help``,
+    ``vico`` alone and unknown commands get the full ``app`` (its help lists every command; its
+    usage error lists the choices).
+    """
+    if not args or args[0].startswith("-"):
+        return app
+    chosen = [c for c in app.registered_commands if _command_name(c) == args[0]]
+    if len(chosen) != 1:
+        return app
+    single = typer.Typer(**_APP_SETTINGS)
+    single.registered_callback = app.registered_callback
+    single.registered_commands = chosen
+    return single
+
+
+def _command_name(info: Any) -> str:
+    if info.name:
+        return str(info.name)
+    return str(info.callback.__name__).lower().replace("_", "-")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``vico`` console script; returns the exit status."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -74,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if debug:
         args = [a for a in args if a != "--debug"]
     try:
-        result = app(args=args, prog_name="vico", standalone_mode=False)
+        result = _app_for(args)(args=args, prog_name="vico", standalone_mode=False)
     except VicoError as exc:
         if debug:
             raise
