@@ -58,6 +58,11 @@ _IMAGE_LAYOUT: dict[str, tuple[np.dtype[Any], int]] = {
 @cache
 def ros2_msgdef(msgtype: str) -> str:
     """The ROS 2 message definition text (with its dependencies) of ``pkg/msg/Type``."""
+    from .ros2_msgdefs import MSGDEFS
+
+    known = MSGDEFS.get(msgtype)
+    if known is not None:
+        return known
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_HUMBLE)

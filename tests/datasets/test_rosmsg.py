@@ -10,6 +10,7 @@ from rosfixtures import compressed_msg, image_msg, imu_msg, typestore
 
 from vico.datasets.errors import LogError
 from vico.datasets.mcap_writer import ros2_msgdef
+from vico.datasets.ros2_msgdefs import MSGDEFS
 from vico.datasets.rosmsg import (
     normalize_msgtype,
     parse_cdr_compressed_image,
@@ -238,3 +239,19 @@ def test_series_encoder_rejects_stamps_beyond_ros_time() -> None:
 
     with pytest.raises(ValueError, match="int32"):
         encode_point_stamped_series(np.array([2**31 * 10**9]), "world", np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize("msgtype", sorted(MSGDEFS))
+def test_held_message_definitions_equal_the_rosbags_humble_store(msgtype: str) -> None:
+    from rosbags.typesys import Stores, get_typestore
+
+    text, _ = get_typestore(Stores.ROS2_HUMBLE).generate_msgdef(msgtype, ros_version=2)
+    assert MSGDEFS[msgtype] == text
+    assert ros2_msgdef(msgtype) == text
+
+
+def test_other_message_types_come_from_the_rosbags_store() -> None:
+    assert "sensor_msgs/msg/PointCloud2" not in MSGDEFS
+    assert "PointField[] fields" in ros2_msgdef("sensor_msgs/msg/PointCloud2")
+    with pytest.raises(LogError, match="unknown ROS 2 message type"):
+        ros2_msgdef("no_msgs/msg/Nothing")
