@@ -8,6 +8,7 @@ from .estimates import (
     EstimateTable,
     estimates_from_dataframe,
     estimates_to_dataframe,
+    read_estimates_columns,
     read_estimates_parquet,
     write_estimates_parquet,
 )
@@ -67,6 +68,7 @@ __all__ = [
     "nees_errors",
     "nest_metrics",
     "outliers",
+    "read_estimates_columns",
     "read_estimates_parquet",
     "read_metrics_json",
     "rpe",

@@ -8,16 +8,15 @@ covariance entries ``cov_00 cov_01 ... cov_55`` (row-major, NaN when there is no
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from vico.datasets.errors import DataError, LogError
-from vico.datasets.fileio import atomic_open
 from vico.datasets.geometry import poses_from_pq, rotmat_to_quat
 from vico.datasets.types import QUAT_NORM_TOLERANCE, PoseEstimate, Status, Trajectory
 
@@ -32,6 +31,7 @@ __all__ = [
     "EstimateTable",
     "estimates_from_dataframe",
     "estimates_to_dataframe",
+    "read_estimates_columns",
     "read_estimates_parquet",
     "write_estimates_parquet",
 ]
@@ -138,29 +138,80 @@ class EstimateTable:
     @classmethod
     def from_dataframe(cls, frame: pd.DataFrame, source: str = "estimates") -> EstimateTable:
         """From the estimates DataFrame; covariance and velocity columns may be absent (NaN)."""
-        missing = [c for c in ("stamp_ns", "status", *POSE_COLUMNS) if c not in frame.columns]
+        return cls._from_getters(
+            list(frame.columns),
+            len(frame),
+            lambda: frame["stamp_ns"].to_numpy(dtype=np.int64),
+            lambda: np.asarray(frame["status"].astype(str).to_numpy(), dtype="<U9"),
+            lambda i: frame["status"].iloc[i],
+            lambda c: frame[c].to_numpy(dtype=np.float64, na_value=np.nan),
+            source,
+        )
+
+    @classmethod
+    def from_columns(
+        cls, columns: Mapping[str, ArrayLike], source: str = "estimates"
+    ) -> EstimateTable:
+        """From the estimates table as columns (name -> 1-D array, e.g. a
+        :class:`~vico.reports.tables.Columns` read from parquet), checked as
+        :meth:`from_dataframe` checks the DataFrame."""
+        arrays = {str(c): np.asarray(v) for c, v in columns.items()}
+        lengths = {len(a) for a in arrays.values()}
+        if len(lengths) > 1:
+            msg = f"{source}: the estimates columns differ in length ({sorted(lengths)})"
+            raise DataError(msg)
+
+        def stamps() -> NDArray[np.int64]:
+            raw = arrays["stamp_ns"]
+            if raw.dtype.kind not in "iuf" or (
+                raw.dtype.kind == "f" and not np.isfinite(raw).all()
+            ):
+                raise ValueError(raw.dtype)
+            return raw.astype(np.int64)
+
+        return cls._from_getters(
+            list(arrays),
+            lengths.pop() if lengths else 0,
+            stamps,
+            lambda: np.asarray(arrays["status"].astype(str), dtype="<U9"),
+            lambda i: arrays["status"][i : i + 1].tolist()[0],  # as Python, for its repr
+            lambda c: np.asarray(arrays[c], dtype=np.float64),
+            source,
+        )
+
+    @classmethod
+    def _from_getters(
+        cls,
+        names: Sequence[str],
+        n: int,
+        stamps_ns: Callable[[], NDArray[np.int64]],
+        statuses: Callable[[], NDArray[np.str_]],
+        raw_status: Callable[[int], Any],
+        floats_of: Callable[[str], F64],
+        source: str,
+    ) -> EstimateTable:
+        missing = [c for c in ("stamp_ns", "status", *POSE_COLUMNS) if c not in names]
         if missing:
             msg = f"{source}: the estimates table lacks columns {missing}"
             raise DataError(msg)
-        n = len(frame)
         try:
-            stamps = frame["stamp_ns"].to_numpy(dtype=np.int64)
+            stamps = stamps_ns()
         except (TypeError, ValueError):
             msg = f"{source}: column stamp_ns must hold integer nanoseconds"
             raise DataError(msg) from None
-        status = np.asarray(frame["status"].astype(str).to_numpy(), dtype="<U9")
+        status = statuses()
         unknown = np.flatnonzero(~np.isin(status, _STATUS_VALUES))
         if unknown.size:
             i = int(unknown[0])
-            msg = f"{source}: row {i} has status {frame['status'].iloc[i]!r} (valid: {', '.join(_STATUS_VALUES)})"
+            msg = f"{source}: row {i} has status {raw_status(i)!r} (valid: {', '.join(_STATUS_VALUES)})"
             raise DataError(msg)
 
         def floats(columns: Sequence[str]) -> F64:
             out = np.full((n, len(columns)), np.nan)
             for k, c in enumerate(columns):
-                if c in frame.columns:
+                if c in names:
                     try:
-                        out[:, k] = frame[c].to_numpy(dtype=np.float64, na_value=np.nan)
+                        out[:, k] = floats_of(c)
                     except (TypeError, ValueError):
                         msg = f"{source}: column {c} must hold numbers"
                         raise DataError(msg) from None
@@ -280,13 +331,11 @@ class EstimateTable:
         return Trajectory(self.stamps_ns[keep], self.positions[keep], self.quats_xyzw[keep])
 
     # -- conversion
-    def to_dataframe(self) -> pd.DataFrame:
-        """The estimates DataFrame with the columns of :data:`ESTIMATE_COLUMNS`."""
-        import pandas as pd
-
-        data: dict[str, Any] = {
+    def to_columns(self) -> dict[str, NDArray[Any]]:
+        """The columns of :data:`ESTIMATE_COLUMNS` as NumPy arrays (copies)."""
+        data: dict[str, NDArray[Any]] = {
             "stamp_ns": self.stamps_ns.copy(),
-            "status": pd.Series(self.status.astype(object), dtype=object),
+            "status": self.status.copy(),
         }
         pose = np.hstack([self.positions, self.quats_xyzw])
         for k, c in enumerate(POSE_COLUMNS):
@@ -296,6 +345,14 @@ class EstimateTable:
             data[c] = upper[:, k].copy()
         for k, c in enumerate(VELOCITY_COLUMNS):
             data[c] = self.velocity[:, k].copy()
+        return data
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """The estimates DataFrame with the columns of :data:`ESTIMATE_COLUMNS`."""
+        import pandas as pd
+
+        data: dict[str, Any] = self.to_columns()
+        data["status"] = pd.Series(self.status.astype(object), dtype=object)
         return pd.DataFrame(data, columns=list(ESTIMATE_COLUMNS))
 
     def to_estimates(self) -> list[PoseEstimate]:
@@ -333,34 +390,40 @@ def estimates_from_dataframe(frame: pd.DataFrame, source: str = "estimates") -> 
 def write_estimates_parquet(
     path: str | Path, estimates: Iterable[PoseEstimate] | EstimateTable | pd.DataFrame
 ) -> None:
-    """Write ``estimates.parquet`` atomically (the file appears complete or not at all)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    """Write ``estimates.parquet`` atomically (the file appears complete or not at all).
+
+    The columns of :data:`ESTIMATE_COLUMNS`: ``stamp_ns`` int64, ``status`` string, the rest
+    float64 with NaN stored as null; built from NumPy, without pandas.
+    """
+    from .tables import write_parquet
 
     table = EstimateTable.coerce(estimates)
-    arrow = pa.Table.from_pandas(table.to_dataframe(), preserve_index=False)
-    arrow = arrow.replace_schema_metadata({b"vico": _PARQUET_SCHEMA_TAG})
-    with atomic_open(path, "wb") as handle:
-        pq.write_table(arrow, handle, compression="zstd")
+    write_parquet(path, table.to_columns(), metadata={b"vico": _PARQUET_SCHEMA_TAG})
 
 
-def read_estimates_parquet(path: str | Path) -> pd.DataFrame:
-    """Read ``estimates.parquet`` into the estimates DataFrame (validated); problems name the file."""
+def read_estimates_columns(path: str | Path) -> EstimateTable:
+    """Read ``estimates.parquet`` into an :class:`EstimateTable` (validated, without pandas);
+    problems name the file."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
+
+    from .tables import read_parquet
 
     path = Path(path)
     if not path.is_file():
         msg = f"{path}: no such file"
         raise LogError(msg)
     try:
-        frame = pq.read_table(path).to_pandas()
+        columns = read_parquet(path)
     except (pa.ArrowException, OSError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         msg = f"{path}: not a readable parquet file ({first})"
         raise LogError(msg) from None
     try:
-        table = EstimateTable.from_dataframe(frame, str(path))
+        return EstimateTable.from_columns(columns, str(path))
     except DataError as exc:
         raise LogError(str(exc)) from None
-    return table.to_dataframe()
+
+
+def read_estimates_parquet(path: str | Path) -> pd.DataFrame:
+    """Read ``estimates.parquet`` into the estimates DataFrame (validated); problems name the file."""
+    return read_estimates_columns(path).to_dataframe()

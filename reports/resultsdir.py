@@ -26,13 +26,17 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from vico.datasets.errors import ReportError
 from vico.datasets.fileio import atomic_write_text, read_json_object
 from vico.datasets.types import PoseEstimate, Trajectory
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from .estimates import EstimateTable
+    from .tables import Columns
 
 __all__ = [
     "BENCHMARK_CSV",
@@ -114,8 +118,24 @@ class ResultsDir:
         return read_json_object(self.path / name, ReportError)
 
     def _parquet(self, name: str) -> pd.DataFrame:
+        import pandas as pd
+
         try:
             return pd.read_parquet(self.path / name)
+        except FileNotFoundError:
+            msg = f"{self.path / name}: no such file"
+            raise ReportError(msg) from None
+        except Exception as exc:
+            msg = f"{self.path / name}: not a readable parquet table ({type(exc).__name__})"
+            raise ReportError(msg) from None
+
+    def columns(self, name: str) -> Columns:
+        """A parquet file of the folder as NumPy columns (:func:`vico.reports.tables.read_parquet`,
+        no pandas); problems are a :class:`ReportError` naming the file."""
+        from .tables import read_parquet
+
+        try:
+            return read_parquet(self.path / name)
         except FileNotFoundError:
             msg = f"{self.path / name}: no such file"
             raise ReportError(msg) from None
@@ -143,6 +163,15 @@ class ResultsDir:
 
         try:
             return read_estimates_parquet(self.path / ESTIMATES)
+        except Exception as exc:
+            raise ReportError(str(exc)) from None
+
+    def estimates_columns(self) -> EstimateTable:
+        """``estimates.parquet`` as a validated :class:`EstimateTable` (no pandas)."""
+        from .estimates import read_estimates_columns
+
+        try:
+            return read_estimates_columns(self.path / ESTIMATES)
         except Exception as exc:
             raise ReportError(str(exc)) from None
 

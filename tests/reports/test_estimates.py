@@ -18,7 +18,12 @@ from vico.reports import (
     read_estimates_parquet,
     write_estimates_parquet,
 )
-from vico.reports.estimates import COVARIANCE_COLUMNS, ESTIMATE_COLUMNS
+from vico.reports.estimates import (
+    _PARQUET_SCHEMA_TAG,
+    COVARIANCE_COLUMNS,
+    ESTIMATE_COLUMNS,
+    read_estimates_columns,
+)
 
 
 def _estimates(n: int = 12, seed: int = 0) -> list[PoseEstimate]:
@@ -91,6 +96,44 @@ def test_parquet_round_trip_is_exact(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["estimates.parquet"]
 
 
+def _write_through_pandas(path: Path, table: EstimateTable) -> None:
+    """How write_estimates_parquet wrote the file before it stopped using pandas."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    arrow = pa.Table.from_pandas(table.to_dataframe(), preserve_index=False)
+    arrow = arrow.replace_schema_metadata({b"vico": _PARQUET_SCHEMA_TAG})
+    with path.open("wb") as handle:
+        pq.write_table(arrow, handle, compression="zstd")
+
+
+def test_parquet_is_the_file_the_pandas_writer_made(tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    table = EstimateTable.from_estimates(_estimates(40, seed=5))
+    new, old = tmp_path / "new.parquet", tmp_path / "old.parquet"
+    write_estimates_parquet(new, table)
+    _write_through_pandas(old, table)
+    assert pq.read_table(new).equals(pq.read_table(old), check_metadata=True)
+    assert pq.read_table(new).schema.field("status").type == "string"
+    assert new.read_bytes() == old.read_bytes()
+    frame = pd.read_parquet(new)
+    pd.testing.assert_frame_equal(frame, pd.read_parquet(old))
+    assert frame.loc[table.lost, "x"].isna().all() and frame["status"].tolist()[3] == "LOST"
+
+
+def test_columns_and_dataframe_readers_agree(tmp_path: Path) -> None:
+    estimates = _estimates(40, seed=3)
+    path = tmp_path / "estimates.parquet"
+    write_estimates_parquet(path, estimates)
+    table = read_estimates_columns(path)
+    reference = EstimateTable.from_dataframe(pd.read_parquet(path))
+    for name in ("stamps_ns", "status", "positions", "quats_xyzw", "covariance", "velocity"):
+        np.testing.assert_array_equal(getattr(table, name), getattr(reference, name), name)
+    assert table.status.dtype == reference.status.dtype
+    _assert_same(estimates, table.to_estimates())
+
+
 def test_a_failed_write_leaves_the_old_file(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -142,6 +185,19 @@ def _frame() -> pd.DataFrame:
 def test_bad_tables_are_rejected(change, pattern: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(DataError, match=pattern):
         EstimateTable.from_dataframe(change(_frame()))
+    frame = change(_frame())
+    with pytest.raises(DataError, match=pattern):
+        EstimateTable.from_columns({c: frame[c].to_numpy() for c in frame.columns})
+
+
+def test_bad_columns_are_rejected() -> None:
+    columns = {c: v.to_numpy() for c, v in _frame().items()}
+    with pytest.raises(DataError, match="stamp_ns must hold integer nanoseconds"):
+        EstimateTable.from_columns({**columns, "stamp_ns": columns["stamp_ns"].astype(str)})
+    with pytest.raises(DataError, match="column qx must hold numbers"):
+        EstimateTable.from_columns({**columns, "qx": np.array(["a"] * 6)})
+    with pytest.raises(DataError, match="differ in length"):
+        EstimateTable.from_columns({**columns, "vx": np.zeros(2)})
 
 
 def test_bad_estimates_are_rejected() -> None:
@@ -165,3 +221,14 @@ def test_unreadable_files_name_the_path(tmp_path: Path) -> None:
     _frame().drop(columns=["status"]).to_parquet(bad)
     with pytest.raises(LogError, match=f"{bad}: the estimates table lacks columns"):
         read_estimates_parquet(bad)
+    for read in (read_estimates_parquet, read_estimates_columns):
+        with pytest.raises(LogError, match=f"{junk}: not a readable parquet file"):
+            read(junk)
+    strings = tmp_path / "strings.parquet"
+    _frame().astype({"stamp_ns": str}).to_parquet(strings)
+    with pytest.raises(LogError, match="stamp_ns must hold integer nanoseconds"):
+        read_estimates_columns(strings)
+    found = tmp_path / "found.parquet"
+    _frame().assign(status=["TRACKING", "FOUND", *["TRACKING"] * 4]).to_parquet(found)
+    with pytest.raises(LogError, match=f"{found}: row 1 has status 'FOUND'"):
+        read_estimates_columns(found)
