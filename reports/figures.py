@@ -1,8 +1,12 @@
 """Plotly figures of a run's report: top view, errors, NEES, controller (Fig. 5, 9, 10, 12), 3D view.
 
-Builders take arrays and tables already read from the results directory and return plotly
-``Figure`` objects; long series are decimated (min/max per bucket for time series, stride plus
-status changes and jumps for paths) and each figure says so in its title.
+Builders take arrays and tables already read from the results directory and return figures as
+plain plotly-JSON dicts, ``{"data": [{"type": "scatter", ...}, ...], "layout": {...}}``, data
+arrays as NumPy arrays (float32: half the page size), built directly rather than through
+``plotly.graph_objects`` (whose validation cost about a second per report). ``go.Figure(fig)``
+accepts every one of them. Subplot grids lay out their axes as ``plotly.subplots.make_subplots``
+does (:func:`subplot_layout`). Long series are decimated (min/max per bucket for time series,
+stride plus status changes and jumps for paths) and each figure says so in its title.
 """
 
 from __future__ import annotations
@@ -10,13 +14,17 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
-import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from vico.datasets.types import Status
+
+from .tables import Columns
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "AXIS_COLOURS",
@@ -24,7 +32,9 @@ __all__ = [
     "MAX_POINTS",
     "STATUS_COLOURS",
     "ControlSummary",
+    "ControlTable",
     "Decimation",
+    "Figure",
     "StatusRun",
     "Timeline",
     "break_gaps",
@@ -37,12 +47,17 @@ __all__ = [
     "path_indices",
     "status_intervals",
     "status_runs",
+    "subplot_layout",
     "top_view_figure",
     "view_3d_figure",
 ]
 
 F64 = NDArray[np.float64]
 IntArray = NDArray[np.intp]
+#: A figure: ``{"data": [trace, ...], "layout": {...}}`` as plotly.js takes it.
+Figure: TypeAlias = dict[str, Any]
+#: A controller table (``control.parquet``): NumPy columns, a mapping of arrays or a DataFrame.
+ControlTable: TypeAlias = "Columns | Mapping[str, ArrayLike] | pd.DataFrame"
 
 #: Points per trace above which a series is decimated.
 MAX_POINTS = 2000
@@ -84,6 +99,17 @@ class Decimation:
         )
 
 
+def _sorted_unique(values: NDArray[Any]) -> NDArray[Any]:
+    """``np.unique`` of a 1-D array, by sorting (``np.unique`` imports ``numpy.ma``, 40 ms)."""
+    v = np.sort(values, kind="stable")
+    if v.size == 0:
+        return v
+    keep = np.empty(v.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(v[1:], v[:-1], out=keep[1:])
+    return v[keep]
+
+
 def minmax_indices(values: ArrayLike, max_points: int = MAX_POINTS) -> IntArray:
     """Sorted indices of a series ``(N,)`` or ``(N, k)`` that keep its shape on screen.
 
@@ -113,7 +139,7 @@ def minmax_indices(values: ArrayLike, max_points: int = MAX_POINTS) -> IntArray:
         keep.append(base + np.argmax(hi.reshape(buckets, size), axis=1))
         edges = np.flatnonzero(np.diff(finite.astype(np.int8)))
         keep.extend((edges, edges + 1))
-    out = np.unique(np.concatenate(keep))
+    out = _sorted_unique(np.concatenate(keep))
     return out[out < n]
 
 
@@ -141,7 +167,7 @@ def path_indices(
     big = np.argpartition(steps, steps.size - n_jumps)[steps.size - n_jumps :]
     big = big[np.isfinite(steps[big])]
     keep.extend((big, big + 1))
-    return np.unique(np.concatenate(keep))
+    return _sorted_unique(np.concatenate(keep))
 
 
 # ----------------------------------------------------------------------------- status
@@ -183,7 +209,7 @@ def status_intervals(
     out: dict[str, list[tuple[float, float]]] = {w: [] for w in wanted}
     if times.size == 0:
         return out
-    step = float(np.median(np.diff(times))) if times.size > 1 else 0.0
+    step = _median(np.diff(times)) if times.size > 1 else 0.0
     for run in status_runs(status):
         if run.status not in out:
             continue
@@ -234,13 +260,27 @@ def break_gaps(t: ArrayLike, columns: ArrayLike, factor: float = 3.0) -> tuple[F
     if times.size < 3:
         return times, cols
     steps = np.diff(times)
-    gaps = np.flatnonzero(steps > factor * float(np.median(steps))) + 1
+    gaps = np.flatnonzero(steps > factor * _median(steps)) + 1
     if gaps.size == 0:
         return times, cols
     return (
         np.insert(times, gaps, np.nan),
         np.insert(cols, gaps, np.full(cols.shape[1], np.nan), axis=0),
     )
+
+
+def _median(values: ArrayLike) -> float:
+    """``np.median`` of a 1-D series (NaN if it holds one), without the ``numpy.ma`` import that
+    ``np.median`` makes on its first call (20 to 40 ms)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    n = v.size
+    if n == 0 or np.isnan(v).any():
+        return math.nan
+    half = n // 2
+    if n % 2:
+        return float(np.partition(v, half)[half])
+    part = np.partition(v, (half - 1, half))
+    return float((part[half - 1] + part[half]) / 2.0)
 
 
 def _f32(values: ArrayLike) -> NDArray[np.float32]:
@@ -254,10 +294,115 @@ def _title(text: str, *notes: str) -> dict[str, Any]:
     return {"text": full, "x": 0.0, "xanchor": "left"}
 
 
-def _new_figure() -> Any:
-    import plotly.graph_objects as go
+def _figure(data: list[dict[str, Any]], layout: dict[str, Any]) -> Figure:
+    return {"data": data, "layout": layout}
 
-    return go.Figure(layout={"template": "none"})
+
+def _axis_names(n: int) -> tuple[str, str, str, str]:
+    """Layout keys and trace references of subplot ``n`` (1-based): xaxis, yaxis, x, y."""
+    suffix = "" if n == 1 else str(n)
+    return f"xaxis{suffix}", f"yaxis{suffix}", f"x{suffix}", f"y{suffix}"
+
+
+def subplot_layout(
+    rows: int,
+    cols: int = 1,
+    *,
+    shared_xaxes: bool | str = False,
+    shared_yaxes: bool | str = False,
+    horizontal_spacing: float | None = None,
+    vertical_spacing: float | None = None,
+    column_titles: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """The layout axes (and column-title annotations) ``plotly.subplots.make_subplots`` makes for
+    a grid of ``rows x cols`` x-y subplots started at the top left, with the same arithmetic.
+
+    Subplot ``(r, c)`` (1-based) is number ``n = (r - 1) * cols + c``: its axes are ``xaxis<n>``
+    and ``yaxis<n>`` (``xaxis``, ``yaxis`` for the first), anchored to each other. Shared axes
+    ``matches`` the first axis of their group (the bottom row's for columns and "all", the first
+    column's for rows) and hide their tick labels where make_subplots hides them.
+    """
+    if horizontal_spacing is None:
+        horizontal_spacing = 0.2 / cols
+    if vertical_spacing is None:
+        vertical_spacing = 0.3 / rows
+    widths = [(1.0 - horizontal_spacing * (cols - 1)) / cols] * cols
+    heights = [(1.0 - vertical_spacing * (rows - 1)) / rows] * rows
+    layout: dict[str, Any] = {}
+    domains: dict[tuple[int, int], tuple[list[float], list[float]]] = {}
+    for r in range(rows):
+        # make_subplots' grid: rows counted from the bottom
+        y_s = sum(heights[: rows - 1 - r]) + (rows - 1 - r) * vertical_spacing
+        y_e = y_s + heights[-1 - r]
+        y_s, y_e = (min(max(v, 0.0), 1.0) for v in (y_s, y_e))  # float noise at 0 and 1
+        for c in range(cols):
+            x_s = sum(widths[:c]) + c * horizontal_spacing
+            x_e = x_s + widths[c]
+            xkey, ykey, xref, yref = _axis_names(r * cols + c + 1)
+            layout[xkey] = {"anchor": yref, "domain": [x_s, x_e]}
+            layout[ykey] = {"anchor": xref, "domain": [y_s, y_e]}
+            domains[r, c] = ([x_s, x_e], [y_s, y_e])
+
+    def match(axis: str, r: int, c: int, first: str | None, hide: bool) -> str:
+        key = _axis_names(r * cols + c + 1)[0 if axis == "x" else 1]
+        ref = key.replace("axis", "")
+        if first is None:
+            return ref
+        layout[key]["matches"] = first
+        if hide:
+            layout[key]["showticklabels"] = False
+        return first
+
+    bottom_up = range(rows - 1, -1, -1)
+    for axis, shared in (("x", shared_xaxes), ("y", shared_yaxes)):
+        if shared == "columns" or (axis == "x" and shared is True):
+            for c in range(cols):
+                first = None
+                for r in bottom_up:
+                    first = match(axis, r, c, first, axis == "x")
+        elif shared == "rows" or (axis == "y" and shared is True):
+            for r in bottom_up:
+                first = None
+                for c in range(cols):
+                    first = match(axis, r, c, first, axis == "y")
+        elif shared == "all":
+            first = None
+            for r in bottom_up:
+                for c in range(cols):
+                    first = match(axis, r, c, first, c > 0 if axis == "y" else r < rows - 1)
+    if column_titles:
+        annotations = []
+        for c, text in enumerate(column_titles[:cols]):
+            if not text:
+                continue
+            x_domain, y_domain = domains[0, c]
+            annotations.append(
+                {
+                    "y": y_domain[1],
+                    "xref": "paper",
+                    "x": sum(x_domain) / 2.0,
+                    "yref": "paper",
+                    "text": text,
+                    "showarrow": False,
+                    "font": {"size": 16},
+                    "xanchor": "center",
+                    "yanchor": "bottom",
+                }
+            )
+        layout["annotations"] = annotations
+    return layout
+
+
+def _on_subplot(trace: dict[str, Any], n: int) -> dict[str, Any]:
+    """``trace`` drawn on subplot ``n`` (1-based) of a grid."""
+    _, _, xref, yref = _axis_names(n)
+    trace["xaxis"] = xref
+    trace["yaxis"] = yref
+    return trace
+
+
+def _set_title(axis: dict[str, Any], text: str) -> None:
+    axis.setdefault("title", {})["text"] = text
 
 
 def pan_tilt_deg(z_d: ArrayLike) -> tuple[F64, F64]:
@@ -273,7 +418,7 @@ def pan_tilt_deg(z_d: ArrayLike) -> tuple[F64, F64]:
     if len(z) == 0:
         return np.zeros(0), tilt
     pan = np.degrees(np.unwrap(np.arctan2(z[:, 1], z[:, 0])))
-    pan -= 360.0 * np.floor((float(np.median(pan)) + 90.0) / 360.0)
+    pan -= 360.0 * np.floor((_median(pan) + 90.0) / 360.0)
     return pan, tilt
 
 
@@ -296,26 +441,30 @@ class ControlSummary:
     steps: int
 
 
-def control_summary(table: pd.DataFrame) -> ControlSummary:
+def _column(table: ControlTable, name: str, dtype: Any = None) -> NDArray[Any]:
+    return np.asarray(table[name], dtype=dtype)
+
+
+def control_summary(table: ControlTable) -> ControlSummary:
     """Max and RMS of ``||e_P||`` [m] and ``|e_rp|``, the peak speed ratio, the time holding and
     at joint limits [s] (steps times the control period), the largest pointing angle [deg]."""
-    t = table["t"].to_numpy(np.float64)
-    ts = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    e_P = table["e_P_norm"].to_numpy(np.float64)
-    e_rp = np.abs(table["e_rp"].to_numpy(np.float64))
-    holding = table["state"].astype(str).to_numpy() == "holding"
-    at_limit = table["at_joint_limit"].to_numpy(bool)
+    t = _column(table, "t", np.float64)
+    ts = _median(np.diff(t)) if t.size > 1 else 0.0
+    e_P = _column(table, "e_P_norm", np.float64)
+    e_rp = np.abs(_column(table, "e_rp", np.float64))
+    holding = _column(table, "state").astype(str) == "holding"
+    at_limit = _column(table, "at_joint_limit", bool)
     return ControlSummary(
         e_P_max=float(e_P.max()),
         e_P_rms=float(np.sqrt(np.mean(e_P**2))),
         e_rp_max=float(e_rp.max()),
         e_rp_rms=float(np.sqrt(np.mean(e_rp**2))),
-        q_dot_peak_ratio=float(table["speed_ratio"].to_numpy(np.float64).max()),
+        q_dot_peak_ratio=float(_column(table, "speed_ratio", np.float64).max()),
         time_holding_s=float(holding.sum()) * ts,
         time_at_joint_limits_s=float(at_limit.sum()) * ts,
-        alpha_max_deg=float(table["alpha_deg"].to_numpy(np.float64).max()),
+        alpha_max_deg=float(_column(table, "alpha_deg", np.float64).max()),
         duration_s=float(t[-1] - t[0]) if t.size else 0.0,
-        steps=len(table),
+        steps=len(t),
     )
 
 
@@ -344,10 +493,8 @@ class PathData:
 
 def _estimate_path_traces(
     data: PathData, dims: tuple[int, ...], max_points: int, three_d: bool
-) -> tuple[list[Any], Decimation]:
-    import plotly.graph_objects as go
-
-    traces: list[Any] = []
+) -> tuple[list[dict[str, Any]], Decimation]:
+    traces: list[dict[str, Any]] = []
     n = len(data.estimate_t)
     idx = path_indices(data.estimate_xyz, data.estimate_status, max_points)
     xyz = data.estimate_xyz[idx]
@@ -360,194 +507,209 @@ def _estimate_path_traces(
         colour = STATUS_COLOURS[which]
         if three_d:
             traces.append(
-                go.Scatter3d(
-                    x=seg[:, 0],
-                    y=seg[:, 1],
-                    z=seg[:, 2],
-                    mode="lines",
-                    name=name,
-                    line={"color": colour, "width": 4},
-                    connectgaps=False,
-                )
+                {
+                    "type": "scatter3d",
+                    "x": seg[:, 0],
+                    "y": seg[:, 1],
+                    "z": seg[:, 2],
+                    "mode": "lines",
+                    "name": name,
+                    "line": {"color": colour, "width": 4},
+                    "connectgaps": False,
+                }
             )
         else:
             traces.append(
-                go.Scatter(
-                    x=seg[:, 0],
-                    y=seg[:, 1],
-                    mode="lines+markers",
-                    name=name,
-                    line={"color": colour, "width": 2},
-                    marker={"color": colour, "size": 3},
-                    connectgaps=False,
-                )
+                {
+                    "type": "scatter",
+                    "x": seg[:, 0],
+                    "y": seg[:, 1],
+                    "mode": "lines+markers",
+                    "name": name,
+                    "line": {"color": colour, "width": 2},
+                    "marker": {"color": colour, "size": 3},
+                    "connectgaps": False,
+                }
             )
     return traces, Decimation(len(idx), n, "stride, status changes and jumps kept")
 
 
-def top_view_figure(data: PathData, max_points: int = MAX_POINTS) -> Any:
+def top_view_figure(data: PathData, max_points: int = MAX_POINTS) -> Figure:
     """Fig. 5: x-y projection of the ground truth and the estimate coloured by status, LOST
     stamps marked at the true position, outliers marked, the robot base at the origin."""
-    import plotly.graph_objects as go
-
-    fig = _new_figure()
+    traces: list[dict[str, Any]] = []
     notes: list[str] = []
     if data.reference_xyz is not None and len(data.reference_xyz):
         ridx = path_indices(data.reference_xyz, None, max_points)
         ref = data.reference_xyz[ridx]
-        fig.add_trace(
-            go.Scatter(
-                x=_f32(ref[:, 0]),
-                y=_f32(ref[:, 1]),
-                mode="lines",
-                name="ground truth",
-                line={"color": REFERENCE_COLOUR, "width": 1.5},
-            )
+        traces.append(
+            {
+                "type": "scatter",
+                "x": _f32(ref[:, 0]),
+                "y": _f32(ref[:, 1]),
+                "mode": "lines",
+                "name": "ground truth",
+                "line": {"color": REFERENCE_COLOUR, "width": 1.5},
+            }
         )
         notes.append(Decimation(len(ridx), len(data.reference_xyz), "stride").note())
-    traces, dec = _estimate_path_traces(data, (0, 1), max_points, three_d=False)
-    for tr in traces:
-        fig.add_trace(tr)
+    estimate, dec = _estimate_path_traces(data, (0, 1), max_points, three_d=False)
+    traces.extend(estimate)
     notes.append(dec.note())
     if data.lost_xyz is not None and len(data.lost_xyz):
         lidx = path_indices(data.lost_xyz, None, max_points)
-        fig.add_trace(
-            go.Scatter(
-                x=_f32(data.lost_xyz[lidx, 0]),
-                y=_f32(data.lost_xyz[lidx, 1]),
-                mode="markers",
-                name="LOST (at the true position)",
-                marker={"color": STATUS_COLOURS["LOST"], "symbol": "x", "size": 6},
-            )
+        traces.append(
+            {
+                "type": "scatter",
+                "x": _f32(data.lost_xyz[lidx, 0]),
+                "y": _f32(data.lost_xyz[lidx, 1]),
+                "mode": "markers",
+                "name": "LOST (at the true position)",
+                "marker": {"color": STATUS_COLOURS["LOST"], "symbol": "x", "size": 6},
+            }
         )
     if data.outlier_xyz is not None and len(data.outlier_xyz):
-        fig.add_trace(
-            go.Scatter(
-                x=_f32(data.outlier_xyz[:, 0]),
-                y=_f32(data.outlier_xyz[:, 1]),
-                mode="markers",
-                name="outliers",
-                marker={
+        traces.append(
+            {
+                "type": "scatter",
+                "x": _f32(data.outlier_xyz[:, 0]),
+                "y": _f32(data.outlier_xyz[:, 1]),
+                "mode": "markers",
+                "name": "outliers",
+                "marker": {
                     "color": OUTLIER_COLOUR,
                     "symbol": "circle-open",
                     "size": 12,
                     "line": {"width": 2},
                 },
-            )
+            }
         )
-    fig.add_trace(
-        go.Scatter(
-            x=[0.0],
-            y=[0.0],
-            mode="markers",
-            name="robot base (world origin)",
-            marker={"color": "#555555", "symbol": "circle", "size": 14, "opacity": 0.5},
-        )
+    traces.append(
+        {
+            "type": "scatter",
+            "x": [0.0],
+            "y": [0.0],
+            "mode": "markers",
+            "name": "robot base (world origin)",
+            "marker": {"color": "#555555", "symbol": "circle", "size": 14, "opacity": 0.5},
+        }
     )
-    fig.update_layout(
-        title=_title("Top view (x-y), coloured by status", *notes),
-        xaxis={"title": {"text": "x [m]"}},
-        yaxis={"title": {"text": "y [m]"}, "scaleanchor": "x", "scaleratio": 1},
-        legend={"orientation": "h", "y": -0.15},
-        height=620,
-        dragmode="zoom",
-    )
-    return fig
+    layout = {
+        "title": _title("Top view (x-y), coloured by status", *notes),
+        "xaxis": {"title": {"text": "x [m]"}},
+        "yaxis": {"title": {"text": "y [m]"}, "scaleanchor": "x", "scaleratio": 1},
+        "legend": {"orientation": "h", "y": -0.15},
+        "height": 620,
+        "dragmode": "zoom",
+    }
+    return _figure(traces, layout)
 
 
 def view_3d_figure(
     data: PathData,
     end_effector: Mapping[str, F64],
     max_points: int = MAX_POINTS,
-) -> Any:
+) -> Figure:
     """The camera path (ground truth and estimate by status) and the robot's end-effector paths
     ``x(t)`` (one per controller run) in 3D, world frame [m], equal axis scales."""
-    import plotly.graph_objects as go
-
-    fig = _new_figure()
+    traces: list[dict[str, Any]] = []
     notes: list[str] = []
     if data.reference_xyz is not None and len(data.reference_xyz):
         ridx = path_indices(data.reference_xyz, None, max_points)
         ref = data.reference_xyz[ridx]
-        fig.add_trace(
-            go.Scatter3d(
-                x=_f32(ref[:, 0]),
-                y=_f32(ref[:, 1]),
-                z=_f32(ref[:, 2]),
-                mode="lines",
-                name="camera: ground truth",
-                line={"color": REFERENCE_COLOUR, "width": 3},
-            )
+        traces.append(
+            {
+                "type": "scatter3d",
+                "x": _f32(ref[:, 0]),
+                "y": _f32(ref[:, 1]),
+                "z": _f32(ref[:, 2]),
+                "mode": "lines",
+                "name": "camera: ground truth",
+                "line": {"color": REFERENCE_COLOUR, "width": 3},
+            }
         )
-    traces, dec = _estimate_path_traces(data, (0, 1, 2), max_points, three_d=True)
-    for tr in traces:
-        tr.name = f"camera: {tr.name}"
-        fig.add_trace(tr)
+    estimate, dec = _estimate_path_traces(data, (0, 1, 2), max_points, three_d=True)
+    for tr in estimate:
+        tr["name"] = f"camera: {tr['name']}"
+        traces.append(tr)
     notes.append(dec.note())
     for label, xyz in end_effector.items():
         eidx = path_indices(xyz, None, max_points)
         e = xyz[eidx]
-        fig.add_trace(
-            go.Scatter3d(
-                x=_f32(e[:, 0]),
-                y=_f32(e[:, 1]),
-                z=_f32(e[:, 2]),
-                mode="lines",
-                name=f"end effector ({label}-driven)",
-                line={"color": EE_COLOURS.get(label, "#17becf"), "width": 4},
-            )
+        traces.append(
+            {
+                "type": "scatter3d",
+                "x": _f32(e[:, 0]),
+                "y": _f32(e[:, 1]),
+                "z": _f32(e[:, 2]),
+                "mode": "lines",
+                "name": f"end effector ({label}-driven)",
+                "line": {"color": EE_COLOURS.get(label, "#17becf"), "width": 4},
+            }
         )
         notes.append(Decimation(len(eidx), len(xyz), "stride").note())
-    fig.add_trace(
-        go.Scatter3d(
-            x=[0.0],
-            y=[0.0],
-            z=[0.0],
-            mode="markers",
-            name="robot base (world origin)",
-            marker={"color": "#555555", "size": 6},
-        )
+    traces.append(
+        {
+            "type": "scatter3d",
+            "x": [0.0],
+            "y": [0.0],
+            "z": [0.0],
+            "mode": "markers",
+            "name": "robot base (world origin)",
+            "marker": {"color": "#555555", "size": 6},
+        }
     )
-    fig.update_layout(
-        title=_title("Camera and end-effector paths (3D)", *dict.fromkeys(notes)),
-        scene={
+    layout = {
+        "title": _title("Camera and end-effector paths (3D)", *dict.fromkeys(notes)),
+        "scene": {
             "aspectmode": "data",
             "xaxis": {"title": {"text": "x [m]"}},
             "yaxis": {"title": {"text": "y [m]"}},
             "zaxis": {"title": {"text": "z [m]"}},
         },
-        legend={"orientation": "h", "y": -0.05},
-        height=650,
-    )
-    return fig
+        "legend": {"orientation": "h", "y": -0.05},
+        "height": 650,
+    }
+    return _figure(traces, layout)
 
 
 # ----------------------------------------------------------------------------- errors and NEES
 
 
-def _shade(
-    fig: Any, intervals: Mapping[str, list[tuple[float, float]]], legend: bool = True
-) -> None:
-    """Shade status intervals across the whole plot height, one legend entry per status."""
+def _shades(
+    intervals: Mapping[str, list[tuple[float, float]]], legend: bool = True
+) -> list[dict[str, Any]]:
+    """Rectangles shading status intervals across the whole plot height, one legend entry per
+    status."""
+    shapes: list[dict[str, Any]] = []
     for which, spans in intervals.items():
         colour = STATUS_COLOURS[which]
         r, g, b = (int(colour[i : i + 2], 16) for i in (1, 3, 5))
-        for k, (a, e) in enumerate(spans):
-            fig.add_shape(
-                type="rect",
-                xref="x",
-                yref="paper",
-                x0=a,
-                x1=e,
-                y0=0,
-                y1=1,
-                fillcolor=f"rgba({r},{g},{b},{_SHADE_ALPHA})",
-                line={"width": 0},
-                layer="below",
-                name=f"{which} stretches",
-                legendgroup=f"shade-{which}",
-                showlegend=legend and k == 0,
-            )
+        shapes.extend(
+            {
+                "type": "rect",
+                "xref": "x",
+                "yref": "paper",
+                "x0": a,
+                "x1": e,
+                "y0": 0,
+                "y1": 1,
+                "fillcolor": f"rgba({r},{g},{b},{_SHADE_ALPHA})",
+                "line": {"width": 0},
+                "layer": "below",
+                "name": f"{which} stretches",
+                "legendgroup": f"shade-{which}",
+                "showlegend": legend and k == 0,
+            }
+            for k, (a, e) in enumerate(spans)
+        )
+    return shapes
+
+
+def _add_shades(layout: dict[str, Any], intervals: Mapping[str, list[tuple[float, float]]]) -> None:
+    shapes = _shades(intervals)
+    if shapes:
+        layout.setdefault("shapes", []).extend(shapes)
 
 
 def error_figure(
@@ -556,55 +718,56 @@ def error_figure(
     ape_deg: F64 | None,
     intervals: Mapping[str, list[tuple[float, float]]],
     max_points: int = MAX_POINTS,
-) -> Any:
+) -> Figure:
     """APE position error [m] (and rotation angle [deg]) of each matched estimate over time [s],
     with the ``PREDICTED``/``LOST`` stretches shaded."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
     rows = 2 if ape_deg is not None else 1
-    fig = make_subplots(rows=rows, cols=1, shared_xaxes=True, vertical_spacing=0.08)
-    fig.update_layout(template="none")
+    layout = subplot_layout(rows, 1, shared_xaxes=True, vertical_spacing=0.08)
+    traces: list[dict[str, Any]] = []
     n = len(t)
     t, cols = break_gaps(t, np.column_stack([ape_m] if ape_deg is None else [ape_m, ape_deg]))
     ape_m = cols[:, 0]
     if ape_deg is not None:
         ape_deg = cols[:, 1]
     idx = minmax_indices(cols, max_points)
-    fig.add_trace(
-        go.Scatter(
-            x=_f32(t[idx]),
-            y=_f32(ape_m[idx]),
-            mode="lines",
-            name="APE translation [m]",
-            line={"color": "#1f77b4", "width": 1.5},
-        ),
-        row=1,
-        col=1,
-    )
-    fig.update_yaxes(title_text="APE translation [m]", rangemode="tozero", row=1, col=1)
-    if ape_deg is not None:
-        fig.add_trace(
-            go.Scatter(
-                x=_f32(t[idx]),
-                y=_f32(ape_deg[idx]),
-                mode="lines",
-                name="APE rotation [deg]",
-                line={"color": "#9467bd", "width": 1.5},
-            ),
-            row=2,
-            col=1,
+    traces.append(
+        _on_subplot(
+            {
+                "type": "scatter",
+                "x": _f32(t[idx]),
+                "y": _f32(ape_m[idx]),
+                "mode": "lines",
+                "name": "APE translation [m]",
+                "line": {"color": "#1f77b4", "width": 1.5},
+            },
+            1,
         )
-        fig.update_yaxes(title_text="APE rotation [deg]", rangemode="tozero", row=2, col=1)
-    fig.update_xaxes(title_text="time [s]", row=rows, col=1)
-    _shade(fig, intervals)
-    dec = Decimation(min(len(idx), n), n, "min/max per bucket")
-    fig.update_layout(
-        title=_title("Error over time (PREDICTED and LOST stretches shaded)", dec.note()),
-        height=300 + 220 * rows,
-        legend={"orientation": "h", "y": -0.12},
     )
-    return fig
+    _set_title(layout["yaxis"], "APE translation [m]")
+    layout["yaxis"]["rangemode"] = "tozero"
+    if ape_deg is not None:
+        traces.append(
+            _on_subplot(
+                {
+                    "type": "scatter",
+                    "x": _f32(t[idx]),
+                    "y": _f32(ape_deg[idx]),
+                    "mode": "lines",
+                    "name": "APE rotation [deg]",
+                    "line": {"color": "#9467bd", "width": 1.5},
+                },
+                2,
+            )
+        )
+        _set_title(layout["yaxis2"], "APE rotation [deg]")
+        layout["yaxis2"]["rangemode"] = "tozero"
+    _set_title(layout[_axis_names(rows)[0]], "time [s]")
+    _add_shades(layout, intervals)
+    dec = Decimation(min(len(idx), n), n, "min/max per bucket")
+    layout["title"] = _title("Error over time (PREDICTED and LOST stretches shaded)", dec.note())
+    layout["height"] = 300 + 220 * rows
+    layout["legend"] = {"orientation": "h", "y": -0.12}
+    return _figure(traces, layout)
 
 
 def nees_figure(
@@ -613,17 +776,14 @@ def nees_figure(
     confidence: float,
     intervals: Mapping[str, list[tuple[float, float]]] | None = None,
     max_points: int = MAX_POINTS,
-) -> Any:
+) -> Figure:
     """NEES per epoch of each block (``name -> (values, dof, anees)``) on a log scale, with the
     per-epoch two-sided chi-square band ``[chi2(a/2, dof), chi2(1 - a/2, dof)]`` shaded."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
     from vico.datasets.chi2 import chi2_ppf
 
     names = list(blocks)
-    fig = make_subplots(rows=len(names), cols=1, shared_xaxes=True, vertical_spacing=0.06)
-    fig.update_layout(template="none")
+    layout = subplot_layout(len(names), 1, shared_xaxes=True, vertical_spacing=0.06)
+    traces: list[dict[str, Any]] = []
     alpha = 1.0 - confidence
     n = len(t)
     n_epochs = max(int(np.isfinite(blocks[name][0]).sum()) for name in names)
@@ -636,75 +796,83 @@ def nees_figure(
         values = cols[:, row - 1]
         lo, hi = chi2_ppf(alpha / 2, dof), chi2_ppf(1 - alpha / 2, dof)
         first = row == 1
-        fig.add_trace(
-            go.Scatter(
-                x=span,
-                y=[lo, lo],
-                mode="lines",
-                line={"width": 0},
-                hoverinfo="skip",
-                showlegend=False,
-                legendgroup="band",
-            ),
-            row=row,
-            col=1,
+        traces.append(
+            _on_subplot(
+                {
+                    "type": "scatter",
+                    "x": list(span),
+                    "y": [lo, lo],
+                    "mode": "lines",
+                    "line": {"width": 0},
+                    "hoverinfo": "skip",
+                    "showlegend": False,
+                    "legendgroup": "band",
+                },
+                row,
+            )
         )
-        fig.add_trace(
-            go.Scatter(
-                x=span,
-                y=[hi, hi],
-                mode="lines",
-                line={"width": 0},
-                fill="tonexty",
-                fillcolor="rgba(44,160,44,0.18)",
-                name=f"chi-square {confidence:.0%} band per epoch",
-                legendgroup="band",
-                showlegend=first,
-            ),
-            row=row,
-            col=1,
+        traces.append(
+            _on_subplot(
+                {
+                    "type": "scatter",
+                    "x": list(span),
+                    "y": [hi, hi],
+                    "mode": "lines",
+                    "line": {"width": 0},
+                    "fill": "tonexty",
+                    "fillcolor": "rgba(44,160,44,0.18)",
+                    "name": f"chi-square {confidence:.0%} band per epoch",
+                    "legendgroup": "band",
+                    "showlegend": first,
+                },
+                row,
+            )
         )
         v = values[idx]
-        fig.add_trace(
-            go.Scatter(
-                x=_f32(t_all),
-                y=_f32(v),
-                mode="markers+lines",
-                line={"color": "#1f77b4", "width": 1},
-                marker={"size": 3, "color": "#1f77b4"},
-                name=f"NEES {name} ({dof} dof)",
-                connectgaps=False,
-            ),
-            row=row,
-            col=1,
+        traces.append(
+            _on_subplot(
+                {
+                    "type": "scatter",
+                    "x": _f32(t_all),
+                    "y": _f32(v),
+                    "mode": "markers+lines",
+                    "line": {"color": "#1f77b4", "width": 1},
+                    "marker": {"size": 3, "color": "#1f77b4"},
+                    "name": f"NEES {name} ({dof} dof)",
+                    "connectgaps": False,
+                },
+                row,
+            )
         )
         if anees is not None and math.isfinite(anees):
-            fig.add_trace(
-                go.Scatter(
-                    x=span,
-                    y=[anees, anees],
-                    mode="lines",
-                    line={"color": "#d62728", "dash": "dash", "width": 1.5},
-                    name="ANEES",
-                    legendgroup="anees",
-                    showlegend=first,
-                ),
-                row=row,
-                col=1,
+            traces.append(
+                _on_subplot(
+                    {
+                        "type": "scatter",
+                        "x": list(span),
+                        "y": [anees, anees],
+                        "mode": "lines",
+                        "line": {"color": "#d62728", "dash": "dash", "width": 1.5},
+                        "name": "ANEES",
+                        "legendgroup": "anees",
+                        "showlegend": first,
+                    },
+                    row,
+                )
             )
-        fig.update_yaxes(type="log", title_text=f"NEES {name}", row=row, col=1)
+        yaxis = layout[_axis_names(row)[1]]
+        yaxis["type"] = "log"
+        _set_title(yaxis, f"NEES {name}")
     if intervals:
-        _shade(fig, intervals)
-    fig.update_xaxes(title_text="time [s]", row=len(names), col=1)
+        _add_shades(layout, intervals)
+    _set_title(layout[_axis_names(len(names))[0]], "time [s]")
     dec = Decimation(min(len(idx), n), n, "min/max per bucket")
-    fig.update_layout(
-        title=_title(
-            f"NEES with its chi-square band ({n_epochs} epochs with a covariance)", dec.note()
-        ),
-        height=220 + 200 * len(names),
-        legend={"orientation": "h", "y": -0.1},
+    layout["title"] = _title(
+        f"NEES with its chi-square band ({n_epochs} epochs with a covariance)", dec.note()
     )
-    return fig
+    layout["height"] = 220 + 200 * len(names)
+    layout["legend"] = {"orientation": "h", "y": -0.1}
+    return _figure(traces, layout)
 
 
 # ----------------------------------------------------------------------------- controller
@@ -718,28 +886,37 @@ class _Series:
     dash: str = "solid"
 
 
-def _control_columns(table: pd.DataFrame, timeline: Timeline | None) -> pd.DataFrame:
-    """The controller table with ``time`` on the report's timeline and pan/tilt/state codes."""
-    out = table.copy()
-    if timeline is not None and "stamp_ns" in out.columns:
-        out["time"] = timeline.seconds(out["stamp_ns"].to_numpy(np.int64))
+def _control_columns(table: ControlTable, timeline: Timeline | None) -> dict[str, NDArray[Any]]:
+    """The columns the controller figures draw: ``time`` on the report's timeline, the table's
+    numeric columns, pan/tilt, the state codes and the joint-limit flag as a number."""
+    out: dict[str, NDArray[Any]] = {}
+    if timeline is not None and "stamp_ns" in table:
+        out["time"] = timeline.seconds(_column(table, "stamp_ns", np.int64))
     else:
-        out["time"] = out["t"].to_numpy(np.float64)
-    pan, tilt = pan_tilt_deg(out[["z_d_x", "z_d_y", "z_d_z"]].to_numpy(np.float64))
+        out["time"] = _column(table, "t", np.float64)
+    pan, tilt = pan_tilt_deg(
+        np.column_stack([_column(table, f"z_d_{a}", np.float64) for a in "xyz"])
+    )
     out["pan_deg"] = pan
     out["tilt_deg"] = tilt
-    states = _state_names(table["state"])
-    codes = {s: i for i, s in enumerate(states)}
-    out["state_code"] = [codes[str(s)] for s in table["state"].astype(str)]
-    out["at_joint_limit_num"] = table["at_joint_limit"].to_numpy(bool).astype(np.float64)
+    states = _state_names(table)
+    state = _column(table, "state").astype(str)
+    codes = np.full(len(state), -1.0)
+    for code, name in enumerate(states):
+        codes[state == name] = code
+    out["state_code"] = codes
+    out["at_joint_limit_num"] = _column(table, "at_joint_limit", bool).astype(np.float64)
     return out
 
 
-def _state_names(column: pd.Series) -> list[str]:
+def _state_names(table: ControlTable) -> list[str]:
     """Task-limit state names in their code order (the categorical's categories when stored)."""
-    if isinstance(column.dtype, pd.CategoricalDtype):
-        return [str(c) for c in column.cat.categories]
-    seen = [str(s) for s in dict.fromkeys(column.astype(str))]
+    if isinstance(table, Columns) and "state" in table.categories:
+        return [str(c) for c in table.categories["state"]]
+    categories = getattr(getattr(table["state"], "dtype", None), "categories", None)
+    if categories is not None:  # a pandas categorical
+        return [str(c) for c in categories]
+    seen = [str(s) for s in dict.fromkeys(_column(table, "state").astype(str).tolist())]
     order = ["feasible", "projected", "holding"]
     return [s for s in order if s in seen] + sorted(s for s in seen if s not in order)
 
@@ -800,73 +977,72 @@ CONTROL_FIGURES: dict[str, str] = {k: v[0] for k, v in _CONTROL_KINDS.items()}
 
 
 def control_figures(
-    runs: Mapping[str, pd.DataFrame],
+    runs: Mapping[str, ControlTable],
     timeline: Timeline | None = None,
     max_points: int = MAX_POINTS,
-) -> dict[str, Any]:
+) -> dict[str, Figure]:
     """The controller figures of :data:`CONTROL_FIGURES`, one column per run (``label -> table``
     of ``control.parquet``), side by side with shared axes and one legend entry per series."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
     labels = list(runs)
-    tables = {label: _control_columns(runs[label], timeline) for label in labels}
-    figures: dict[str, Any] = {}
+    derived = {label: _control_columns(runs[label], timeline) for label in labels}
+    figures: dict[str, Figure] = {}
     for key, (title, rows) in _CONTROL_KINDS.items():
-        fig = make_subplots(
-            rows=len(rows),
-            cols=len(labels),
+        layout = subplot_layout(
+            len(rows),
+            len(labels),
             shared_xaxes="all",
             shared_yaxes="rows",
             horizontal_spacing=0.04,
             vertical_spacing=0.09,
             column_titles=[f"driven by the {label}" for label in labels],
         )
-        fig.update_layout(template="none")
+        traces: list[dict[str, Any]] = []
         kept = total = 0
         for c, label in enumerate(labels, 1):
-            table = tables[label]
-            x = table["time"].to_numpy(np.float64)
+            table, extra = runs[label], derived[label]
+
+            def column(name: str, table: ControlTable = table, extra: dict = extra) -> F64:
+                return np.asarray(extra[name] if name in extra else table[name], np.float64)
+
+            x = column("time")
             for r, (ytitle, series) in enumerate(rows, 1):
-                cols = np.column_stack([table[s.column].to_numpy(np.float64) for s in series])
+                n = (r - 1) * len(labels) + c
+                cols = np.column_stack([column(s.column) for s in series])
                 idx = minmax_indices(cols, max_points)
                 kept, total = max(kept, len(idx)), max(total, len(x))
                 step = key == "limits"
-                for s, column in zip(series, cols.T, strict=True):
-                    fig.add_trace(
-                        go.Scatter(
-                            x=_f32(x[idx]),
-                            y=_f32(column[idx]),
-                            mode="lines",
-                            name=s.label,
-                            legendgroup=s.column,
-                            showlegend=c == 1,
-                            line={
-                                "color": s.colour,
-                                "dash": s.dash,
-                                "width": 1.5,
-                                "shape": "hv" if step else "linear",
+                for s, values in zip(series, cols.T, strict=True):
+                    traces.append(
+                        _on_subplot(
+                            {
+                                "type": "scatter",
+                                "x": _f32(x[idx]),
+                                "y": _f32(values[idx]),
+                                "mode": "lines",
+                                "name": s.label,
+                                "legendgroup": s.column,
+                                "showlegend": c == 1,
+                                "line": {
+                                    "color": s.colour,
+                                    "dash": s.dash,
+                                    "width": 1.5,
+                                    "shape": "hv" if step else "linear",
+                                },
                             },
-                        ),
-                        row=r,
-                        col=c,
+                            n,
+                        )
                     )
+                yaxis = layout[_axis_names(n)[1]]
                 if c == 1:
-                    fig.update_yaxes(title_text=ytitle, row=r, col=c)
+                    _set_title(yaxis, ytitle)
                 if key == "limits" and r == 1:
-                    names = _state_names(runs[label]["state"])
-                    fig.update_yaxes(
-                        tickvals=list(range(len(names))),
-                        ticktext=names,
-                        row=r,
-                        col=c,
-                    )
-            fig.update_xaxes(title_text="time [s]", row=len(rows), col=c)
+                    names = _state_names(table)
+                    yaxis["tickvals"] = list(range(len(names)))
+                    yaxis["ticktext"] = names
+            _set_title(layout[_axis_names((len(rows) - 1) * len(labels) + c)[0]], "time [s]")
         dec = Decimation(kept, total, "min/max per bucket")
-        fig.update_layout(
-            title=_title(title, dec.note()),
-            height=260 + 240 * len(rows),
-            legend={"orientation": "h", "y": -0.12},
-        )
-        figures[key] = fig
+        layout["title"] = _title(title, dec.note())
+        layout["height"] = 260 + 240 * len(rows)
+        layout["legend"] = {"orientation": "h", "y": -0.12}
+        figures[key] = _figure(traces, layout)
     return figures

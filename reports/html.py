@@ -11,10 +11,9 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 from markupsafe import Markup
 
 from vico.datasets.errors import ReportError
@@ -22,7 +21,6 @@ from vico.datasets.types import Status
 
 from . import figures as figs
 from .handeye import describe_T_body_cam
-from .html_index import render_benchmark, render_index
 from .html_page import (
     figure_data,
     flat_rows,
@@ -53,6 +51,11 @@ from .resultsdir import (
     ResultsDir,
 )
 
+if TYPE_CHECKING:
+    from .estimates import EstimateTable
+    from .html_index import render_benchmark, render_index
+    from .tables import Columns
+
 __all__ = [
     "MAX_POINTS",
     "PlotSection",
@@ -64,6 +67,18 @@ __all__ = [
 ]
 
 MAX_POINTS = figs.MAX_POINTS
+
+
+def __getattr__(name: str) -> Any:
+    # the benchmark index reads its table with pandas: imported when asked for, so rendering
+    # one run's report imports neither pandas nor the index page
+    if name in ("render_benchmark", "render_index"):
+        from . import html_index
+
+        return getattr(html_index, name)
+    msg = f"module {__name__!r} has no attribute {name!r}"
+    raise AttributeError(msg)
+
 
 _CONTROL_COLUMNS = (
     "t",
@@ -104,21 +119,21 @@ class _Run:
     metrics: dict[str, Any]
     config: dict[str, Any]
     log: dict[str, Any]
-    estimates: pd.DataFrame | None
+    estimates: EstimateTable | None
     reference: Any
-    errors: pd.DataFrame | None
-    control: pd.DataFrame | None
-    control_gt: pd.DataFrame | None
+    errors: Columns | None
+    control: Columns | None
+    control_gt: Columns | None
 
     @property
     def path(self) -> Path:
         return self.folder.path
 
 
-def _require(table: pd.DataFrame | None, columns: Iterable[str], path: Path) -> None:
+def _require(table: Columns | None, columns: Iterable[str], path: Path) -> None:
     if table is None:
         return
-    missing = [c for c in columns if c not in table.columns]
+    missing = [c for c in columns if c not in table]
     if missing:
         msg = f"{path}: lacks the columns {', '.join(missing)}"
         raise ReportError(msg)
@@ -127,7 +142,11 @@ def _require(table: pd.DataFrame | None, columns: Iterable[str], path: Path) -> 
 def _read(path: str | Path) -> _Run:
     folder = ResultsDir.open(path)
     metrics = folder.metrics() if folder.has(METRICS) else {}
-    estimates = folder.estimates_table() if folder.has(ESTIMATES) else None
+    estimates = folder.estimates_columns() if folder.has(ESTIMATES) else None
+
+    def parquet(name: str) -> Columns | None:
+        return folder.columns(name) if folder.has(name) else None
+
     run = _Run(
         folder=folder,
         metrics=metrics,
@@ -135,18 +154,27 @@ def _read(path: str | Path) -> _Run:
         log=folder.log_summary(),
         estimates=estimates,
         reference=folder.reference(),
-        errors=folder.errors(),
-        control=folder.control(),
-        control_gt=folder.control_gt(),
+        errors=parquet(ERRORS),
+        control=parquet(CONTROL),
+        control_gt=parquet(CONTROL_GT),
     )
     _require(run.errors, _ERROR_COLUMNS, run.path / ERRORS)
     _require(run.control, _CONTROL_COLUMNS, run.path / CONTROL)
     _require(run.control_gt, _CONTROL_COLUMNS, run.path / CONTROL_GT)
     for name, table in ((CONTROL, run.control), (CONTROL_GT, run.control_gt)):
-        if table is not None and len(table) == 0:
+        if table is not None and table.n_rows == 0:
             msg = f"{run.path / name}: has no rows"
             raise ReportError(msg)
     return run
+
+
+def _floats(table: Columns, column: str) -> np.ndarray:
+    return np.asarray(table[column], dtype=np.float64)
+
+
+def _xyz(table: Columns, prefix: str) -> np.ndarray:
+    """Columns ``<prefix>x``, ``<prefix>y``, ``<prefix>z`` as ``(N, 3)``."""
+    return np.column_stack([_floats(table, f"{prefix}{a}") for a in "xyz"])
 
 
 def _names(run: _Run) -> tuple[str, str]:
@@ -167,13 +195,13 @@ def _names(run: _Run) -> tuple[str, str]:
 def _timeline(run: _Run) -> figs.Timeline:
     starts: list[int] = []
     if run.estimates is not None and len(run.estimates):
-        starts.append(int(run.estimates["stamp_ns"].iloc[0]))
+        starts.append(int(run.estimates.stamps_ns[0]))
     if run.reference is not None and len(run.reference):
         starts.append(int(run.reference.stamps_ns[0]))
     starts.extend(
-        int(table["stamp_ns"].iloc[0])
+        int(table["stamp_ns"][0])
         for table in (run.control, run.control_gt)
-        if table is not None and "stamp_ns" in table.columns
+        if table is not None and "stamp_ns" in table
     )
     return figs.Timeline(min(starts) if starts else 0)
 
@@ -197,15 +225,15 @@ def _path_data(run: _Run, timeline: figs.Timeline) -> figs.PathData | None:
     est = run.estimates
     if est is None or len(est) == 0:
         return None
-    xyz = est[["x", "y", "z"]].to_numpy(np.float64)
+    xyz = np.array(est.positions, dtype=np.float64)
     label = "estimate"
     aligned = _alignment(run.metrics)
     if aligned is not None:
         method, R, t, s = aligned
         xyz = s * xyz @ R.T + t
         label = f"estimate ({method}-aligned)"
-    status = np.asarray(est["status"].astype(str).to_numpy(), dtype=str)
-    t_est = timeline.seconds(est["stamp_ns"].to_numpy(np.int64))
+    status = np.asarray(est.status, dtype=str)
+    t_est = timeline.seconds(est.stamps_ns)
     ref_t = ref_xyz = lost_xyz = outlier_xyz = None
     if run.reference is not None and len(run.reference):
         ref = run.reference
@@ -216,10 +244,10 @@ def _path_data(run: _Run, timeline: figs.Timeline) -> figs.PathData | None:
         lt = t_est[lost & inside]
         if lt.size:
             lost_xyz = np.column_stack([np.interp(lt, ref_t, ref_xyz[:, k]) for k in range(3)])
-    if run.errors is not None and "outlier" in run.errors.columns:
-        flags = run.errors["outlier"].to_numpy(bool)
+    if run.errors is not None and "outlier" in run.errors:
+        flags = np.asarray(run.errors["outlier"], dtype=bool)
         if flags.any():
-            outlier_xyz = run.errors.loc[flags, ["x", "y", "z"]].to_numpy(np.float64)
+            outlier_xyz = _xyz(run.errors, "")[flags]
     return figs.PathData(
         estimate_t=t_est,
         estimate_xyz=xyz,
@@ -235,11 +263,11 @@ def _path_data(run: _Run, timeline: figs.Timeline) -> figs.PathData | None:
 def _status_shading(run: _Run, timeline: figs.Timeline) -> dict[str, list[tuple[float, float]]]:
     if run.estimates is None or len(run.estimates) == 0:
         return {}
-    t = timeline.seconds(run.estimates["stamp_ns"].to_numpy(np.int64))
+    t = timeline.seconds(run.estimates.stamps_ns)
     span = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     return figs.status_intervals(
         t,
-        run.estimates["status"].astype(str).to_numpy(),
+        run.estimates.status,
         (Status.PREDICTED.value, Status.LOST.value),
         min_gap=span / 1000.0,
     )
@@ -299,15 +327,13 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
         "the stretches in which the localizer only PREDICTED or was LOST."
     )
     errors = run.errors
-    if errors is None or len(errors) == 0:
+    if errors is None or errors.n_rows == 0:
         reason = _no_errors(run) if errors is None else f"{ERRORS} has no matched estimates"
         sections.append(PlotSection("errors", "Error over time", "Errors", caption, missing=reason))
     else:
-        t = timeline.seconds(errors["stamp_ns"].to_numpy(np.int64))
-        deg = errors["ape_angle_deg"].to_numpy(np.float64) if "ape_angle_deg" in errors else None
-        fig = figs.error_figure(
-            t, errors["ape_trans_part"].to_numpy(np.float64), deg, shading, max_points
-        )
+        t = timeline.seconds(errors["stamp_ns"])
+        deg = _floats(errors, "ape_angle_deg") if "ape_angle_deg" in errors else None
+        fig = figs.error_figure(t, _floats(errors, "ape_trans_part"), deg, shading, max_points)
         sections.append(
             PlotSection("errors", "Error over time", "Errors", caption, figure_data(fig))
         )
@@ -322,8 +348,8 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
     if errors is not None:
         for name, dof in (("position", 3), ("orientation", 3), ("pose", 6)):
             column = f"nees_{name}"
-            if column in errors.columns:
-                values = errors[column].to_numpy(np.float64)
+            if column in errors:
+                values = _floats(errors, column)
                 if np.isfinite(values).any():
                     anees = get_path(run.metrics, f"nees.{name}.anees")
                     blocks[name] = (values, dof, float(anees) if is_number(anees) else None)
@@ -340,11 +366,11 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
             )
         )
     else:
-        t = timeline.seconds(errors["stamp_ns"].to_numpy(np.int64))
+        t = timeline.seconds(errors["stamp_ns"])
         fig = figs.nees_figure(t, blocks, confidence, shading, max_points)
         sections.append(PlotSection("nees", "NEES", "NEES", caption, figure_data(fig)))
 
-    runs: dict[str, pd.DataFrame] = {}
+    runs: dict[str, Columns] = {}
     if run.control is not None:
         runs["estimate"] = run.control
     if run.control_gt is not None:
@@ -392,7 +418,7 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
         "The camera path and the robot's end-effector path x(t) in the world frame (the robot base "
         "at the origin). Drag to rotate, scroll to zoom."
     )
-    ee = {label: table[["x_x", "x_y", "x_z"]].to_numpy(np.float64) for label, table in runs.items()}
+    ee = {label: _xyz(table, "x_") for label, table in runs.items()}
     if paths is None and not ee:
         sections.append(
             PlotSection(

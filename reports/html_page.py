@@ -4,6 +4,7 @@ inside ``<script>``, number formatting and atomic page writes.
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 from collections.abc import Mapping
@@ -57,32 +58,116 @@ def script_json(data: Any) -> Markup:
     return Markup(text.translate(_JSON_ESCAPES))
 
 
-def figure_data(figure: Any) -> dict[str, Any]:
-    """A plotly figure as ``{"data", "layout"}`` (arrays as typed base64), template removed: the
-    page applies one shared template to every figure."""
-    import plotly.io as pio
+# plotly.js typed arrays: NumPy dtype -> its short name (plotly.py's ``plotlyjsShortTypes``)
+_TYPED_ARRAYS = {
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "i2",
+    "uint16": "u2",
+    "int32": "i4",
+    "uint32": "u4",
+    "float32": "f4",
+    "float64": "f8",
+}
+# keys whose arrays plotly.py leaves as lists
+_UNTYPED_KEYS = frozenset({"geojson", "layer", "layers", "range"})
 
-    data: dict[str, Any] = json.loads(pio.to_json(figure, validate=False, remove_uids=True))
-    data.get("layout", {}).pop("template", None)
-    return {"data": data.get("data", []), "layout": data.get("layout", {})}
+
+def _typed_array(values: np.ndarray) -> Any:
+    """A NumPy array as plotly.py serializes it: a typed array ``{"dtype", "bdata"[, "shape"]}``
+    (base64 of its bytes; int64 narrowed to the smallest integer type that holds it), a list
+    when it is empty or of another type."""
+    v = values
+    if v.size == 0:
+        return []
+    if v.dtype.kind in "iu" and v.dtype.itemsize == 8:
+        lo, hi = int(v.min()), int(v.max())
+        signed = v.dtype.kind == "i"
+        for small in (np.int8, np.int16, np.int32) if signed else (np.uint8, np.uint16, np.uint32):
+            info = np.iinfo(small)
+            if info.min <= lo and hi <= info.max:
+                v = v.astype(small)
+                break
+    name = _TYPED_ARRAYS.get(str(v.dtype))
+    if name is None:
+        return _plotly_json(v.tolist())
+    v = np.ascontiguousarray(v, dtype=v.dtype.newbyteorder("<"))
+    out: dict[str, Any] = {"dtype": name, "bdata": base64.b64encode(v.tobytes()).decode("ascii")}
+    if v.ndim > 1:
+        out["shape"] = str(v.shape)[1:-1]
+    return out
+
+
+def _plotly_json(value: Any, key: str = "") -> Any:
+    """``value`` with NumPy arrays as typed arrays, NumPy scalars as Python numbers and NaN or
+    infinite numbers as ``None``: what ``plotly.io.to_json`` makes of a figure."""
+    if isinstance(value, np.ndarray):
+        return _plotly_json(value.tolist()) if key in _UNTYPED_KEYS else _typed_array(value)
+    if isinstance(value, Mapping):
+        return {str(k): _plotly_json(v, str(k)) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plotly_json(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def figure_data(figure: Any) -> dict[str, Any]:
+    """A figure as the JSON data of ``Plotly.newPlot``: ``{"data", "layout"}`` with arrays as
+    typed base64 arrays, template removed (the page applies one shared template to every
+    figure). ``figure`` is a plotly-JSON dict (what :mod:`vico.reports.figures` builds) or a
+    plotly ``Figure`` (serialized by plotly.io, imported for it only)."""
+    if isinstance(figure, Mapping):
+        data = _plotly_json({"data": figure.get("data", []), "layout": figure.get("layout", {})})
+    else:
+        import plotly.io as pio
+
+        data = json.loads(pio.to_json(figure, validate=False, remove_uids=True))
+    layout = dict(data.get("layout", {}))
+    layout.pop("template", None)
+    return {"data": data.get("data", []), "layout": layout}
+
+
+def _plotly_file(relative: str) -> bytes:
+    """A file of the plotly package's data, read without importing plotly (whose import and
+    ``plotly.io`` cost a tenth of a second and more)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("plotly")
+    for folder in (spec.submodule_search_locations or []) if spec else []:
+        path = Path(folder) / relative
+        if path.is_file():
+            return path.read_bytes()
+    import pkgutil  # not a plain folder (a zip): the package's own loader
+
+    raw = pkgutil.get_data("plotly", relative)
+    if raw is None:
+        msg = f"plotly's {relative} is missing"
+        raise ReportError(msg)
+    return raw
+
+
+@cache
+def _plotly_js_bytes() -> bytes:
+    text = _plotly_file("package_data/plotly.min.js")
+    # an inline script ends at the first "</script" whatever the JavaScript means
+    return text.replace(b"</script", b"<\\/script")
 
 
 @cache
 def plotly_js() -> str:
-    import plotly.offline
-
-    text = plotly.offline.get_plotlyjs()
-    # an inline script ends at the first "</script" whatever the JavaScript means
-    return text.replace("</script", "<\\/script")
+    """plotly.min.js of the installed plotly (what ``plotly.offline.get_plotlyjs()`` returns),
+    safe to inline in a ``<script>``."""
+    return _plotly_js_bytes().decode("utf-8")
 
 
 @cache
 def plot_template() -> dict[str, Any]:
-    import plotly.io as pio
-
-    template: dict[str, Any] = json.loads(
-        pio.json.to_json_plotly(pio.templates["plotly_white"].to_plotly_json())
-    )
+    """plotly's ``plotly_white`` template (``plotly.io.templates["plotly_white"]``), read from
+    its JSON file."""
+    template: dict[str, Any] = json.loads(_plotly_file("package_data/templates/plotly_white.json"))
     return template
 
 

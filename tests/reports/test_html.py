@@ -8,10 +8,13 @@ import json
 import math
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 from resultsfixture import EVIL_META, EVIL_TOPIC, RunSpec, make_results_dir, shared_folder
 from scipy.stats import chi2
@@ -25,6 +28,7 @@ from vico.reports.html import MAX_POINTS, render_report, report_html, script_jso
 from vico.reports.html_page import fmt
 from vico.reports.results import write_metrics_json
 from vico.reports.resultsdir import ResultsDir
+from vico.reports.tables import write_parquet
 
 _FIGURE = re.compile(
     r'<script type="application/json" id="figure-([a-z0-9-]+)">(.*?)</script>', re.DOTALL
@@ -445,3 +449,66 @@ def test_no_shading_without_predicted_or_lost(tmp_path: Path) -> None:
     fig = page_figures(text)["errors"]
     assert "shapes" not in fig["layout"] or not fig["layout"]["shapes"]
     assert "Not available: no controller ran" in text
+
+
+# ----------------------------------------------------------------------------- cost
+
+
+def test_rendering_a_report_imports_neither_pandas_nor_plotly(
+    full: tuple[Path, str], tmp_path: Path
+) -> None:
+    """A replay renders its report at the end: reading the results with pyarrow and building
+    the figures as plain dicts keeps pandas (half a second) and plotly's figure classes (about
+    a second of validation) out of the process."""
+    folder, text = full
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    (copy / "report.html").unlink()
+    script = (
+        "import sys\n"
+        "from vico.reports.html import render_report\n"
+        "print(render_report(sys.argv[1]))\n"
+        "heavy = ('pandas', 'plotly', 'plotly.graph_objects', 'plotly.subplots', 'plotly.io')\n"
+        "print([m for m in heavy if m in sys.modules])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, str(copy)],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=300,
+    )
+    path, imported = out.stdout.strip().splitlines()
+    assert imported == "[]"
+    assert Path(path) == copy / "report.html"
+    assert (copy / "report.html").read_text(encoding="utf-8") == text
+
+
+def test_tables_written_without_pandas_give_the_same_report(
+    full: tuple[Path, str], tmp_path: Path
+) -> None:
+    """The controller and error tables as :func:`vico.reports.tables.write_parquet` writes them
+    (no pandas metadata, plain ``string`` columns) make the same figures and tables."""
+    folder, text = full
+    copy = tmp_path / "run"
+    shutil.copytree(folder, copy)
+    for name in ("errors.parquet", "control.parquet", "control_gt.parquet"):
+        frame = pd.read_parquet(copy / name)
+        categorical = {
+            c: [str(v) for v in frame[c].cat.categories]
+            for c in frame.columns
+            if isinstance(frame[c].dtype, pd.CategoricalDtype)
+        }
+        columns = {c: frame[c].to_numpy() for c in frame.columns}
+        columns.update({c: frame[c].astype(str).to_numpy() for c in categorical})
+        write_parquet(copy / name, columns, categorical=categorical)
+        assert pq.read_schema(copy / name).metadata is None  # no pandas metadata
+    assert categorical == {"state": ["feasible", "projected", "holding"]}
+    again = report_html(copy)
+    assert page_figures(again) == page_figures(text)
+    for table in ("error-stats", "control-stats"):
+        start = text.index(f'id="{table}"')
+        assert (
+            again[start : again.index("</table>", start)]
+            == text[start : text.index("</table>", start)]
+        )
