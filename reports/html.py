@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from markupsafe import Markup
 
 from vico.datasets.errors import ReportError
 from vico.datasets.types import Status
@@ -22,6 +21,7 @@ from vico.datasets.types import Status
 from . import figures as figs
 from .handeye import describe_T_body_cam
 from .html_page import (
+    PLOTLY_JS_SLOT,
     figure_data,
     flat_rows,
     fmt,
@@ -29,10 +29,10 @@ from .html_page import (
     get_path,
     is_number,
     plot_template,
-    plotly_js,
     render_template,
     script_json,
     value_text,
+    with_plotly_js,
     write_page,
 )
 from .results import flatten_metrics
@@ -667,6 +667,11 @@ def _size(n: int) -> str:
 
 def report_html(results_dir: str | Path, *, max_points: int = MAX_POINTS) -> str:
     """The text of ``report.html`` for a results directory (see :func:`render_report`)."""
+    return with_plotly_js(_report_page(results_dir, max_points))
+
+
+def _report_page(results_dir: str | Path, max_points: int) -> str:
+    """The page with :data:`~vico.reports.html_page.PLOTLY_JS_SLOT` where plotly.js goes."""
     run = _read(results_dir)
     log_name, localizer = _names(run)
     sections = _plot_sections(run, max_points)
@@ -700,7 +705,7 @@ def report_html(results_dir: str | Path, *, max_points: int = MAX_POINTS) -> str
         config_rows=flat_rows(run.config),
         log=_log_context(run.log),
         files=_files(run),
-        plotly_js=Markup(plotly_js()),
+        plotly_js=PLOTLY_JS_SLOT,
         plot_template=plot_template(),
         max_points=max_points,
     )
@@ -715,5 +720,4 @@ def render_report(results_dir: str | Path, *, max_points: int = MAX_POINTS) -> P
     cannot be read, or a folder that cannot be written.
     """
     folder = Path(results_dir)
-    text = report_html(folder, max_points=max_points)
-    return write_page(folder / REPORT, text)
+    return write_page(folder / REPORT, _report_page(folder, max_points))

@@ -5,6 +5,7 @@ inside ``<script>``, number formatting and atomic page writes.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
 from collections.abc import Mapping
@@ -17,11 +18,12 @@ import numpy as np
 from markupsafe import Markup
 
 from vico.datasets.errors import ReportError
-from vico.datasets.fileio import atomic_write_text
+from vico.datasets.fileio import atomic_open, atomic_write_text
 
 from .results import flatten_metrics
 
 __all__ = [
+    "PLOTLY_JS_SLOT",
     "figure_data",
     "flat_rows",
     "fmt",
@@ -33,6 +35,7 @@ __all__ = [
     "render_template",
     "script_json",
     "value_text",
+    "with_plotly_js",
     "write_page",
 ]
 
@@ -163,6 +166,23 @@ def plotly_js() -> str:
     return _plotly_js_bytes().decode("utf-8")
 
 
+#: Where a page's template puts plotly.js: markup that no text from data can contain (its ``<``
+#: are escaped), replaced after rendering (:func:`with_plotly_js`, :func:`write_page`) so that
+#: the 4.8 MB of plotly.js are not copied through Jinja2 and are written as read.
+PLOTLY_JS_SLOT = Markup("<vico-plotly-js/>")
+
+
+def _split_slot(text: str) -> tuple[str, str] | None:
+    head, slot, tail = text.rpartition(PLOTLY_JS_SLOT)
+    return (head, tail) if slot else None
+
+
+def with_plotly_js(text: str) -> str:
+    """A rendered page with plotly.js in place of :data:`PLOTLY_JS_SLOT`."""
+    parts = _split_slot(text)
+    return text if parts is None else parts[0] + plotly_js() + parts[1]
+
+
 @cache
 def plot_template() -> dict[str, Any]:
     """plotly's ``plotly_white`` template (``plotly.io.templates["plotly_white"]``), read from
@@ -171,8 +191,32 @@ def plot_template() -> dict[str, Any]:
     return template
 
 
-@cache
-def _environment() -> Any:
+def _bytecode_cache(directory: str | None = None) -> Any:
+    """Jinja2's cache of compiled templates (lexing, parsing and compiling the report's template
+    costs a tenth of a second in every process): by default in Jinja2's own per-user folder in
+    the temporary directory (mode 0700, checked), keyed by each template's source, so an edited
+    template is compiled anew. It never fails a page: ``None`` without a usable folder, and an
+    unreadable or unwritable entry is compiled as if absent."""
+    import jinja2
+
+    class _Cache(jinja2.FileSystemBytecodeCache):
+        def load_bytecode(self, bucket: Any) -> None:
+            try:
+                super().load_bytecode(bucket)
+            except Exception:  # a truncated or foreign file: compile instead
+                bucket.reset()
+
+        def dump_bytecode(self, bucket: Any) -> None:
+            with contextlib.suppress(OSError):
+                super().dump_bytecode(bucket)
+
+    try:
+        return _Cache(directory)
+    except (OSError, RuntimeError):  # no safe folder: compile every time
+        return None
+
+
+def _make_environment(bytecode_cache: Any = None) -> Any:
     import jinja2
 
     folder = resources.files("vico.reports")
@@ -183,10 +227,16 @@ def _environment() -> Any:
         trim_blocks=True,
         lstrip_blocks=True,
         keep_trailing_newline=True,
+        bytecode_cache=bytecode_cache,
     )
     env.filters["script_json"] = script_json
     env.globals["asset"] = _asset
     return env
+
+
+@cache
+def _environment() -> Any:
+    return _make_environment(_bytecode_cache())
 
 
 @cache
@@ -200,9 +250,17 @@ def _asset(name: str) -> Markup:
 
 
 def write_page(path: Path, text: str) -> Path:
-    """Write a page atomically; an unwritable folder is a :class:`ReportError`."""
+    """Write a page atomically, plotly.js in place of :data:`PLOTLY_JS_SLOT` (written from its
+    bytes); an unwritable folder is a :class:`ReportError`."""
+    parts = _split_slot(text)
     try:
-        atomic_write_text(path, text)
+        if parts is None:
+            atomic_write_text(path, text)
+        else:
+            with atomic_open(path, "wb") as handle:
+                handle.write(parts[0].encode("utf-8"))
+                handle.write(_plotly_js_bytes())
+                handle.write(parts[1].encode("utf-8"))
     except OSError as exc:
         msg = f"{path}: cannot write ({exc.strerror or type(exc).__name__})"
         raise ReportError(msg) from None

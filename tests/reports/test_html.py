@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jinja2
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
@@ -23,7 +24,7 @@ from vico.control import simulate
 from vico.datasets.errors import ReportError
 from vico.datasets.paths import PaperCircle, sample_trajectory
 from vico.datasets.types import Trajectory
-from vico.reports import figures
+from vico.reports import figures, html_page
 from vico.reports.html import MAX_POINTS, render_report, report_html, script_json
 from vico.reports.html_page import fmt
 from vico.reports.results import write_metrics_json
@@ -482,6 +483,35 @@ def test_rendering_a_report_imports_neither_pandas_nor_plotly(
     assert imported == "[]"
     assert Path(path) == copy / "report.html"
     assert (copy / "report.html").read_text(encoding="utf-8") == text
+
+
+def test_compiled_templates_are_cached_without_changing_the_page(
+    full: tuple[Path, str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    folder, text = full
+    cache = tmp_path / "cache"
+    cache.mkdir(mode=0o700)
+
+    def environment() -> object:
+        return html_page._make_environment(html_page._bytecode_cache(str(cache)))
+
+    monkeypatch.setattr(html_page, "_environment", environment)
+    assert report_html(folder) == text  # compiled, then stored
+    stored = sorted(cache.iterdir())
+    assert len(stored) == 2  # the report and the base page
+
+    def no_compiling(*args: object, **kwargs: object) -> None:
+        raise AssertionError("compiled although cached")
+
+    monkeypatch.setattr(jinja2.Environment, "compile", no_compiling)
+    assert report_html(folder) == text  # a fresh environment, templates from the cache
+    monkeypatch.undo()
+    monkeypatch.setattr(html_page, "_environment", environment)
+    for path in stored:
+        path.write_bytes(b"garbage")
+    assert report_html(folder) == text  # an unreadable entry: compiled again
+    monkeypatch.setattr(html_page, "_environment", lambda: html_page._make_environment(None))
+    assert report_html(folder) == text
 
 
 def test_tables_written_without_pandas_give_the_same_report(
