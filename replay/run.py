@@ -303,6 +303,7 @@ def replay(
     from vico.control import control_config, gains_from, simulate
     from vico.reports import evaluate, write_estimates_parquet, write_metrics_json
     from vico.reports import resultsdir as rd
+    from vico.reports.tables import write_parquet
 
     opts = options or ReplayOptions()
     note = stage or (lambda _: None)
@@ -445,7 +446,7 @@ def replay(
             if window is not None:
                 window.write_tum(tmp / rd.REFERENCE_TUM)
             if result is not None:
-                _write_parquet(tmp / rd.ERRORS, result.epochs)
+                write_parquet(tmp / rd.ERRORS, result.epoch_columns)
             if control is not None:
                 _write_parquet(tmp / rd.CONTROL, control.to_dataframe())
             if control_gt is not None:
