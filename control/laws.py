@@ -13,7 +13,6 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import lapack
 
 from vico.datasets.errors import ControlError
 
@@ -30,42 +29,100 @@ __all__ = [
     "QPLaw",
     "StepResult",
     "TaskAugmentation",
+    "dls_factors",
     "dls_pinv",
-    "dls_svd",
+    "eigen_factors",
     "make_law",
 ]
 
 F64 = NDArray[np.float64]
 
-_gesvd = lapack.dgesvd
+_eigh: Any
+try:
+    # the LAPACK gufunc (syevd) behind np.linalg.eigh, called without the wrapper's checks and
+    # error-state context (about 7 us of a 12 us call on a 4 x 4 matrix); it returns the same
+    # eigenvalues (ascending) and eigenvectors, bit for bit (tests/control/test_laws.py)
+    from numpy.linalg import _umath_linalg
+
+    _eigh = _umath_linalg.eigh_lo
+except (ImportError, AttributeError):  # pragma: no cover - NumPy moved its private module
+    _eigh = np.linalg.eigh
+
+#: Below this fraction of the largest eigenvalue of ``J J^T``, ``sigma_i^2`` is taken from
+#: ``|J^T u_i|^2`` instead (the eigenvalue's absolute error, ``~1e-16 sigma_max^2``, would be
+#: more than ``1e-12`` of it).
+_SMALL_EIGENVALUE = 1e-4
 
 
-def _dls_weights(sigma: list[float], epsilon: float, lambda_max: float) -> list[float]:
-    """``sigma_i / (sigma_i^2 + lambda_i^2)`` of eq. (11) for singular values ``sigma``."""
-    lam2_max = lambda_max * lambda_max
-    eps2 = epsilon * epsilon
-    cutoff = 1e-15 * max(sigma, default=0.0)  # undamped zeros are dropped, as by pinv
-    out = []
-    for s in sigma:
-        if s >= epsilon:
-            out.append(1.0 / s if s > cutoff else 0.0)
-        else:
-            den = s * s + (1.0 - s * s / eps2) * lam2_max
-            out.append(s / den if den > 0.0 and s > cutoff else 0.0)
-    return out
-
-
-def dls_svd(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64, F64, F64]:
-    """Thin SVD ``J = U diag(sigma) V^T`` (m x n, m <= n) and the DLS weights ``w`` of eq. (11):
-    returns ``(U, w, V^T, sigma)`` with ``J^DLS = V diag(w) U^T`` and ``sigma`` descending.
-
-    LAPACK ``dgesvd`` directly (a few microseconds for 4 x 7, without numpy's wrapper costs).
+def eigen_factors(J: F64) -> tuple[F64, F64, list[float]]:
+    """``(M, U, sigma2)`` of ``J`` (m x n, m <= n): ``J J^T = U diag(sigma2) U^T`` with ``U``
+    orthogonal (the left singular vectors) and ``sigma2`` the squared singular values in its
+    column order (ascending but for round-off ties), and ``M = J^T U``, whose columns are
+    ``sigma_i v_i``. Small ``sigma_i^2`` are ``|M_i|^2`` rather than the eigenvalue, accurate to
+    ``~1e-16 sigma_max`` in ``sigma_i`` as an SVD is.
     """
-    U, sigma, Vt, info = _gesvd(J, compute_uv=1, full_matrices=0)
-    if info != 0:  # pragma: no cover - LAPACK did not converge; numpy's driver as a fallback
+    mu, U = _eigh(J @ J.T)
+    M = J.T @ U
+    sigma2 = mu.tolist()
+    if not math.isfinite(sum(sigma2)):
+        msg = "the Jacobian has NaN or infinite entries"
+        raise ControlError(msg)
+    small = _SMALL_EIGENVALUE * max(sigma2[-1], 0.0)
+    for i, s2 in enumerate(sigma2):
+        if s2 < small:
+            column = M[:, i]
+            sigma2[i] = float(column @ column)
+    return M, U, sigma2
+
+
+def _dls_weights(
+    sigma2: list[float], epsilon: float, lambda_max: float
+) -> tuple[list[float], bool]:
+    """``d_i = 1 / (sigma_i^2 + lambda_i^2)`` of eq. (11) for squared singular values
+    ``sigma2`` (``1 / sigma_i^2`` undamped, 0 for the zeros the plain pseudoinverse drops), and
+    whether an undamped ``sigma_i^2`` is below ``1e-4 sigma_max^2`` (a small ``epsilon``)."""
+    lam2 = lambda_max * lambda_max
+    eps2 = epsilon * epsilon
+    largest = max(sigma2)
+    cutoff2 = 1e-30 * largest  # sigma <= 1e-15 sigma_max: dropped, as by pinv
+    ill = _SMALL_EIGENVALUE * largest
+    out = []
+    ill_conditioned = False
+    for s2 in sigma2:
+        if s2 <= cutoff2:
+            out.append(0.0)
+        elif s2 >= eps2:
+            out.append(1.0 / s2)
+            ill_conditioned |= s2 < ill
+        else:
+            den = s2 + (1.0 - s2 / eps2) * lam2
+            out.append(1.0 / den if den > 0.0 else 0.0)
+    return out, ill_conditioned
+
+
+def dls_factors(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64, F64, list[float]]:
+    """The damped least-squares pseudoinverse of eq. (10)-(11) as ``J^DLS = M diag(d) U^T``.
+
+    With :func:`eigen_factors` (``M = J^T U``, columns ``sigma_i v_i``): ``J^DLS = sum_i
+    sigma_i / (sigma_i^2 + lambda_i^2) v_i u_i^T = sum_i d_i M_i u_i^T`` with ``d_i = 1 /
+    (sigma_i^2 + lambda_i^2)`` (``1 / sigma_i^2`` for ``sigma_i >= epsilon``; 0 for the zero
+    singular values that the plain pseudoinverse drops, ``sigma_i <= 1e-15 sigma_max``).
+    Returns ``(M, d, U, sigma2)``; ``J^DLS x = M @ (d * (x @ U))``. An eigen-decomposition of
+    the m x m ``J J^T`` costs what LAPACK's SVD of ``J`` does and agrees with it to ``~1e-12``
+    (tests/control/test_laws.py): the error of the undamped part grows as the squared condition
+    number, ``1e-16 (sigma_max / sigma_i)^2``. An undamped singular value below ``1e-2
+    sigma_max`` (``epsilon`` that small: the defaults damp below 0.02, and ``sigma_max`` of
+    this arm's Jacobians is about 1.5) takes ``U`` and ``M = V diag(sigma)`` from
+    ``np.linalg.svd`` instead.
+    """
+    M, U, sigma2 = eigen_factors(J)
+    d, ill_conditioned = _dls_weights(sigma2, epsilon, lambda_max)
+    if ill_conditioned:
         U, sigma, Vt = np.linalg.svd(J, full_matrices=False)
-    w = np.array(_dls_weights(sigma.tolist(), epsilon, lambda_max))
-    return U, w, Vt, sigma
+        M = Vt.T * sigma
+        sigma2 = (sigma * sigma).tolist()
+        d, _ = _dls_weights(sigma2, epsilon, lambda_max)
+    return M, np.array(d), U, sigma2
 
 
 def dls_pinv(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64]:
@@ -75,10 +132,14 @@ def dls_pinv(J: F64, epsilon: float, lambda_max: float) -> tuple[F64, F64]:
     where ``lambda_i^2 = (1 - (sigma_i / epsilon)^2) lambda_max^2`` for ``sigma_i < epsilon`` and
     0 otherwise (``epsilon`` monitors the singular values, ``lambda_max^2`` is the damping at a
     singularity). Undamped zero singular values are dropped as in the plain pseudoinverse.
-    Returns ``(J^DLS (n x m), sigma (m,) descending)``.
+    Returns ``(J^DLS (n x m), sigma (m,) descending)``; computed by :func:`dls_factors`.
     """
-    U, w, Vt, sigma = dls_svd(np.asarray(J, dtype=np.float64), epsilon, lambda_max)
-    return (Vt.T * w) @ U.T, sigma
+    J = np.asarray(J, dtype=np.float64)
+    if not np.isfinite(J).all():
+        msg = "damped pseudoinverse of a Jacobian with NaN or infinite entries"
+        raise ControlError(msg)
+    M, d, U, sigma2 = dls_factors(J, epsilon, lambda_max)
+    return (M * d) @ U.T, np.sqrt(np.array(sorted(sigma2, reverse=True)))
 
 
 class Law(Protocol):
@@ -112,15 +173,15 @@ class _DLSLaw:
         self._band = list(zip(band_lo.tolist(), band_hi.tolist(), strict=True))
         self.sigma_min = math.inf  # smallest singular value of the last step's Jacobian
 
-    def _tasks(self, kin: Kinematics, ref: Reference) -> tuple[F64, float, F64]:
-        """``e_P`` [m], ``e_rp`` and ``J_rp`` (n,) of the step's reference (eq. 1, 2, 6)."""
+    def _tasks(
+        self, kin: Kinematics, ref: Reference, out: F64 | None = None
+    ) -> tuple[F64, float, F64]:
+        """``e_P`` [m], ``e_rp`` and ``J_rp`` (n,) of the step's reference (eq. 1, 2, 6);
+        ``J_rp`` is written into ``out`` when given."""
         self.position.x_d = ref.x_d
         self.pointing.z_d = ref.z_d
-        return (
-            self.position.error_at(kin),
-            self.pointing.error_at(kin),
-            self.pointing.row_at(kin),
-        )
+        e_rp, J_rp = self.pointing.error_and_row_at(kin, out)
+        return self.position.error_at(kin), e_rp, J_rp
 
     def _near_limits(self, q: F64) -> bool:
         """Whether a joint is inside the band before one of its limits."""
@@ -140,14 +201,13 @@ class TaskAugmentation(_DLSLaw):
 
     def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
         super().__init__(robot, config)
-        self._J_A = np.zeros((4, robot.n), order="F")  # LAPACK's layout: no copy per step
+        self._J_A = np.zeros((4, robot.n))
         self._v = np.zeros(4)
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
-        e_P, e_rp, J_rp = self._tasks(kin, ref)
         J_A, v = self._J_A, self._v
+        e_P, e_rp, _ = self._tasks(kin, ref, J_A[3])  # J_rp straight into the last row
         J_A[:3] = self.position.jacobian_at(kin)
-        J_A[3] = J_rp
         v_P = v[:3]
         np.multiply(self.K_P, e_P, out=v_P)
         v_P += ref.x_d_dot
@@ -155,13 +215,12 @@ class TaskAugmentation(_DLSLaw):
         ze0, ze1, ze2 = kin.z_e.tolist()
         r_d_dot = -(zdd0 * ze0 + zdd1 * ze1 + zdd2 * ze2)  # eq. (7)
         v[3] = self.k_rp * e_rp + r_d_dot
-        U, w, Vt, sigma = dls_svd(J_A, self.epsilon, self.lambda_max)
-        self.sigma_min = float(sigma[-1])
-        V = Vt.T
-        q_dot = V @ (w * (U.T @ v))
+        M, d, U, sigma2 = dls_factors(J_A, self.epsilon, self.lambda_max)
+        self.sigma_min = math.sqrt(min(sigma2))
+        q_dot = M @ (d * (v @ U))  # J_A^DLS v
         if self._near_limits(q):
             q0 = -self.k_limits * joint_limit_gradient(q, self.robot.limits, self.margin)
-            q_dot += q0 - V @ (w * (U.T @ (J_A @ q0)))
+            q_dot += q0 - M @ (d * ((J_A @ q0) @ U))
         return q_dot
 
 
@@ -180,17 +239,14 @@ class ProjectedGradient(_DLSLaw):
     def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
         super().__init__(robot, config)
         self.ts = config.ts
-        self._J_P = np.zeros((3, robot.n), order="F")
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
         e_P, e_rp, J_rp = self._tasks(kin, ref)
-        J_P = self._J_P
-        J_P[:] = self.position.jacobian_at(kin)
-        U, w, Vt, sigma = dls_svd(J_P, self.epsilon, self.lambda_max)
-        self.sigma_min = float(sigma[-1])
-        V = Vt.T
-        q_dot = V @ (w * (U.T @ (ref.x_d_dot + self.K_P * e_P)))
-        PJ_rp = J_rp - V @ (w * (U.T @ (J_P @ J_rp)))  # P J_rp^T
+        J_P = self.position.jacobian_at(kin)  # a view of kin.J, unchanged during the step
+        M, d, U, sigma2 = dls_factors(J_P, self.epsilon, self.lambda_max)
+        self.sigma_min = math.sqrt(min(sigma2))
+        q_dot = M @ (d * ((ref.x_d_dot + self.K_P * e_P) @ U))
+        PJ_rp = J_rp - M @ (d * ((J_P @ J_rp) @ U))  # P J_rp^T
         curvature = float(J_rp @ PJ_rp)  # J_rp P J_rp^T >= 0
         k_g = self.k_g
         if curvature * k_g * self.ts > 1.0:
@@ -198,7 +254,7 @@ class ProjectedGradient(_DLSLaw):
         q_dot += (k_g * e_rp) * PJ_rp
         if self._near_limits(q):
             q0 = -self.k_limits * joint_limit_gradient(q, self.robot.limits, self.margin)
-            q_dot += q0 - V @ (w * (U.T @ (J_P @ q0)))
+            q_dot += q0 - M @ (d * ((J_P @ q0) @ U))
         return q_dot
 
 

@@ -129,6 +129,15 @@ class RelaxedPointingTask:
         c = np.array([ze1 * zd2 - ze2 * zd1, ze2 * zd0 - ze0 * zd2, ze0 * zd1 - ze1 * zd0])
         return c @ kin.J_O
 
+    def error_and_row_at(self, kin: Kinematics, out: F64 | None = None) -> tuple[float, F64]:
+        """``(e_rp, J_rp)``: :meth:`error_at` and :meth:`row_at` (the same numbers) from one
+        read of ``z_e`` and ``z_d``, ``J_rp`` written into ``out`` (n,) when given."""
+        ze0, ze1, ze2 = kin.z_e.tolist()
+        zd0, zd1, zd2 = self.z_d.tolist()
+        c = np.array([ze1 * zd2 - ze2 * zd1, ze2 * zd0 - ze0 * zd2, ze0 * zd1 - ze1 * zd0])
+        row = np.matmul(c, kin.J_O, out=out)
+        return self.f_d - (zd0 * ze0 + zd1 * ze1 + zd2 * ze2), row
+
     def jacobian_at(self, kin: Kinematics) -> F64:
         """``J_rp`` as a (1, n) row."""
         return self.row_at(kin).reshape(1, -1)

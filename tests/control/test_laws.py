@@ -10,7 +10,7 @@ import pytest
 
 from vico.control.config import ControlConfig, Gains
 from vico.control.laws import Controller, QPLaw, dls_pinv, make_law
-from vico.control.limits import Reference, TaskState
+from vico.control.limits import Reference, TaskState, joint_limit_gradient
 from vico.control.robot import JointLimits, KukaLWR4
 from vico.control.simulate import initial_configuration, simulate
 from vico.datasets.errors import ControlError
@@ -283,3 +283,145 @@ def test_null_space_term_keeps_joints_off_their_limits(robot: KukaLWR4, law: str
     # the positional task does not suffer from it
     assert with_term.summary()["e_P_max"] < 3e-3
     assert model.limits.contains(with_term.q)
+
+
+def dls_pinv_lapack(
+    J: np.ndarray, epsilon: float, lambda_max: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The former implementation: LAPACK's dgesvd through scipy and the weights of eq. (11)."""
+    from scipy.linalg import lapack
+
+    U, sigma, Vt, info = lapack.dgesvd(np.asfortranarray(J), compute_uv=1, full_matrices=0)
+    assert info == 0
+    cutoff = 1e-15 * sigma.max()
+    w = []
+    for s in sigma:
+        if s >= epsilon:
+            w.append(1.0 / s if s > cutoff else 0.0)
+        else:
+            den = s * s + (1.0 - s * s / epsilon**2) * lambda_max**2
+            w.append(s / den if den > 0.0 and s > cutoff else 0.0)
+    return (Vt.T * np.array(w)) @ U.T, sigma
+
+
+def jacobians(robot: KukaLWR4) -> list[tuple[str, np.ndarray]]:
+    """Synthetic 4 x 7 / 3 x 7 matrices with given singular values (zeros, the damped band),
+    the robot's J_A and J_P at random configurations, and J_A through the stretched arm."""
+    rng = np.random.default_rng(7)
+    out = []
+    for sigmas in (
+        [2.0, 1.0, 0.5, 0.2],
+        [2.0, 1.0, 0.01, 0.001],
+        [1.0, 0.3, 0.04, 0.0],
+        [1.5, 0.7, 0.2, 1e-6],
+        [1.0, 1e-3, 1e-5, 1e-9],
+        [1.0, 0.5, 0.25],
+        [0.0, 0.0, 0.0, 0.0],
+    ):
+        m = len(sigmas)
+        U, _ = np.linalg.qr(rng.normal(size=(m, m)))
+        V, _ = np.linalg.qr(rng.normal(size=(7, 7)))
+        out.append(("synthetic", U @ np.diag(sigmas) @ V[:, :m].T))
+    for q in rng.uniform(robot.limits.lower, robot.limits.upper, (100, 7)):
+        kin = robot.kinematics(q)
+        z_d = rng.normal(size=3)
+        z_d /= np.linalg.norm(z_d)
+        out.append(("J_A", np.vstack([kin.J_P, np.cross(kin.z_e, z_d) @ kin.J_O])))
+        out.append(("J_P", kin.J_P.copy()))
+    z_d = np.array([0.0, -0.3, -1.0]) / math.hypot(0.3, 1.0)
+    for s in np.concatenate([-np.logspace(-1, -9, 17), [0.0], np.logspace(-9, -1, 17)]):
+        kin = robot.kinematics(np.array([0.3, 0.4, 0.2, s, 0.3, s, 0.0]))
+        out.append(("stretched", np.vstack([kin.J_P, np.cross(kin.z_e, z_d) @ kin.J_O])))
+    return out
+
+
+@pytest.mark.parametrize(
+    ("epsilon", "lambda_max", "rtol"),
+    [(0.02, 0.02, 1e-12), (0.05, 0.03, 1e-12), (1e-12, 1e-12, 1e-11)],
+    ids=["default", "wider", "plain"],
+)
+def test_dls_pinv_equals_the_lapack_svd(
+    robot: KukaLWR4, epsilon: float, lambda_max: float, rtol: float
+) -> None:
+    # the eigen-decomposition of J J^T gives the SVD's damped pseudoinverse and singular values;
+    # "plain" (no damping to speak of) holds condition numbers up to 1e9 at the stretched arm
+    for kind, J in jacobians(robot):
+        ours, sigma = dls_pinv(J, epsilon, lambda_max)
+        theirs, sigma_ref = dls_pinv_lapack(J, epsilon, lambda_max)
+        scale = max(float(np.abs(theirs).max()), 1e-300)
+        assert float(np.abs(ours - theirs).max()) <= rtol * scale, kind
+        np.testing.assert_allclose(sigma, sigma_ref, rtol=0, atol=1e-14 * max(sigma_ref[0], 1.0))
+
+
+def test_eigh_gufunc_is_numpys_eigh(robot: KukaLWR4) -> None:
+    # laws calls NumPy's private LAPACK gufunc without np.linalg.eigh's wrapper: same numbers
+    from vico.control import laws
+
+    for _, J in jacobians(robot):
+        G = J @ J.T
+        w, U = laws._eigh(G)
+        ref = np.linalg.eigh(G)
+        np.testing.assert_array_equal(w, ref.eigenvalues)
+        np.testing.assert_array_equal(U, ref.eigenvectors)
+
+
+def test_dls_of_a_non_finite_jacobian_is_an_error() -> None:
+    J = np.ones((4, 7))
+    J[2, 3] = np.nan
+    with pytest.raises(ControlError, match="NaN or infinite"):
+        dls_pinv(J, 0.02, 0.02)
+
+
+@pytest.mark.parametrize("law", ["ta", "pg"])
+def test_law_commands_equal_the_lapack_formulas(
+    robot: KukaLWR4, random_configurations: Callable[[int, int], np.ndarray], law: str
+) -> None:
+    # eq. (9) and (12)-(13) written with the former SVD pseudoinverse, against the laws, also
+    # inside the joint-limit band (the null-space term) and with feed-forward rates
+    config = ControlConfig()
+    rng = np.random.default_rng(11)
+    qs = list(random_configurations(30, 5))
+    near = robot.limits.upper - np.radians(3.0)  # every joint in the band
+    qs.append(near)
+    margin = math.radians(config.joint_margin_deg)
+    for q in qs:
+        controller = Controller(robot, law, config)
+        kin = robot.kinematics(q)
+        x_d = kin.x + rng.normal(scale=0.02, size=3)
+        z_d = kin.z_e + rng.normal(scale=0.1, size=3)
+        z_d /= np.linalg.norm(z_d)
+        ref = Reference(
+            x_d,
+            z_d,
+            rng.normal(scale=0.1, size=3),
+            np.cross(rng.normal(size=3), z_d) * 0.1,
+            TaskState.FEASIBLE,
+        )
+        q_dot = controller.law(q, kin, ref)
+        e_P = x_d - kin.x
+        f = float(z_d @ kin.z_e)
+        e_rp = math.cos(config.alpha_d) - f
+        J_rp = np.cross(kin.z_e, z_d) @ kin.J_O
+        q0 = -config.gains.k_limits * joint_limit_gradient(q, robot.limits, margin)
+        if law == "ta":
+            J = np.vstack([kin.J_P, J_rp])
+            v = np.append(
+                ref.x_d_dot + config.gains.K_P_diag * e_P,
+                config.gains.k_rp * e_rp - float(ref.z_d_dot @ kin.z_e),
+            )
+            P, sigma = dls_pinv_lapack(J, config.epsilon, config.lambda_max)
+            expected = P @ v + q0 - P @ (J @ q0)
+        else:
+            J = kin.J_P
+            P, sigma = dls_pinv_lapack(J, config.epsilon, config.lambda_max)
+            PJ = J_rp - P @ (J @ J_rp)
+            curvature = float(J_rp @ PJ)
+            k_g = config.gains.k_g
+            if curvature * k_g * config.ts > 1.0:
+                k_g = 1.0 / (curvature * config.ts)
+            expected = P @ (ref.x_d_dot + config.gains.K_P_diag * e_P) + k_g * e_rp * PJ
+            expected += q0 - P @ (J @ q0)
+        np.testing.assert_allclose(
+            q_dot, expected, rtol=0, atol=1e-12 * max(1.0, float(np.abs(expected).max()))
+        )
+        assert controller.law.sigma_min == pytest.approx(sigma[-1], rel=1e-12, abs=1e-15)
