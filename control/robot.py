@@ -7,6 +7,8 @@ flange z axis (the approach axis ``z_e``), the joint position and velocity limit
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,19 +82,28 @@ class Kinematics:
 
     ``J`` is Pinocchio's frame Jacobian in ``LOCAL_WORLD_ALIGNED``: its first three rows are
     ``J_P`` (tool-tip linear velocity [m/s] per joint rate) and its last three ``J_O`` (tool
-    angular velocity [rad/s]); ``z_e`` is the third column of ``R``. The arrays are views that the
-    next :meth:`KukaLWR4.kinematics` call with the same object overwrites.
+    angular velocity [rad/s]); ``z_e`` is the third column of ``R``; ``x`` and ``R`` are views of
+    the tool pose ``T`` (4 x 4). The arrays are views that the next
+    :meth:`KukaLWR4.kinematics` call with the same object overwrites.
     """
 
-    __slots__ = ("J", "J_O", "J_P", "R", "x", "z_e")
+    __slots__ = ("J", "J_O", "J_P", "R", "T", "x", "z_e")
 
     def __init__(self, n: int) -> None:
-        self.x: F64 = np.zeros(3)
-        self.R: F64 = np.eye(3)
+        self.T: F64 = np.eye(4)
+        self.x: F64 = self.T[:3, 3]
+        self.R: F64 = self.T[:3, :3]
         self.J: F64 = np.zeros((6, n))
         self.J_P: F64 = self.J[:3]
         self.J_O: F64 = self.J[3:]
         self.z_e: F64 = self.R[:, 2]
+
+
+@functools.lru_cache(maxsize=8)
+def _parsed_urdf(path: str, mtime_ns: int, size: int) -> pin.Model:
+    """The Pinocchio model of a URDF file, parsed once per process and file version (a replay
+    builds the robot twice; each :class:`KukaLWR4` takes a copy, which it then modifies)."""
+    return pin.buildModelFromUrdf(path)
 
 
 class KukaLWR4:
@@ -100,6 +111,8 @@ class KukaLWR4:
 
     ``tool_offset`` [m] is the distance of the tool tip from the flange along its z axis.
     ``limits`` replaces the URDF's joint limits (for studies with narrower ranges).
+    ``reach`` [m] bounds the tool tip's distance from the shoulder (the sum of the link
+    lengths from joint 2 on: 0.988 m with the default tool).
     """
 
     n = 7
@@ -117,7 +130,8 @@ class KukaLWR4:
         if not urdf.is_file():
             msg = f"{urdf}: no such robot description"
             raise ControlError(msg)
-        self.model = pin.buildModelFromUrdf(str(urdf))
+        stat = urdf.stat()
+        self.model = pin.Model(_parsed_urdf(str(urdf), stat.st_mtime_ns, stat.st_size))
         if self.model.nq != self.n:
             msg = f"{urdf}: expected {self.n} joints, found {self.model.nq}"
             raise ControlError(msg)
@@ -146,6 +160,16 @@ class KukaLWR4:
         shoulder = self.model.jointPlacements[1] * self.model.jointPlacements[2]
         self.shoulder: F64 = np.array(shoulder.translation, dtype=np.float64)
         self.shoulder.setflags(write=False)
+        # Every joint from 3 on and the tool keep their distance to the previous joint origin,
+        # so the tip is at most the sum of those distances from the shoulder (triangle
+        # inequality); with the tool on the last joint, the bound is reached by the straight arm.
+        if tool.parentJoint != self.n:
+            msg = f"{urdf}: the tool frame must hang on the last joint"
+            raise ControlError(msg)
+        self.reach = math.fsum(
+            float(np.linalg.norm(self.model.jointPlacements[j].translation))
+            for j in range(3, self.n + 1)
+        ) + float(np.linalg.norm(tool.placement.translation))
         self._reference = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
     def kinematics(self, q: F64, out: Kinematics | None = None) -> Kinematics:
@@ -156,9 +180,9 @@ class KukaLWR4:
         k = Kinematics(self.n) if out is None else out
         model, data, fid = self.model, self.data, self.tool_frame_id
         k.J[:] = pin.computeFrameJacobian(model, data, q, fid, self._reference)
-        M = data.oMf[fid]  # computeFrameJacobian ran the forward kinematics of this frame
-        k.x[:] = M.translation
-        k.R[:] = M.rotation
+        # computeFrameJacobian ran the forward kinematics of this frame; one 4 x 4 copy of its
+        # pose costs less than the translation and the rotation apart
+        k.T[:] = data.oMf[fid].homogeneous
         return k
 
     def tool_pose(self, q: ArrayLike) -> F64:

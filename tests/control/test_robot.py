@@ -108,3 +108,31 @@ def test_bad_model_inputs() -> None:
         JointLimits(-np.ones(7), np.ones(7), np.array([1, 1, 1, 1, 1, 1, 0.0]))
     with pytest.raises(ControlError, match="expected 7 joints"):
         KukaLWR4(limits=JointLimits(-np.ones(6), np.ones(6), np.ones(6)))
+
+
+def test_reach_bounds_the_tool_tip(
+    random_configurations: Callable[[int, int], np.ndarray], robot: KukaLWR4
+) -> None:
+    # the sum of the link lengths from the shoulder, attained by the straight arm
+    assert robot.reach == pytest.approx(0.40 + 0.39 + 0.078 + 0.12, abs=1e-15)
+    assert KukaLWR4(tool_offset=0.2).reach == pytest.approx(0.40 + 0.39 + 0.078 + 0.2, abs=1e-15)
+    distances = [
+        float(np.linalg.norm(robot.position(q) - robot.shoulder))
+        for q in random_configurations(200, 8)
+    ]
+    assert max(distances) <= robot.reach
+    assert float(np.linalg.norm(robot.position(np.zeros(7)) - robot.shoulder)) == pytest.approx(
+        robot.reach, abs=1e-12
+    )
+
+
+def test_robots_share_the_parsed_urdf_but_not_their_tools(robot: KukaLWR4) -> None:
+    long = KukaLWR4(tool_offset=0.3)
+    short = KukaLWR4(tool_offset=0.0)
+    again = KukaLWR4()
+    q = np.zeros(7)
+    assert long.position(q)[2] == pytest.approx(0.3105 + 0.868 + 0.3, abs=1e-12)
+    assert short.position(q)[2] == pytest.approx(0.3105 + 0.868, abs=1e-12)
+    assert again.position(q)[2] == pytest.approx(robot.position(q)[2], abs=1e-15)
+    assert robot.position(q)[2] == pytest.approx(0.3105 + 0.868 + 0.12, abs=1e-12)
+    assert long.model is not again.model
