@@ -268,11 +268,15 @@ def _share_cores(threads: int) -> None:
     OpenCV parallelizes ArUco detection over every core by default; with one such pool in each
     of N worker processes the cells oversubscribe the machine and the grid gains little from
     its workers (measured 1.08x with 2 workers on 2 cores). Open3D and KISS-ICP run on the
-    threads their configs give (1 by default).
+    threads their configs give (1 by default). A worker with one core runs a replay's stages
+    one after the other (no forked children, :mod:`vico.replay.forked`).
     """
     import cv2
 
+    from . import forked
+
     cv2.setNumThreads(threads)
+    forked.ENABLED = threads > 1  # a replay's side-by-side stages need a core of their own
 
 
 def _cached_row(cell: Cell, out_root: Path) -> dict[str, Any] | None:

@@ -30,6 +30,7 @@ from vico.datasets.types import PoseEstimate, RGBDFrame, Status, Trajectory
 from vico.localizers.base import LocalizerContext, ReportFrame
 from vico.localizers.registry import build_localizer
 
+from . import forked
 from .pipeline import LocalizerRun, first_frame_stamp, ground_truth_near, pose_at, run_localizer
 
 if TYPE_CHECKING:
@@ -300,10 +301,9 @@ def replay(
     the new one is complete). Bad input raises a :class:`VicoError` subclass and writes nothing.
     ``stage(name)`` is told when each stage starts (for a status line).
     """
-    from vico.control import control_config, gains_from, simulate
-    from vico.reports import evaluate, write_estimates_parquet, write_metrics_json
+    from vico.control import control_config, gains_from
+    from vico.reports import evaluate
     from vico.reports import resultsdir as rd
-    from vico.reports.tables import write_parquet
 
     opts = options or ReplayOptions()
     note = stage or (lambda _: None)
@@ -402,10 +402,20 @@ def replay(
     control = control_gt = None
     if control_cfg is not None and any(e.status is not Status.LOST for e in estimates):
         note("controller")
-        control = simulate(estimates, opts.controller, control_cfg, strict_start=False)
+        # the run on the ground truth in a forked child, beside the one on the estimates
+        on_truth = (
+            forked.start(_simulate, window, opts.controller, control_cfg)
+            if window is not None and len(window) > 1
+            else None
+        )
+        try:
+            control = _simulate(estimates, opts.controller, control_cfg)
+            control_gt = on_truth.result() if on_truth is not None else None
+        finally:
+            if on_truth is not None:
+                on_truth.cancel()
         metrics["control"] = {k.split(".", 1)[1]: v for k, v in control.metrics().items()}
-        if window is not None and len(window) > 1:
-            control_gt = simulate(window, opts.controller, control_cfg, strict_start=False)
+        if control_gt is not None:
             metrics["control_gt"] = {k.split(".", 1)[1]: v for k, v in control_gt.metrics().items()}
     seconds["control"] = clock() - t2
     config = {
@@ -441,29 +451,27 @@ def replay(
     note("writing")
     try:
         with atomic_directory(target, replace=force) as tmp:
-            Trajectory.from_estimates(estimates).write_tum(tmp / rd.ESTIMATE_TUM)
-            write_estimates_parquet(tmp / rd.ESTIMATES, estimates)
-            if window is not None:
-                window.write_tum(tmp / rd.REFERENCE_TUM)
-            if result is not None:
-                write_parquet(tmp / rd.ERRORS, result.epoch_columns)
-            if control is not None:
-                _write_parquet(tmp / rd.CONTROL, control.to_dataframe())
-            if control_gt is not None:
-                _write_parquet(tmp / rd.CONTROL_GT, control_gt.to_dataframe())
-            write_metrics_json(tmp / rd.METRICS, metrics)
-            rd.write_json(tmp / rd.CONFIG, config)
-            rd.write_json(tmp / rd.LOG_SUMMARY, summary)
-            if opts.write_mcap:
-                from .outputs import write_poses_mcap
-
-                write_poses_mcap(
+            # poses.mcap in a forked child while the other files are written
+            poses = (
+                forked.start(
+                    _write_poses,
                     tmp / rd.POSES_MCAP,
                     estimates,
                     window,
                     control,
                     {"log": str(log_path), "localizer": opts.localizer},
                 )
+                if opts.write_mcap
+                else None
+            )
+            try:
+                _write_tables(tmp, estimates, window, result, control, control_gt, metrics, config)
+                rd.write_json(tmp / rd.LOG_SUMMARY, summary)
+                if poses is not None:
+                    poses.result()
+            finally:
+                if poses is not None:
+                    poses.cancel()
             if opts.write_report:
                 from vico.reports.html import render_report
 
@@ -474,6 +482,53 @@ def replay(
     seconds["write"] = clock() - t3
     seconds["total"] = clock() - t0
     return ReplayResult(target, metrics, run, seconds)
+
+
+def _simulate(source: Any, law: str, config: Any) -> Any:
+    from vico.control import simulate
+
+    return simulate(source, law, config, strict_start=False)
+
+
+def _write_poses(
+    path: Path,
+    estimates: list[PoseEstimate],
+    window: Trajectory | None,
+    control: Any,
+    info: dict[str, str],
+) -> None:
+    from .outputs import write_poses_mcap
+
+    write_poses_mcap(path, estimates, window, control, info)
+
+
+def _write_tables(
+    tmp: Path,
+    estimates: list[PoseEstimate],
+    window: Trajectory | None,
+    result: Any,
+    control: Any,
+    control_gt: Any,
+    metrics: dict[str, Any],
+    config: dict[str, Any],
+) -> None:
+    """Every file of the results folder but ``poses.mcap``, ``log.json`` and the report."""
+    from vico.reports import resultsdir as rd
+    from vico.reports import write_estimates_parquet, write_metrics_json
+    from vico.reports.tables import write_parquet
+
+    Trajectory.from_estimates(estimates).write_tum(tmp / rd.ESTIMATE_TUM)
+    write_estimates_parquet(tmp / rd.ESTIMATES, estimates)
+    if window is not None:
+        window.write_tum(tmp / rd.REFERENCE_TUM)
+    if result is not None:
+        write_parquet(tmp / rd.ERRORS, result.epoch_columns)
+    if control is not None:
+        _write_parquet(tmp / rd.CONTROL, control.to_dataframe())
+    if control_gt is not None:
+        _write_parquet(tmp / rd.CONTROL_GT, control_gt.to_dataframe())
+    write_metrics_json(tmp / rd.METRICS, metrics)
+    rd.write_json(tmp / rd.CONFIG, config)
 
 
 def _write_parquet(path: Path, frame: Any) -> None:
