@@ -12,14 +12,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-import pandas as pd
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from vico.datasets.errors import ControlError, DataError
+from vico.datasets.geometry import quat_slerp, quat_to_rotmat, rotmat_to_quat
 from vico.datasets.paths import CameraPath, PaperCircle, PaperYaw
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
@@ -34,6 +33,9 @@ from .limits import (
     joint_limit_gradient,
 )
 from .robot import KukaLWR4
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "SCENARIOS",
@@ -144,6 +146,39 @@ def pose_stream(
     return stream
 
 
+def _quaternions(R: F64, what: str) -> F64:
+    """Unit quaternions ``(N, 4)`` of rotation matrices ``(N, 3, 3)`` as scipy's
+    ``Rotation.from_matrix`` makes them: matrices whose ``R R^T`` is not the identity to
+    ``1e-12`` are first replaced by the nearest rotation (``U V^T`` of their SVD)."""
+    G = R @ np.swapaxes(R, -1, -2)
+    off = ~np.isclose(G, np.eye(3), rtol=1e-5, atol=1e-12).all(axis=(1, 2))
+    if off.any():
+        R = R.copy()
+        U, _, Vt = np.linalg.svd(R[off])
+        R[off] = U @ Vt
+    if (np.linalg.det(R) <= 0.0).any():
+        i = int(np.flatnonzero(np.linalg.det(R) <= 0.0)[0])
+        msg = f"{what}: pose {i} is a reflection, not a rotation"
+        raise ControlError(msg)
+    return rotmat_to_quat(R)
+
+
+def _rotvec_matrices(phi: F64) -> F64:
+    """Rotation matrices ``(N, 3, 3)`` of rotation vectors ``(N, 3)`` [rad], through the
+    quaternion ``(sin(a / 2) phi / a, cos(a / 2))`` as scipy's ``Rotation.from_rotvec`` (its
+    series below 1e-3 rad)."""
+    angle = np.sqrt(np.einsum("ij,ij->i", phi, phi))
+    a2 = angle * angle
+    small = angle <= 1e-3
+    scale = np.where(
+        small, 0.5 - a2 / 48.0 + a2 * a2 / 3840.0, np.sin(0.5 * angle) / np.where(small, 1.0, angle)
+    )
+    quat = np.empty((len(phi), 4))
+    quat[:, :3] = scale[:, None] * phi
+    quat[:, 3] = np.cos(0.5 * angle)
+    return quat_to_rotmat(quat)
+
+
 def _camera_at_control_times(
     source: PoseSource, config: ControlConfig, duration_s: float | None
 ) -> tuple[int, F64, F64, F64 | None, F64 | None]:
@@ -176,9 +211,9 @@ def _camera_at_control_times(
         span = rel[j] - rel[i]
         s = np.divide(t - rel[i], span, out=np.zeros_like(t), where=span > 0)
         s = np.clip(s, 0.0, 1.0)
-        rot_i = Rotation.from_matrix(R_src[i])
-        delta = (rot_i.inv() * Rotation.from_matrix(R_src[j])).as_rotvec()
-        R = (rot_i * Rotation.from_rotvec(delta * s[:, None])).as_matrix()
+        # rotations along the shorter arc from pose i to pose j: R_i exp(s log(R_i^T R_j))
+        quats = _quaternions(R_src, "pose stream")
+        R = quat_to_rotmat(quat_slerp(quats[i], quats[j], s))
         p = p_src[i] + s[:, None] * (p_src[j] - p_src[i])
         if use_ff:
             ok = stream.has_velocity[i] & stream.has_velocity[j]
@@ -201,7 +236,7 @@ def _camera_at_control_times(
             v_i = np.where(ok[:, None], stream.v[i], 0.0)
             w_i = np.where(ok[:, None], stream.omega[i], 0.0)
             p = p + dt[:, None] * v_i
-            R = Rotation.from_rotvec(w_i * dt[:, None]).as_matrix() @ R
+            R = _rotvec_matrices(w_i * dt[:, None]) @ R
             v = np.where(fresh[:, None], v_i, 0.0)
             w = np.where(fresh[:, None], w_i, 0.0)
     T = np.zeros((len(t), 4, 4))
@@ -413,6 +448,10 @@ class TrackingResult:
     sigma_min: F64
     qp_failures: int = 0
 
+    #: The categories of the ``state`` column, in order (:data:`~vico.control.limits.STATES`;
+    #: the codes in :attr:`state` index them).
+    STATE_CATEGORIES: ClassVar[tuple[str, ...]] = tuple(s.value for s in STATES)
+
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
@@ -460,26 +499,39 @@ class TrackingResult:
         )
         return {f"control.{k}": s[k] for k in keys}
 
-    def to_dataframe(self) -> pd.DataFrame:
-        """One row per control step (the table written as ``control.parquet``)."""
-        data: dict[str, Any] = {"stamp_ns": self.stamps_ns, "t": self.t}
+    def columns(self) -> dict[str, NDArray[Any]]:
+        """The per-step table (``control.parquet``) as NumPy columns, in the order and with the
+        dtypes of :meth:`to_dataframe`'s: ``stamp_ns`` (int64), ``t``, ``q1..q7``,
+        ``q_dot1..q_dot7``, ``x_d_x..x_d_z``, ``z_d_*``, ``x_*``, ``e_P_*``, ``e_P_norm``,
+        ``e_rp``, ``alpha_deg`` (float64), ``state`` (str: the task-limit state of each step,
+        a categorical column of :meth:`to_dataframe` whose categories are, in order,
+        :attr:`STATE_CATEGORIES`), ``at_joint_limit`` (bool), ``speed_ratio``, ``sigma_min``
+        (float64). Each array is a fresh contiguous copy."""
+        data: dict[str, NDArray[Any]] = {"stamp_ns": self.stamps_ns.copy(), "t": self.t.copy()}
         n = self.q.shape[1]
         for j in range(n):
-            data[f"q{j + 1}"] = self.q[:, j]
+            data[f"q{j + 1}"] = self.q[:, j].copy()
         for j in range(n):
-            data[f"q_dot{j + 1}"] = self.q_dot[:, j]
+            data[f"q_dot{j + 1}"] = self.q_dot[:, j].copy()
         for name, array in (("x_d", self.x_d), ("z_d", self.z_d), ("x", self.x), ("e_P", self.e_P)):
             for j, axis in enumerate("xyz"):
-                data[f"{name}_{axis}"] = array[:, j]
+                data[f"{name}_{axis}"] = array[:, j].copy()
         data["e_P_norm"] = self.e_P_norm
-        data["e_rp"] = self.e_rp
+        data["e_rp"] = self.e_rp.copy()
         data["alpha_deg"] = np.degrees(self.alpha)
-        data["state"] = pd.Categorical(
-            [STATES[int(c)].value for c in self.state], categories=[s.value for s in STATES]
-        )
-        data["at_joint_limit"] = self.at_joint_limit
-        data["speed_ratio"] = self.speed_ratio
-        data["sigma_min"] = self.sigma_min
+        data["state"] = np.array(self.STATE_CATEGORIES)[self.state]
+        data["at_joint_limit"] = self.at_joint_limit.copy()
+        data["speed_ratio"] = self.speed_ratio.copy()
+        data["sigma_min"] = self.sigma_min.copy()
+        return data
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """One row per control step (the table written as ``control.parquet``): the columns of
+        :meth:`columns`, ``state`` as a categorical of :attr:`STATE_CATEGORIES`."""
+        import pandas as pd
+
+        data: dict[str, Any] = dict(self.columns())
+        data["state"] = pd.Categorical(data["state"], categories=list(self.STATE_CATEGORIES))
         return pd.DataFrame(data)
 
 

@@ -276,3 +276,134 @@ def test_unreachable_first_pose_starts_at_the_closest_configuration() -> None:
     assert len(result) > 0
     assert np.isfinite(result.q).all()
     assert result.e_P_norm[0] > 1e-3  # it starts with an error instead of failing
+
+
+def test_columns_equal_the_dataframe(robot: KukaLWR4) -> None:
+    # the hold-then-resume stream visits feasible and holding; columns() is what
+    # to_dataframe() holds, column by column, with state as str in the categories' order
+    good = camera((-0.8, 0.0, 0.6), (1, 0, 0))
+    away = camera((-2.0, 1.5, 0.6), (1, 0, 0))
+    far = camera((-2.0, 0.0, 0.6), (1, 0, -0.1))
+    stamps = np.array([0, 0.5, 1.0, 1.5], dtype=np.float64) * 1e9
+    traj = Trajectory.from_poses(stamps.astype(np.int64), np.stack([good, away, far, good]))
+    r = simulate(traj, "ta", robot=robot)
+    columns = r.columns()
+    frame = r.to_dataframe()
+    assert list(columns) == list(frame.columns)
+    assert set(columns["state"]) == {"feasible", "projected", "holding"}
+    assert r.STATE_CATEGORIES == ("feasible", "projected", "holding")
+    assert list(frame["state"].cat.categories) == list(r.STATE_CATEGORIES)
+    for name, values in columns.items():
+        assert values.shape == (len(r),), name
+        assert values.flags.c_contiguous, name
+        if name == "state":
+            assert values.dtype.kind == "U"
+            np.testing.assert_array_equal(values, frame["state"].astype(str).to_numpy())
+            np.testing.assert_array_equal(frame["state"].cat.codes.to_numpy(), r.state)
+        else:
+            assert values.dtype == frame[name].dtype, name
+            np.testing.assert_array_equal(values, frame[name].to_numpy(), err_msg=name)
+    assert columns["stamp_ns"].dtype == np.int64
+    assert columns["at_joint_limit"].dtype == np.bool_
+    np.testing.assert_array_equal(columns["q3"], r.q[:, 2])
+    np.testing.assert_array_equal(columns["e_P_y"], r.e_P[:, 1])
+    np.testing.assert_array_equal(columns["alpha_deg"], np.degrees(r.alpha))
+    # fresh arrays: changing them leaves the result as it was
+    columns["t"][:] = -1.0
+    columns["q1"][:] = -1.0
+    assert r.t[0] == 0.0 and r.q[0, 0] != -1.0
+
+
+def stream_with_turns() -> list[PoseEstimate]:
+    """Poses at 10 Hz turning by up to ~100 deg between samples (the shorter arc matters),
+    one of them slightly off orthonormal (scipy projects it onto a rotation), with velocities."""
+    from vico.datasets.geometry import so3_exp
+
+    rng = np.random.default_rng(3)
+    out = []
+    R = look_at_rotation((1.0, 0.0, 0.0))
+    for i in range(12):
+        R = so3_exp(rng.normal(scale=0.9, size=3)) @ R
+        T = np.eye(4)
+        T[:3, :3] = R
+        if i == 5:
+            T[:3, :3] += 1e-8 * rng.normal(size=(3, 3))
+        T[:3, 3] = [-0.8, 0.05 * i, 0.6]
+        v, w = rng.normal(scale=0.1, size=3), rng.normal(scale=0.5, size=3)
+        out.append(PoseEstimate(i * 100_000_000, T, velocity=(v, w)))
+    return out
+
+
+def test_interpolated_and_extrapolated_rotations_equal_scipys() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from vico.control.simulate import _camera_at_control_times
+
+    stream = stream_with_turns()
+    stamps = np.array([e.stamp_ns for e in stream]) * 1e-9
+    R_src = np.stack([e.T_world_cam[:3, :3] for e in stream])
+    # interpolation: R_i exp(s log(R_i^T R_j)) as scipy composes it
+    config = ControlConfig(reference="interpolate")
+    _, t, T, _, _ = _camera_at_control_times(stream, config, None)
+    i = np.clip(np.searchsorted(stamps, t + 1e-12, side="right") - 1, 0, len(stamps) - 1)
+    j = np.minimum(i + 1, len(stamps) - 1)
+    span = stamps[j] - stamps[i]
+    s = np.clip(np.divide(t - stamps[i], span, out=np.zeros_like(t), where=span > 0), 0.0, 1.0)
+    rot_i = Rotation.from_matrix(R_src[i])
+    delta = (rot_i.inv() * Rotation.from_matrix(R_src[j])).as_rotvec()
+    expected = (rot_i * Rotation.from_rotvec(delta * s[:, None])).as_matrix()
+    assert np.abs(delta).max() > 1.5  # large turns between samples
+    np.testing.assert_allclose(T[:, :3, :3], expected, rtol=0, atol=1e-12)
+    # hold with feed-forward: exp(omega dt) R for at most max_extrapolation_s
+    config = ControlConfig(feed_forward=True)
+    _, t, T, _, w = _camera_at_control_times(stream, config, None)
+    assert w is not None
+    age = t - stamps[i]
+    dt = np.minimum(age, config.max_extrapolation_s)
+    omega = np.stack([e.velocity[1] for e in stream])[i]  # type: ignore[index]
+    expected = Rotation.from_rotvec(omega * dt[:, None]).as_matrix() @ R_src[i]
+    np.testing.assert_allclose(T[:, :3, :3], expected, rtol=0, atol=1e-12)
+
+
+def test_rotation_vectors_to_matrices_equal_scipys() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from vico.control.simulate import _rotvec_matrices
+
+    rng = np.random.default_rng(4)
+    directions = rng.normal(size=(40, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    angles = np.concatenate(
+        [[0.0, 1e-12, 1e-7, 5e-4, 1e-3, 1.0001e-3, 0.1], np.linspace(0.2, 3.1, 33)]
+    )
+    phi = directions * angles[:, None]
+    np.testing.assert_allclose(
+        _rotvec_matrices(phi), Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=1e-15
+    )
+
+
+def test_interpolating_a_reflection_is_an_error(robot: KukaLWR4) -> None:
+    good = camera((-0.8, 0.0, 0.6), (1, 0, 0))
+    mirrored = good.copy()
+    mirrored[:3, 0] *= -1.0
+    stream = [PoseEstimate(0, good), PoseEstimate(100_000_000, mirrored)]
+    with pytest.raises(ControlError, match="pose 1 is a reflection"):
+        simulate(stream, "ta", ControlConfig(reference="interpolate"), robot=robot)
+
+
+def test_initial_configuration_of_the_paper_circle_is_unchanged(robot: KukaLWR4) -> None:
+    # the configuration the paper's simulations start from, as the solver found it before it
+    # was made faster (benchmarks/RESULTS.md's figures depend on it)
+    path = PaperCircle(x0=-0.8, centre_z=0.6, radius=0.15, period_s=20.0)
+    x_d, z_d = desired_task(path.sample([0.0]).poses()[0])
+    q = initial_configuration(robot, x_d, z_d, math.radians(5.0))
+    expected = [
+        -0.05019288942538188,
+        0.032153252927485824,
+        0.0644463369329656,
+        -1.522664992341099,
+        -0.37380055971636367,
+        0.10705533448769218,
+        0.0,
+    ]
+    np.testing.assert_allclose(q, expected, rtol=0, atol=1e-12)
