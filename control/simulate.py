@@ -23,16 +23,15 @@ from vico.datasets.paths import CameraPath, PaperCircle, PaperYaw
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
 from .config import ControlConfig
-from .laws import Controller, StepResult, dls_pinv
+from .laws import Controller, StepResult, dls_factors, eigen_factors
 from .limits import (
     STATE_CODES,
     STATES,
     Reference,
     TaskLimitSphere,
     TaskState,
-    joint_limit_gradient,
 )
-from .robot import KukaLWR4
+from .robot import Kinematics, KukaLWR4
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -313,41 +312,174 @@ def seed_configuration(
     return np.clip(q, robot.limits.lower + 0.05, robot.limits.upper - 0.05)
 
 
+#: The solver keeps joints out of this band before their limits (a null-space step) [rad].
+_BAND = math.radians(10.0)
+#: Steps of the damped Gauss-Newton iteration are limited to this much per joint [rad], so that
+#: it follows the task rather than jumping.
+_MAX_STEP = 0.2
+#: Below this residual, where the damping of a near-singular task only slows the convergence
+#: down (each step takes ``lambda^2 / (sigma^2 + lambda^2)`` of the error along the damped
+#: direction), the undamped Gauss-Newton step is taken if it moves no joint by more than
+#: :data:`_NEWTON_STEP` [rad]; it converges quadratically to the point the damped steps approach.
+_NEWTON_RESIDUAL = 1e-6
+_NEWTON_STEP = 1e-3
+#: ``strict=False``: a seed whose residual has not improved for this many iterations is given up
+#: (the iteration wanders about a task it cannot solve) and refined by least squares instead.
+_STALL_ITERATIONS = 50
+
+
+class _AugmentedTask:
+    """The errors ``e = (x_d - x, f_d - z_d^T z_e)`` and the Jacobian ``J_A = [J_P; J_rp]`` of
+    one task, in buffers that each :meth:`residual` / :meth:`jacobian` overwrites."""
+
+    def __init__(self, robot: KukaLWR4, x_d: F64, z_d: F64, f_d: float) -> None:
+        self.robot = robot
+        self.x_d = x_d
+        self.z_d = z_d.tolist()
+        self.f_d = f_d
+        self.kin = Kinematics(robot.n)
+        self.e = np.zeros(4)
+        self.J = np.zeros((4, robot.n))
+
+    def residual(self, q: F64) -> float:
+        """Evaluates the kinematics and ``e`` at ``q``; returns ``max |e_i|``."""
+        kin = self.robot.kinematics(q, self.kin)
+        e = self.e
+        np.subtract(self.x_d, kin.x, out=e[:3])
+        ze0, ze1, ze2 = kin.z_e.tolist()
+        zd0, zd1, zd2 = self.z_d
+        e[3] = self.f_d - (zd0 * ze0 + zd1 * ze1 + zd2 * ze2)
+        return max(abs(v) for v in e.tolist())
+
+    def jacobian(self) -> F64:
+        """``J_A`` (4 x n) at the configuration of the last :meth:`residual`; ``J_rp =
+        (z_e x z_d)^T J_O`` (eq. 6)."""
+        kin, J = self.kin, self.J
+        J[:3] = kin.J_P
+        ze0, ze1, ze2 = kin.z_e.tolist()
+        zd0, zd1, zd2 = self.z_d
+        c = np.array([ze1 * zd2 - ze2 * zd1, ze2 * zd0 - ze0 * zd2, ze0 * zd1 - ze1 * zd0])
+        np.matmul(c, kin.J_O, out=J[3])
+        return J
+
+
 def _solve_task(
-    robot: KukaLWR4,
-    x_d: F64,
-    z_d: F64,
-    f_d: float,
+    task: _AugmentedTask,
     q: F64,
     epsilon: float,
     lambda_max: float,
     tolerance: float,
     max_iterations: int,
-) -> tuple[F64, float]:
-    """Damped Gauss-Newton on the augmented task from ``q``; a null-space step keeps joints out
-    of the last 10 deg before their limits. Returns the last ``q`` and its residual."""
-    limits = robot.limits
-    margin = math.radians(10.0)
-    e = np.zeros(4)
-    J_A = np.zeros((4, robot.n))
+    stall: int | None = None,
+) -> tuple[F64, float, F64, float]:
+    """Damped Gauss-Newton on the augmented task from ``q`` (clipped to the joint limits): the
+    DLS step of eq. (10)-(11), a null-space step keeping joints out of the last 10 deg before
+    their limits, steps limited to 0.2 rad; near the solution the undamped step
+    (:data:`_NEWTON_RESIDUAL`). Stops at ``residual <= tolerance``, after ``max_iterations``, or
+    (``stall``) when the residual has not improved for that many iterations. Returns the last
+    ``q`` and its residual, and the iterate of least residual and that residual."""
+    limits = task.robot.limits
+    lower, upper = limits.lower, limits.upper
+    band_lo, band_hi = lower + _BAND, upper - _BAND
+    bands = list(zip(band_lo.tolist(), band_hi.tolist(), strict=True))
+    eps2 = epsilon * epsilon
+    best_q, best = q, math.inf
+    since_best = 0
     residual = math.inf
     for _ in range(max_iterations):
-        kin = robot.kinematics(q)
-        e[:3] = x_d - kin.x
-        e[3] = f_d - float(z_d @ kin.z_e)
-        residual = float(np.abs(e).max())
+        residual = task.residual(q)
+        if residual < best:
+            best_q, best, since_best = q, residual, 0
+        else:
+            since_best += 1
+            if stall is not None and since_best >= stall:
+                break
         if residual <= tolerance:
             break
-        J_A[:3] = kin.J_P
-        J_A[3] = np.cross(kin.z_e, z_d) @ kin.J_O
-        J_pinv, _ = dls_pinv(J_A, epsilon, lambda_max)
-        g = -0.5 * joint_limit_gradient(q, limits, margin)
-        dq = J_pinv @ e + g - J_pinv @ (J_A @ g)
-        # steps limited to 0.2 rad so the iteration follows the task rather than jumping
-        norm = float(np.abs(dq).max())
-        if norm > 0.2:
-            dq *= 0.2 / norm
-        q = np.clip(q + dq, limits.lower, limits.upper)
+        J = task.jacobian()
+        e = task.e
+        M, d, U, sigma2 = dls_factors(J, epsilon, lambda_max)
+        in_band = any(v < lo or v > hi for v, (lo, hi) in zip(q.tolist(), bands, strict=True))
+        if in_band:
+            # the gradient of H_lim = 1/2 sum(depth^2) in the band, through the null space:
+            # dq = J^DLS e + (I - J^DLS J) g = J^DLS (e - J g) + g
+            g = -0.5 * (np.maximum(q - band_hi, 0.0) + np.minimum(q - band_lo, 0.0))
+            dq = M @ (d * ((e - J @ g) @ U)) + g
+        else:
+            dq = M @ (d * (e @ U))
+            if residual <= _NEWTON_RESIDUAL and min(sigma2) < eps2:
+                cutoff2 = 1e-30 * max(sigma2)
+                plain = np.array([1.0 / s2 if s2 > cutoff2 else 0.0 for s2 in sigma2])
+                newton = M @ (plain * (e @ U))
+                if max(abs(v) for v in newton.tolist()) <= _NEWTON_STEP:
+                    dq = newton
+        norm = max(abs(v) for v in dq.tolist())
+        if norm > _MAX_STEP:
+            dq *= _MAX_STEP / norm
+        q = np.minimum(np.maximum(q + dq, lower), upper)
+    return q, residual, best_q, best
+
+
+def _free_jacobian(task: _AugmentedTask, q: F64) -> F64:
+    """``J_A`` at ``q`` (the last :meth:`_AugmentedTask.residual`) without the columns of the
+    joints at a limit that the descent direction ``J^T e`` of ``|e|^2`` pushes further out."""
+    J = task.jacobian()
+    limits = task.robot.limits
+    descent = (J.T @ task.e).tolist()
+    for j, (v, lo, hi, g) in enumerate(
+        zip(q.tolist(), limits.lower.tolist(), limits.upper.tolist(), descent, strict=True)
+    ):
+        if (v <= lo and g < 0.0) or (v >= hi and g > 0.0):
+            J[:, j] = 0.0
+    return J
+
+
+def _closest_configuration(
+    task: _AugmentedTask, q: F64, max_iterations: int = 50
+) -> tuple[F64, float]:
+    """A configuration of least ``|e|^2`` near ``q`` inside the joint limits (the task cannot be
+    solved): Levenberg-Marquardt, ``dq = J^T (J J^T + mu I)^-1 e`` clipped to the limits (joints
+    at a limit that the descent would push out are held), ``mu`` updated from the ratio of the
+    actual to the predicted decrease (Nielsen's rule). Stops when a step decreases ``|e|^2`` by
+    less than ``1e-10`` of it, after eight failed steps in a row, or after ``max_iterations``
+    (the minimum of a task beyond reach takes about 20; where the minimum is near a singular
+    configuration in a joint limit, the last steps creep). Returns ``q`` and its residual
+    ``max |e_i|``."""
+    lower, upper = task.robot.limits.lower, task.robot.limits.upper
+    residual = task.residual(q)
+    e = task.e.copy()
+    cost = float(e @ e)
+    M, U, sigma2 = eigen_factors(_free_jacobian(task, q))
+    a = e @ U
+    mu = 1e-3 * max(sigma2[-1], 1e-300)
+    nu = 2.0
+    for _ in range(max_iterations):
+        weights = [1.0 / (s2 + mu) for s2 in sigma2]
+        dq = M @ (a * weights)
+        # predicted |e|^2 - |e - J dq|^2 = sum a_i^2 s_i^2 (s_i^2 + 2 mu) / (s_i^2 + mu)^2
+        predicted = sum(
+            ai * ai * s2 * (s2 + 2.0 * mu) * w * w
+            for ai, s2, w in zip(a.tolist(), sigma2, weights, strict=True)
+        )
+        trial = np.minimum(np.maximum(q + dq, lower), upper)
+        trial_residual = task.residual(trial)
+        trial_cost = float(task.e @ task.e)
+        decrease = cost - trial_cost
+        if decrease > 0.0:
+            q, residual, cost = trial, trial_residual, trial_cost
+            if decrease <= 1e-10 * cost or max(abs(v) for v in dq.tolist()) <= 1e-12:
+                break
+            rho = decrease / predicted if predicted > 0.0 else 1.0
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            e = task.e.copy()
+            M, U, sigma2 = eigen_factors(_free_jacobian(task, q))
+            a = e @ U
+        else:
+            if nu > 2.0**8:  # eight failures in a row: |e|^2 is at a minimum to round-off
+                break
+            mu *= nu
+            nu *= 2.0
     return q, residual
 
 
@@ -366,13 +498,17 @@ def initial_configuration(
 ) -> F64:
     """A configuration [rad] with ``e_P = 0`` and ``e_rp = 0`` for the task ``(x_d, z_d)``.
 
-    Damped Gauss-Newton on the augmented task, inside the joint limits, from ``q_seed``; without
-    a seed from :func:`seed_configuration` and, should that not converge, from variants of it
-    (joints 3 and 5 turned, the other lean) and a few seeded random configurations. Raises
-    :class:`ControlError` when none converges to ``|e_P|, |e_rp| <= tolerance``, or with
-    ``strict=False`` tries only the first three seeds and returns the configuration of smallest
-    residual (the closed loop then starts with an error, as a real robot facing an unreachable
-    first pose would).
+    Damped Gauss-Newton on the augmented task (:func:`_solve_task`), inside the joint limits,
+    from ``q_seed``; without a seed from :func:`seed_configuration` and, should that not
+    converge, from variants of it (joints 3 and 5 turned, the other lean) and a few seeded
+    random configurations. Raises :class:`ControlError` when none converges to ``|e_P|, |e_rp|
+    <= tolerance``. With ``strict=False`` it tries only the first three seeds (a seed whose
+    residual has not improved for 50 iterations is given up) and returns the configuration of
+    smallest residual: each seed's best iterate refined by least squares (Levenberg-Marquardt
+    on ``|e|^2``), ties within 1e-4 of the residual going to the earlier seed. The closed loop
+    then starts with an error, as a real robot facing an unreachable first pose would. A task
+    point farther from the shoulder than :attr:`KukaLWR4.reach` cannot be solved from any seed:
+    the iteration is skipped (and the error says so).
     """
     x_d = np.asarray(x_d, dtype=np.float64).reshape(3)
     z_d = np.asarray(z_d, dtype=np.float64).reshape(3)
@@ -394,27 +530,53 @@ def initial_configuration(
         seeds.extend(
             rng.uniform(robot.limits.lower + margin, robot.limits.upper - margin, (6, robot.n))
         )
-    best_q, best_residual = seeds[0], math.inf
     if not strict:
         # a replayed first pose may be unreachable: no exhaustive search, the loop converges anyway
         seeds = seeds[:3]
+    task = _AugmentedTask(robot, x_d, z_d, f_d)
+    distance = float(np.linalg.norm(x_d - robot.shoulder))
+    beyond_reach = distance > robot.reach + 1e-9
+    starts: list[tuple[F64, float]] = []
     for seed in seeds:
         q0 = np.clip(seed, robot.limits.lower, robot.limits.upper)
-        q, residual = _solve_task(
-            robot, x_d, z_d, f_d, q0, epsilon, lambda_max, tolerance, max_iterations
+        if beyond_reach:
+            starts.append((q0, math.inf))
+            continue
+        q, residual, best_q, best_residual = _solve_task(
+            task,
+            q0,
+            epsilon,
+            lambda_max,
+            tolerance,
+            max_iterations,
+            None if strict else _STALL_ITERATIONS,
         )
         if residual <= tolerance:
             return q
-        if residual < best_residual:
+        starts.append((best_q, best_residual))
+    if strict:
+        # what to report: the closest configuration from the start nearest to the task
+        start = min(starts, key=lambda item: item[1])[0]
+        best_q, best_residual = _closest_configuration(task, start)
+        reach = (
+            f", {distance:.3f} m from the shoulder, beyond the arm's reach of {robot.reach:.3f} m"
+            if beyond_reach
+            else ""
+        )
+        msg = (
+            f"cannot solve the initial task x_d = {np.round(x_d, 4).tolist()} m, "
+            f"z_d = {np.round(z_d, 4).tolist()}{reach} (best residual {best_residual:.2g} at "
+            f"q = {np.round(best_q, 3).tolist()}); give a seed configuration"
+        )
+        raise ControlError(msg)
+    best_q, best_residual = starts[0][0], math.inf
+    for start, _ in starts:
+        q, residual = _closest_configuration(task, start)
+        if residual <= tolerance:
+            return q
+        if residual < best_residual * (1.0 - 1e-4):
             best_q, best_residual = q, residual
-    if not strict:
-        return best_q
-    msg = (
-        f"cannot solve the initial task x_d = {np.round(x_d, 4).tolist()} m, "
-        f"z_d = {np.round(z_d, 4).tolist()} (best residual {best_residual:.2g} at "
-        f"q = {np.round(best_q, 3).tolist()}); give a seed configuration"
-    )
-    raise ControlError(msg)
+    return best_q
 
 
 @dataclass(frozen=True, eq=False)

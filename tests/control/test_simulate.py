@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import numpy as np
@@ -391,6 +392,20 @@ def test_interpolating_a_reflection_is_an_error(robot: KukaLWR4) -> None:
         simulate(stream, "ta", ControlConfig(reference="interpolate"), robot=robot)
 
 
+def counting(robot: KukaLWR4) -> tuple[KukaLWR4, list[int]]:
+    """A fresh robot whose kinematics calls are counted."""
+    counted = KukaLWR4()
+    calls = [0]
+    kinematics = counted.kinematics
+
+    def wrapper(q: np.ndarray, out: object = None) -> object:
+        calls[0] += 1
+        return kinematics(q, out)  # type: ignore[arg-type]
+
+    counted.kinematics = wrapper  # type: ignore[method-assign]
+    return counted, calls
+
+
 def test_initial_configuration_of_the_paper_circle_is_unchanged(robot: KukaLWR4) -> None:
     # the configuration the paper's simulations start from, as the solver found it before it
     # was made faster (benchmarks/RESULTS.md's figures depend on it)
@@ -407,3 +422,57 @@ def test_initial_configuration_of_the_paper_circle_is_unchanged(robot: KukaLWR4)
         0.0,
     ]
     np.testing.assert_allclose(q, expected, rtol=0, atol=1e-12)
+
+
+def test_near_singular_task_converges_with_newton_steps(
+    robot: KukaLWR4, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the elbow nearly straight (q4 = 0.095 rad): the task's smallest singular value is damped,
+    # each damped step removes only 6 % of the error along it; near the solution the undamped
+    # step converges in a few iterations
+    simulate_module = importlib.import_module("vico.control.simulate")  # not the function
+
+    q_task = np.array([1.874687459918054, 1.1477217825492643, -1.8860588224043813, 0.09461945290714935, -1.2663681608265938, -0.02870822266860329, 0.2785859956950252])  # fmt: skip
+    z_d = np.array([0.30350966318353373, -0.9019133559966963, 0.3073014523704609])
+    x_d = robot.position(q_task)
+    seed = seed_configuration(robot, x_d, z_d, math.radians(5.0))
+    counted, calls = counting(robot)
+    q = initial_configuration(counted, x_d, z_d, math.radians(5.0), q_seed=seed)
+    np.testing.assert_allclose(robot.position(q), x_d, rtol=0, atol=1e-12)
+    assert float(z_d @ robot.approach_axis(q)) == pytest.approx(
+        math.cos(math.radians(5.0)), abs=1e-12
+    )
+    assert calls[0] < 150
+    # damped steps alone do not get there in 300 iterations
+    monkeypatch.setattr(simulate_module, "_NEWTON_RESIDUAL", 0.0)
+    with pytest.raises(ControlError, match="best residual"):
+        initial_configuration(robot, x_d, z_d, math.radians(5.0), q_seed=seed)
+
+
+def test_first_pose_beyond_reach_starts_at_the_least_squares_configuration(
+    robot: KukaLWR4,
+) -> None:
+    # a replayed first pose (handheld scenario) projected onto the 1 m task-limit sphere, 12 mm
+    # beyond the arm's reach: the start is the minimum of |e|^2, the arm stretched towards x_d
+    from vico.control.simulate import _AugmentedTask
+
+    x_d = np.array([-0.8587446116587804, -0.5118045406192124, 0.2857249288887419])
+    z_d = np.array([-0.6856261911769548, -0.5863430163107867, 0.43141464184210343])
+    alpha = math.radians(5.0)
+    assert robot.reach == pytest.approx(0.988)
+    assert float(np.linalg.norm(x_d - robot.shoulder)) == pytest.approx(1.0)
+    counted, calls = counting(robot)
+    q = initial_configuration(counted, x_d, z_d, alpha, strict=False)
+    assert robot.limits.contains(q)
+    task = _AugmentedTask(robot, x_d, z_d, math.cos(alpha))
+    residual = task.residual(q)
+    gradient = task.jacobian().T @ task.e
+    assert np.abs(gradient).max() < 1e-6  # stationary
+    assert 0.02 < residual < 0.022  # the damped iteration wandered at 0.03 after 300 steps
+    assert abs(q[3]) < 1e-3  # the elbow straight
+    assert calls[0] < 200  # three seeds refined; the iteration itself is skipped
+    with pytest.raises(
+        ControlError,
+        match=r"1\.000 m from the shoulder, beyond the arm's reach of 0\.988 m \(best residual 0\.022",
+    ):
+        initial_configuration(robot, x_d, z_d, alpha)
