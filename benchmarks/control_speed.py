@@ -3,7 +3,10 @@
 Prints the median time of one control step (kinematics, Jacobians, errors, law solve,
 velocity scaling) at configurations along the paper's circle, and the simulation speed as a
 multiple of real time for 60 s of the paper's circle at 200 Hz (Ts = 5 ms). Targets: TA and PG
-steps at most 50 us, the simulation at least 100 times faster than real time.
+steps at most 50 us, the simulation at least 100 times faster than real time. Then the fixed
+costs every replay pays: ``import vico.control`` in a fresh interpreter, building the robot,
+and the initial configuration of a reachable first pose (the paper's circle) and of one beyond
+the arm's reach (a handheld replay's, projected onto the task-limit sphere; ``strict=False``).
 
     .venv/bin/python benchmarks/control_speed.py [--repeats N] [--runs N]
 """
@@ -14,7 +17,10 @@ import argparse
 import math
 import os
 import statistics
+import subprocess
+import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -22,7 +28,8 @@ from vico.control.config import ControlConfig
 from vico.control.laws import Controller
 from vico.control.limits import Reference, TaskState
 from vico.control.robot import KukaLWR4
-from vico.control.simulate import simulate
+from vico.control.simulate import initial_configuration, simulate
+from vico.control.tasks import desired_task
 from vico.datasets.paths import PaperCircle
 
 STEP_TARGET_US = 50.0
@@ -47,6 +54,46 @@ def step_times(robot: KukaLWR4, law: str, repeats: int) -> list[float]:
             controller.step(q, ref)
             times.append(clock() - t0)
     return times
+
+
+def best_of(runs: int, work: Callable[[], object]) -> float:
+    """The shortest wall time [s] of ``runs`` calls of ``work``."""
+    best = math.inf
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        work()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def import_seconds(runs: int) -> float:
+    """The shortest time [s] of ``import vico.control`` in a fresh interpreter."""
+    code = (
+        "import time; t = time.perf_counter(); import vico.control; print(time.perf_counter() - t)"
+    )
+    return min(
+        float(
+            subprocess.run(
+                [sys.executable, "-c", code], capture_output=True, text=True, check=True
+            ).stdout
+        )
+        for _ in range(runs)
+    )
+
+
+def fixed_costs(robot: KukaLWR4, runs: int) -> None:
+    print(f"fixed costs (best of {runs})")
+    print(f"  import vico.control (fresh interpreter): {import_seconds(runs) * 1e3:6.1f} ms")
+    print(f"  KukaLWR4(): {best_of(runs, KukaLWR4) * 1e3:6.2f} ms")
+    alpha = math.radians(5.0)
+    x_d, z_d = desired_task(PaperCircle().sample([0.0]).poses()[0])
+    seconds = best_of(runs, lambda: initial_configuration(robot, x_d, z_d, alpha))
+    print(f"  initial configuration, the paper's circle: {seconds * 1e3:6.2f} ms")
+    # the first pose of benchmarks/out/handheld-1s-640x480.mcap replayed with marker-ekf-imu
+    x_d = [-0.8587446116587804, -0.5118045406192124, 0.2857249288887419]
+    z_d = [-0.6856261911769548, -0.5863430163107867, 0.43141464184210343]
+    seconds = best_of(runs, lambda: initial_configuration(robot, x_d, z_d, alpha, strict=False))
+    print(f"  initial configuration, a first pose 12 mm beyond reach: {seconds * 1e3:6.2f} ms")
 
 
 def main() -> None:
@@ -89,6 +136,7 @@ def main() -> None:
         )
     ok = medians["ta"] <= STEP_TARGET_US and medians["pg"] <= STEP_TARGET_US
     print("step targets met" if ok else "step targets NOT met")
+    fixed_costs(robot, args.runs)
 
 
 if __name__ == "__main__":
