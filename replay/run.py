@@ -523,20 +523,9 @@ def _write_tables(
         window.write_tum(tmp / rd.REFERENCE_TUM)
     if result is not None:
         write_parquet(tmp / rd.ERRORS, result.epoch_columns)
-    if control is not None:
-        _write_parquet(tmp / rd.CONTROL, control.to_dataframe())
-    if control_gt is not None:
-        _write_parquet(tmp / rd.CONTROL_GT, control_gt.to_dataframe())
+    for path, run in ((rd.CONTROL, control), (rd.CONTROL_GT, control_gt)):
+        if run is not None:
+            categories = {"state": list(run.STATE_CATEGORIES)}
+            write_parquet(tmp / path, run.columns(), categorical=categories)
     write_metrics_json(tmp / rd.METRICS, metrics)
     rd.write_json(tmp / rd.CONFIG, config)
-
-
-def _write_parquet(path: Path, frame: Any) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from vico.datasets.fileio import atomic_open
-
-    table = pa.Table.from_pandas(frame, preserve_index=False)
-    with atomic_open(path, "wb") as handle:
-        pq.write_table(table, handle, compression="zstd")
