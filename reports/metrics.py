@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from vico.datasets.errors import EvaluationError
 from vico.datasets.geometry import (
@@ -103,6 +103,20 @@ class DeltaUnit(enum.StrEnum):
     RADIANS = "rad"
 
 
+def median(values: ArrayLike) -> float:
+    """``np.median`` of a 1-D series, bit for bit (NaN if it holds one), without the
+    ``numpy.ma`` import ``np.median`` makes on its first call (20 to 40 ms)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    n = v.size
+    if n == 0 or np.isnan(v).any():
+        return math.nan
+    half = n // 2
+    if n % 2:
+        return float(np.partition(v, half)[half])
+    part = np.partition(v, (half - 1, half))
+    return float((part[half - 1] + part[half]) / 2.0)
+
+
 def statistics(errors: F64) -> dict[Statistic, float]:
     """Every :class:`Statistic` of ``errors`` as evo computes it; raises for an empty array."""
     e = np.asarray(errors, dtype=float)
@@ -113,7 +127,7 @@ def statistics(errors: F64) -> dict[Statistic, float]:
     return {
         Statistic.RMSE: math.sqrt(float(np.mean(squared))),
         Statistic.MEAN: float(np.mean(e)),
-        Statistic.MEDIAN: float(np.median(e)),
+        Statistic.MEDIAN: median(e),
         Statistic.STD: float(np.std(e)),
         Statistic.MIN: float(np.min(e)),
         Statistic.MAX: float(np.max(e)),
