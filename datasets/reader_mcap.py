@@ -33,9 +33,12 @@ from .rosmsg import (
     IMAGE_TYPES,
     IMU_TYPES,
     normalize_msgtype,
+    parse_cdr_camera_info,
     parse_cdr_compressed_image,
     parse_cdr_image,
     parse_cdr_imu,
+    parse_cdr_pose_stamped,
+    parse_cdr_tf_message,
 )
 
 __all__ = ["McapLog"]
@@ -48,6 +51,14 @@ _U64 = struct.Struct("<Q")
 _OP_MESSAGE = 0x05
 _OP_CHUNK = 0x06
 _MAX_CHUNK = 4 * 2**30  # the mcap library's record size limit
+
+#: Fixed-layout ROS 2 types parsed by vico's own CDR readers (several times faster per message
+#: than the generic decoder, which also parses the schema text first: 30 ms per type).
+_CDR_FAST: dict[str, Callable[[bytes | memoryview], Any]] = {
+    "geometry_msgs/msg/PoseStamped": parse_cdr_pose_stamped,
+    "tf2_msgs/msg/TFMessage": parse_cdr_tf_message,
+    "sensor_msgs/msg/CameraInfo": parse_cdr_camera_info,
+}
 
 
 def _first(item: tuple[int, int, memoryview]) -> int:
@@ -181,6 +192,8 @@ class McapLog(RosLog):
                 decoder = parse_cdr_compressed_image
             elif msgtype in IMU_TYPES:
                 decoder = parse_cdr_imu
+            elif msgtype in _CDR_FAST:
+                decoder = _CDR_FAST[msgtype]
             else:
                 decoder = self._ros2_decoder(schema)
         elif schema is not None and channel.message_encoding == "ros1":

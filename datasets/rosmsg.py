@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import functools
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from types import SimpleNamespace
 from typing import Any, NamedTuple, ParamSpec, TypeVar
 
 import numpy as np
@@ -40,9 +41,12 @@ __all__ = [
     "encode_tf_series",
     "image_from_msg",
     "imu_to_sample",
+    "parse_cdr_camera_info",
     "parse_cdr_compressed_image",
     "parse_cdr_image",
     "parse_cdr_imu",
+    "parse_cdr_pose_stamped",
+    "parse_cdr_tf_message",
     "pose_records",
     "stamp_ns",
 ]
@@ -181,6 +185,104 @@ class _Cdr:
         sec = self.i32()
         nanosec = self.u32()
         return sec * 1_000_000_000 + nanosec
+
+    def f64s(self, n: int) -> tuple[float, ...]:
+        self._align(8)
+        end = self.pos + 8 * n
+        if n < 0 or end > len(self.buf):
+            msg = "CDR message truncated"
+            raise LogError(msg)
+        values = struct.unpack_from(f"{self.endian}{n}d", self.buf, self.pos)
+        self.pos = end
+        return values
+
+    def header(self) -> SimpleNamespace:
+        sec = self.i32()
+        nanosec = self.u32()
+        return SimpleNamespace(
+            stamp=SimpleNamespace(sec=sec, nanosec=nanosec), frame_id=self.string()
+        )
+
+
+def _vector3(values: Sequence[float]) -> SimpleNamespace:
+    return SimpleNamespace(x=values[0], y=values[1], z=values[2])
+
+
+def _quaternion(values: Sequence[float]) -> SimpleNamespace:
+    return SimpleNamespace(x=values[0], y=values[1], z=values[2], w=values[3])
+
+
+def parse_cdr_pose_stamped(data: bytes | memoryview) -> SimpleNamespace:
+    """Parse a CDR-serialized ROS 2 ``geometry_msgs/msg/PoseStamped`` into an object with the
+    generic decoder's field names (``header.stamp.sec``, ``pose.position.x``, ...)."""
+    r = _Cdr(data)
+    header = r.header()
+    v = r.f64s(7)
+    return SimpleNamespace(
+        header=header, pose=SimpleNamespace(position=_vector3(v), orientation=_quaternion(v[3:]))
+    )
+
+
+def parse_cdr_tf_message(data: bytes | memoryview) -> SimpleNamespace:
+    """Parse a CDR-serialized ROS 2 ``tf2_msgs/msg/TFMessage`` (its ``transforms``, each a
+    ``geometry_msgs/TransformStamped``) with the generic decoder's field names."""
+    r = _Cdr(data)
+    n = r.u32()
+    if n > len(r.buf):  # every transform takes far more than one byte
+        msg = "CDR message truncated"
+        raise LogError(msg)
+    transforms = []
+    for _ in range(n):
+        header = r.header()
+        child = r.string()
+        v = r.f64s(7)
+        transforms.append(
+            SimpleNamespace(
+                header=header,
+                child_frame_id=child,
+                transform=SimpleNamespace(translation=_vector3(v), rotation=_quaternion(v[3:])),
+            )
+        )
+    return SimpleNamespace(transforms=transforms)
+
+
+def parse_cdr_camera_info(data: bytes | memoryview) -> SimpleNamespace:
+    """Parse a CDR-serialized ROS 2 ``sensor_msgs/msg/CameraInfo`` with the generic decoder's
+    field names (``d`` is a list, ``k``, ``r``, ``p`` are tuples)."""
+    r = _Cdr(data)
+    header = r.header()
+    height = r.u32()
+    width = r.u32()
+    model = r.string()
+    n = r.u32()
+    if n > len(r.buf):
+        msg = "CDR message truncated"
+        raise LogError(msg)
+    d = list(r.f64s(n))
+    k, rect, proj = r.f64s(9), r.f64s(9), r.f64s(12)
+    binning_x, binning_y = r.u32(), r.u32()
+    x_offset, y_offset, roi_height, roi_width = r.u32(), r.u32(), r.u32(), r.u32()
+    do_rectify = bool(r.u8())
+    roi = SimpleNamespace(
+        x_offset=x_offset,
+        y_offset=y_offset,
+        height=roi_height,
+        width=roi_width,
+        do_rectify=do_rectify,
+    )
+    return SimpleNamespace(
+        header=header,
+        height=height,
+        width=width,
+        distortion_model=model,
+        d=d,
+        k=k,
+        r=rect,
+        p=proj,
+        binning_x=binning_x,
+        binning_y=binning_y,
+        roi=roi,
+    )
 
 
 def parse_cdr_image(data: bytes | memoryview) -> ImageMsg:

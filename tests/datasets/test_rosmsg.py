@@ -255,3 +255,95 @@ def test_other_message_types_come_from_the_rosbags_store() -> None:
     assert "PointField[] fields" in ros2_msgdef("sensor_msgs/msg/PointCloud2")
     with pytest.raises(LogError, match="unknown ROS 2 message type"):
         ros2_msgdef("no_msgs/msg/Nothing")
+
+
+def _same(ours: object, theirs: object, where: str = "msg") -> None:
+    """``ours`` has every field of the generic decoder's ``theirs``, with equal values."""
+    if isinstance(theirs, int | float | str | bool):
+        assert ours == theirs, where
+        return
+    if isinstance(theirs, list | tuple):
+        assert len(ours) == len(theirs), where  # type: ignore[arg-type]
+        for i, (a, b) in enumerate(zip(ours, theirs, strict=True)):  # type: ignore[call-overload]
+            _same(a, b, f"{where}[{i}]")
+        return
+    for name in theirs.__slots__ if hasattr(theirs, "__slots__") else vars(theirs):
+        _same(getattr(ours, name), getattr(theirs, name), f"{where}.{name}")
+
+
+def _pose(rng: np.random.Generator) -> dict:  # type: ignore[type-arg]
+    p, q = rng.normal(size=3), rng.normal(size=4)
+    return {
+        "position": dict(zip("xyz", p.tolist(), strict=True)),
+        "orientation": dict(zip("xyzw", q.tolist(), strict=True)),
+    }
+
+
+@pytest.mark.parametrize("frame_id", ["", "w", "world", "mocap_origin_frame"])
+def test_pose_stamped_and_tf_fast_paths_match_the_generic_decoder(frame_id: str) -> None:
+    from vico.datasets.rosmsg import parse_cdr_pose_stamped, parse_cdr_tf_message
+
+    rng = np.random.default_rng(len(frame_id))
+    msg = {"header": _hdr(1_700_000_000_123_456_789, frame_id), "pose": _pose(rng)}
+    data = _generic_encode("geometry_msgs/msg/PoseStamped", msg)
+    _same(parse_cdr_pose_stamped(data), generic("geometry_msgs/msg/PoseStamped", data))
+    for n in (0, 1, 3):
+        transforms = []
+        for i in range(n):
+            pose = _pose(rng)
+            transforms.append(
+                {
+                    "header": _hdr(10**9 * i + 7, frame_id * i),
+                    "child_frame_id": "cam" + "x" * i,
+                    "transform": {
+                        "translation": pose["position"],
+                        "rotation": pose["orientation"],
+                    },
+                }
+            )
+        data = _generic_encode("tf2_msgs/msg/TFMessage", {"transforms": transforms})
+        ours = parse_cdr_tf_message(data)
+        assert len(ours.transforms) == n
+        _same(ours, generic("tf2_msgs/msg/TFMessage", data))
+
+
+@pytest.mark.parametrize("n_d", [0, 5, 8])
+def test_camera_info_fast_path_matches_the_generic_decoder(n_d: int) -> None:
+    from vico.datasets.rosmsg import camera_info_to_intrinsics, parse_cdr_camera_info
+
+    rng = np.random.default_rng(n_d)
+    msg = {
+        "header": _hdr(42, "camera_color_optical_frame"[: 3 + n_d]),
+        "height": 480,
+        "width": 640,
+        "distortion_model": "plumb_bob" if n_d != 8 else "rational_polynomial",
+        "d": rng.normal(size=n_d).tolist(),
+        "k": [500 + rng.normal(), 0.0, 320.5, 0.0, 505 + rng.normal(), 240.5, 0.0, 0.0, 1.0],
+        "r": rng.normal(size=9).tolist(),
+        "p": rng.normal(size=12).tolist(),
+        "binning_x": 1,
+        "binning_y": 2,
+        "roi": {"x_offset": 3, "y_offset": 4, "height": 5, "width": 6, "do_rectify": True},
+    }
+    data = _generic_encode("sensor_msgs/msg/CameraInfo", msg)
+    theirs = generic("sensor_msgs/msg/CameraInfo", data)
+    ours = parse_cdr_camera_info(data)
+    _same(ours, theirs)
+    assert camera_info_to_intrinsics(ours) == camera_info_to_intrinsics(theirs)
+
+
+def test_fast_paths_reject_truncated_messages() -> None:
+    from vico.datasets.rosmsg import parse_cdr_camera_info, parse_cdr_tf_message
+
+    rng = np.random.default_rng(0)
+    pose = _pose(rng)
+    transform = {
+        "header": _hdr(1, "w"),
+        "child_frame_id": "c",
+        "transform": {"translation": pose["position"], "rotation": pose["orientation"]},
+    }
+    data = _generic_encode("tf2_msgs/msg/TFMessage", {"transforms": [transform]})
+    with pytest.raises(LogError, match="truncated"):
+        parse_cdr_tf_message(data[:-8])
+    with pytest.raises(LogError, match="truncated"):
+        parse_cdr_camera_info(data)
