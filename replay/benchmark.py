@@ -32,8 +32,11 @@ __all__ = [
     "COLUMNS",
     "BenchmarkResult",
     "Cell",
+    "WorkerPlan",
+    "available_cores",
     "localizer_configs",
     "plan_cells",
+    "plan_workers",
     "run_benchmark",
     "run_cell",
 ]
@@ -262,6 +265,57 @@ def run_cell(cell: Cell, out_root: str) -> dict[str, Any]:
         shutil.rmtree(staging, ignore_errors=True)
 
 
+@dataclass(frozen=True)
+class WorkerPlan:
+    """How a local benchmark uses the machine: worker processes and threads per worker."""
+
+    workers: int
+    threads: int  # OpenCV's pool in each worker; also whether a replay forks its stages
+    cores: int
+
+    def describe(self) -> str:
+        """The plan in words, for the progress line (``2 workers x 1 thread on 2 cores``)."""
+        w = f"{self.workers} worker{'s' if self.workers != 1 else ''}"
+        t = f"{self.threads} thread{'s' if self.threads != 1 else ''}"
+        return f"{w} x {t} on {self.cores} core{'s' if self.cores != 1 else ''}"
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def plan_workers(jobs: int | None, cells: int, cores: int | None = None) -> WorkerPlan:
+    """``jobs`` workers (default: one per core), never more than the cells to run, each with
+    ``cores / workers`` threads (at least one): the workers and their thread pools together
+    fill the cores without oversubscribing them. One worker runs in this process."""
+    n = cores or available_cores()
+    workers = max(1, min(jobs or n, max(cells, 1)))
+    return WorkerPlan(workers, max(1, n // workers), n)
+
+
+def _cost(cell: Cell) -> float:
+    """A rough relative cost of a cell, to start the long ones first: the log's size on disk,
+    times 4 for localizers that register depth (ICP, RGB-D and feature odometry run several
+    times slower per frame than the marker family)."""
+    from vico.localizers import localizer_class
+    from vico.localizers.base import Need
+
+    path = Path(cell.log)
+    try:
+        size = (
+            sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
+            if path.is_dir()
+            else path.stat().st_size
+        )
+    except OSError:
+        size = 0
+    depth = Need.DEPTH in localizer_class(cell.localizer).needs
+    return float(size) * (4.0 if depth else 1.0)
+
+
 def _share_cores(threads: int) -> None:
     """A worker process's share of the cores: OpenCV's thread pool sized to ``cores / workers``.
 
@@ -371,19 +425,23 @@ def run_benchmark(
                 if progress is not None:
                     progress(rows[i], False)
         elif todo:
-            workers = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
+            plan = plan_workers(jobs, len(todo))
+            workers = plan.workers
+            # longest first, so no long cell is left to run alone at the end (results keep
+            # the grid's order)
+            costs = {i: _cost(cells[i]) for i in todo}
+            todo.sort(key=lambda i: (-costs[i], i))
             if workers == 1:
                 for i in todo:
                     rows[i] = run_cell(cells[i], str(out))
                     if progress is not None:
                         progress(rows[i], False)
             else:
-                cores = os.cpu_count() or 1
                 with ProcessPoolExecutor(
                     max_workers=workers,
                     mp_context=get_context("spawn"),
                     initializer=_share_cores,
-                    initargs=(max(1, cores // workers),),
+                    initargs=(plan.threads,),
                 ) as pool:
                     pending = {pool.submit(run_cell, cells[i], str(out)): i for i in todo}
                     for future in as_completed(pending):

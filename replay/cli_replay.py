@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -391,7 +390,7 @@ def benchmark_command(
     from vico.datasets.errors import ReportError
     from vico.localizers import available
 
-    from .benchmark import localizer_configs, run_benchmark
+    from .benchmark import localizer_configs, plan_workers, run_benchmark
     from .cli import EXIT_FAILED, err_console, out_console
 
     names = list(available()) if localizers.strip() == "all" else _items(localizers)
@@ -434,8 +433,13 @@ def benchmark_command(
     # the config file and --set items are sorted out per localizer
     configs = localizer_configs(names, shared.localizer_config)
     options = dataclasses.replace(shared, localizer_config={})
+    where = (
+        f"on the Dask scheduler {scheduler}"
+        if scheduler is not None
+        else plan_workers(jobs, len(logs) * len(names)).describe()
+    )
     progress = Progress(
-        TextColumn("[bold]benchmark"),
+        TextColumn(f"[bold]benchmark[/] ({where})"),
         BarColumn(),
         MofNCompleteColumn(),
         TextColumn("{task.fields[last]}"),
@@ -444,6 +448,8 @@ def benchmark_command(
         disable=quiet,
         transient=True,
     )
+    if not quiet:
+        err_console.print(f"benchmark: {len(logs) * len(names)} cells, {where}", markup=False)
     with progress:
         task = progress.add_task("cells", total=len(logs) * len(names), last="")
 
@@ -456,7 +462,7 @@ def benchmark_command(
             names,
             out,
             options,
-            jobs=jobs or os.cpu_count(),
+            jobs=jobs,
             scheduler=scheduler,
             resume=resume,
             force=force,

@@ -274,3 +274,50 @@ def test_benchmark_takes_what_replay_takes(
     # a log that lacks the named topic is that cell's failure (exit 1), named in the summary
     assert code == 1
     assert any("/no/such/image" in line for line in captured.out.splitlines())
+
+
+@pytest.mark.parametrize(
+    ("jobs", "cells", "cores", "workers", "threads"),
+    [
+        (None, 14, 2, 2, 1),  # one worker per core, one thread each
+        (1, 14, 2, 1, 2),  # one worker gets every core
+        (2, 1, 2, 1, 2),  # never more workers than cells
+        (3, 14, 2, 3, 1),  # asked for more workers than cores: at least one thread each
+        (None, 14, 8, 8, 1),
+        (2, 14, 8, 2, 4),
+    ],
+)
+def test_workers_and_threads_fill_the_cores(
+    jobs: int | None, cells: int, cores: int, workers: int, threads: int
+) -> None:
+    from vico.replay.benchmark import plan_workers
+
+    plan = plan_workers(jobs, cells, cores)
+    assert (plan.workers, plan.threads, plan.cores) == (workers, threads, cores)
+
+
+def test_the_plan_in_words() -> None:
+    from vico.replay.benchmark import WorkerPlan
+
+    assert WorkerPlan(2, 1, 2).describe() == "2 workers x 1 thread on 2 cores"
+    assert WorkerPlan(1, 2, 2).describe() == "1 worker x 2 threads on 2 cores"
+
+
+def test_long_cells_start_first(tmp_path: Path) -> None:
+    from vico.replay.benchmark import _cost, plan_cells
+    from vico.replay.run import ReplayOptions
+
+    small, large = tmp_path / "small.mcap", tmp_path / "large.mcap"
+    small.write_bytes(b"x" * 1000)
+    large.write_bytes(b"x" * 3000)
+    tum = tmp_path / "tum"
+    (tum / "rgb").mkdir(parents=True)
+    (tum / "rgb" / "1.png").write_bytes(b"x" * 500)
+    (tum / "depth.txt").write_bytes(b"x" * 100)
+    cells = plan_cells([small, large, tum], ["marker", "p2plane"], ReplayOptions(), {})
+    costs = {(Path(c.log).name, c.localizer): _cost(c) for c in cells}
+    assert costs[("large.mcap", "marker")] == 3000
+    assert costs[("large.mcap", "p2plane")] == 12000  # depth registration: 4x per byte
+    assert costs[("tum", "marker")] == 600  # a folder: its files' bytes
+    order = sorted(costs, key=lambda k: -costs[k])
+    assert order[:2] == [("large.mcap", "p2plane"), ("small.mcap", "p2plane")]
