@@ -195,7 +195,7 @@ def test_a_daemonic_worker_reads_in_its_thread(tmp_path: Path) -> None:
 
     b, _, _ = sensor_log("mcap-ros2", n=3)
     path = b.write(log_path(tmp_path, "mcap-ros2"))
-    with mp.get_context("spawn").Pool(1) as pool:
+    with mp.get_context("fork").Pool(1) as pool:
         available, frames, error = pool.apply(_in_daemonic_worker, (str(path),))
     assert not available and frames == 3
     assert "a daemonic process" in error and str(path) in error
