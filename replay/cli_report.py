@@ -23,9 +23,8 @@ def report_command(
     """Re-render report.html of a results folder, or index.html and every cell of a benchmark."""
     from vico.datasets.errors import ReportError
     from vico.replay.cli import EXIT_FAILED, EXIT_OK, err_console, out_console
-    from vico.reports.html import render_benchmark, render_report
-    from vico.reports.html_index import is_benchmark_dir
-    from vico.reports.resultsdir import ESTIMATES, METRICS
+    from vico.reports.html import render_report
+    from vico.reports.resultsdir import ESTIMATES, METRICS, is_benchmark_dir
 
     if not folder.is_dir():
         msg = f"{folder}: no such folder"
@@ -41,6 +40,8 @@ def report_command(
         return EXIT_OK
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from vico.reports.html import render_benchmark  # the index page's module, with pandas
 
     with Progress(
         TextColumn("reports"),

@@ -22,7 +22,7 @@ from vico.datasets.errors import ReportError
 from vico.reports.resultsdir import BENCHMARK_CSV, BENCHMARK_JSON
 
 from .html_page import fmt, render_template, write_page
-from .resultsdir import ESTIMATES, METRICS, REPORT
+from .resultsdir import ESTIMATES, METRICS, REPORT, is_benchmark_dir
 
 __all__ = [
     "BENCHMARK_CSV",
@@ -57,11 +57,6 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("e_rp_max", "max |e_rp|", ""),
 )
 _FAILED_STATUS = frozenset({"failed", "error", "crashed", "timeout"})
-
-
-def is_benchmark_dir(path: str | Path) -> bool:
-    p = Path(path)
-    return (p / BENCHMARK_CSV).is_file() or (p / BENCHMARK_JSON).is_file()
 
 
 def read_benchmark(path: str | Path) -> pd.DataFrame:

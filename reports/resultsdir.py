@@ -55,6 +55,7 @@ __all__ = [
     "REFERENCE_TUM",
     "REPORT",
     "ResultsDir",
+    "is_benchmark_dir",
     "write_json",
 ]
 
@@ -191,3 +192,9 @@ class ResultsDir:
 
     def control_gt(self) -> pd.DataFrame | None:
         return self._parquet(CONTROL_GT) if self.has(CONTROL_GT) else None
+
+
+def is_benchmark_dir(path: str | Path) -> bool:
+    """Whether ``path`` holds a benchmark table (``benchmark.csv`` or ``benchmark.json``)."""
+    p = Path(path)
+    return (p / BENCHMARK_CSV).is_file() or (p / BENCHMARK_JSON).is_file()
