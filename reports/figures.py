@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from vico.datasets.types import Status
 
+from .metrics import median
 from .tables import Columns
 
 if TYPE_CHECKING:
@@ -209,7 +210,7 @@ def status_intervals(
     out: dict[str, list[tuple[float, float]]] = {w: [] for w in wanted}
     if times.size == 0:
         return out
-    step = _median(np.diff(times)) if times.size > 1 else 0.0
+    step = median(np.diff(times)) if times.size > 1 else 0.0
     for run in status_runs(status):
         if run.status not in out:
             continue
@@ -260,27 +261,13 @@ def break_gaps(t: ArrayLike, columns: ArrayLike, factor: float = 3.0) -> tuple[F
     if times.size < 3:
         return times, cols
     steps = np.diff(times)
-    gaps = np.flatnonzero(steps > factor * _median(steps)) + 1
+    gaps = np.flatnonzero(steps > factor * median(steps)) + 1
     if gaps.size == 0:
         return times, cols
     return (
         np.insert(times, gaps, np.nan),
         np.insert(cols, gaps, np.full(cols.shape[1], np.nan), axis=0),
     )
-
-
-def _median(values: ArrayLike) -> float:
-    """``np.median`` of a 1-D series (NaN if it holds one), without the ``numpy.ma`` import that
-    ``np.median`` makes on its first call (20 to 40 ms)."""
-    v = np.asarray(values, dtype=np.float64).ravel()
-    n = v.size
-    if n == 0 or np.isnan(v).any():
-        return math.nan
-    half = n // 2
-    if n % 2:
-        return float(np.partition(v, half)[half])
-    part = np.partition(v, (half - 1, half))
-    return float((part[half - 1] + part[half]) / 2.0)
 
 
 def _f32(values: ArrayLike) -> NDArray[np.float32]:
@@ -418,7 +405,7 @@ def pan_tilt_deg(z_d: ArrayLike) -> tuple[F64, F64]:
     if len(z) == 0:
         return np.zeros(0), tilt
     pan = np.degrees(np.unwrap(np.arctan2(z[:, 1], z[:, 0])))
-    pan -= 360.0 * np.floor((_median(pan) + 90.0) / 360.0)
+    pan -= 360.0 * np.floor((median(pan) + 90.0) / 360.0)
     return pan, tilt
 
 
@@ -449,7 +436,7 @@ def control_summary(table: ControlTable) -> ControlSummary:
     """Max and RMS of ``||e_P||`` [m] and ``|e_rp|``, the peak speed ratio, the time holding and
     at joint limits [s] (steps times the control period), the largest pointing angle [deg]."""
     t = _column(table, "t", np.float64)
-    ts = _median(np.diff(t)) if t.size > 1 else 0.0
+    ts = median(np.diff(t)) if t.size > 1 else 0.0
     e_P = _column(table, "e_P_norm", np.float64)
     e_rp = np.abs(_column(table, "e_rp", np.float64))
     holding = _column(table, "state").astype(str) == "holding"

@@ -754,9 +754,9 @@ def test_median_and_unique_helpers_equal_numpy() -> None:
     for n in range(1, 12):
         for _ in range(5):
             v = rng.normal(size=n)
-            assert figures._median(v) == float(np.median(v))
+            assert figures.median(v) == float(np.median(v))
             ints = rng.integers(0, 5, n)
             assert np.array_equal(figures._sorted_unique(ints), np.unique(ints))
     v = np.array([1.0, np.nan, 2.0])
-    assert math.isnan(figures._median(v)) and math.isnan(float(np.median(v)))
+    assert math.isnan(figures.median(v)) and math.isnan(float(np.median(v)))
     assert figures._sorted_unique(np.zeros(0, dtype=np.intp)).size == 0
