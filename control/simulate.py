@@ -9,8 +9,9 @@ first task exactly. The result is a :class:`TrackingResult` with per-step arrays
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -483,6 +484,13 @@ def _closest_configuration(
     return q, residual
 
 
+def _random_seeds(robot: KukaLWR4) -> Iterator[F64]:
+    """Six seeded random configurations 20 deg inside the joint limits."""
+    rng = np.random.default_rng(0)
+    margin = math.radians(20.0)
+    yield from rng.uniform(robot.limits.lower + margin, robot.limits.upper - margin, (6, robot.n))
+
+
 def initial_configuration(
     robot: KukaLWR4,
     x_d: ArrayLike,
@@ -513,6 +521,7 @@ def initial_configuration(
     x_d = np.asarray(x_d, dtype=np.float64).reshape(3)
     z_d = np.asarray(z_d, dtype=np.float64).reshape(3)
     f_d = math.cos(alpha_d)
+    seeds: Iterable[F64]
     if q_seed is not None:
         seeds = [np.array(q_seed, dtype=np.float64).reshape(robot.n)]
         if not np.isfinite(seeds[0]).all():
@@ -520,19 +529,17 @@ def initial_configuration(
             raise ControlError(msg)
     else:
         base = seed_configuration(robot, x_d, z_d, alpha_d)
-        seeds = [base]
+        variants = [base]
         for j, delta in ((4, 0.8), (4, -0.8), (2, 0.8), (2, -0.8)):
             variant = base.copy()
             variant[j] += delta
-            seeds.append(variant)
-        rng = np.random.default_rng(0)
-        margin = math.radians(20.0)
-        seeds.extend(
-            rng.uniform(robot.limits.lower + margin, robot.limits.upper - margin, (6, robot.n))
-        )
-    if not strict:
-        # a replayed first pose may be unreachable: no exhaustive search, the loop converges anyway
-        seeds = seeds[:3]
+            variants.append(variant)
+        if not strict:
+            # a replayed first pose may be unreachable: no exhaustive search, the loop
+            # converges anyway
+            seeds = variants[:3]
+        else:  # the random seeds are drawn only if the five above fail (numpy.random: 40 ms)
+            seeds = itertools.chain(variants, _random_seeds(robot))
     task = _AugmentedTask(robot, x_d, z_d, f_d)
     distance = float(np.linalg.norm(x_d - robot.shoulder))
     beyond_reach = distance > robot.reach + 1e-9

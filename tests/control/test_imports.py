@@ -1,5 +1,5 @@
 """What importing and running the controller costs: no scipy, no pandas (about a second of a
-replay's fixed cost)."""
+replay's fixed cost), no numpy.random or numpy.ma (40 ms each)."""
 
 from __future__ import annotations
 
@@ -31,12 +31,13 @@ robot = KukaLWR4()
 initial_configuration(robot, robot.shoulder + [-0.9, -0.5, 0.0], [-0.7, -0.6, 0.4], 0.087, strict=False)
 columns = runs[0].columns()
 loaded = sorted({m.split(".")[0] for m in sys.modules} & {"scipy", "pandas"})
+loaded += sorted({"numpy.random", "numpy.ma"} & set(sys.modules))
 runs[0].to_dataframe()
 print(json.dumps({"loaded": loaded, "pandas_after_to_dataframe": "pandas" in sys.modules}))
 """
 
 
-def test_control_runs_without_scipy_and_pandas() -> None:
+def test_control_runs_without_scipy_pandas_and_numpy_extras() -> None:
     done = subprocess.run(
         [sys.executable, "-c", RUN], capture_output=True, text=True, check=True, timeout=120
     )
