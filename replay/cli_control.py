@@ -79,10 +79,12 @@ def _merge_metrics(path: Path, metrics: dict[str, Any]) -> dict[str, Any]:
 
 
 def write_control_outputs(result: TrackingResult, out: Path) -> dict[str, Any]:
-    """Write ``control.parquet`` and ``metrics.json`` (``control.*`` keys merged into an
-    existing one) into ``out``, each atomically; returns the metrics written."""
+    """Write ``control.parquet`` (the result's columns, ``state`` a categorical, as ``vico
+    replay`` writes it) and ``metrics.json`` (``control.*`` keys merged into an existing one)
+    into ``out``, each atomically; returns the metrics written."""
     from vico.datasets.errors import ReportError
-    from vico.datasets.fileio import atomic_open, atomic_write_text
+    from vico.datasets.fileio import atomic_write_text
+    from vico.reports.tables import write_parquet
 
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -91,9 +93,8 @@ def write_control_outputs(result: TrackingResult, out: Path) -> dict[str, Any]:
         raise ReportError(msg) from None
     metrics_path = out / "metrics.json"
     metrics = _merge_metrics(metrics_path, result.metrics())
-    frame = result.to_dataframe()
-    with atomic_open(out / "control.parquet", "wb") as handle:
-        frame.to_parquet(handle, index=False)
+    categories = {"state": list(result.STATE_CATEGORIES)}
+    write_parquet(out / "control.parquet", result.columns(), categorical=categories)
     atomic_write_text(metrics_path, json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     return metrics
 

@@ -9,7 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from vico.control import control_config, gains_from, simulate
 from vico.datasets.paths import PaperCircle, sample_trajectory
+from vico.datasets.types import Trajectory
 from vico.replay.cli import main
 
 KEYS = {
@@ -75,6 +77,10 @@ def test_pose_file_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[
     frame = pd.read_parquet(out / "control.parquet")
     assert len(frame) == 401
     assert frame["e_P_norm"].max() == pytest.approx(metrics["control.e_P_max"])
+    # the table of TrackingResult.to_dataframe(), state a categorical of its fixed categories
+    config = control_config({}, gains_from({"K_P": [1.5, 1.5, 1.5], "k_g": 1e3, "k_rp": 1.5}))
+    expected = simulate(Trajectory.read_tum(tum), "qp", config).to_dataframe()
+    pd.testing.assert_frame_equal(frame, expected)
     # cautious gains lag more than the paper's on the same stream
     code, stdout, _ = run(["control", "--poses", str(tum), "--json"], capsys)
     assert json.loads(stdout)["control.e_P_max"] < metrics["control.e_P_max"]
