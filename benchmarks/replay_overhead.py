@@ -184,6 +184,9 @@ def main() -> None:
         overhead = slope_replay / slope_alone - 1.0
         fps_alone = frames[1] / alone[1]
         fps_replay = runs[1][2]
+        # no schedule of the replay's CPU work on `cores` cores ends sooner than CPU / cores
+        slope_cpu = (runs[1][1] - runs[0][1]) / dn
+        floor = max(0.0, slope_cpu / cores / slope_alone - 1.0)
         row = {
             "name": name,
             "frames": frames,
@@ -196,12 +199,15 @@ def main() -> None:
             "fixed": fixed,
             "fps_alone": fps_alone,
             "fps_replay": fps_replay,
+            "slope_cpu_ms": 1e3 * slope_cpu,
+            "floor": floor,
         }
         rows.append(row)
         print(
             f"{name:15s} frames {frames[0]}/{frames[1]}  alone {alone[0]:.2f}/{alone[1]:.2f} s"
             f"  replay {runs[0][0]:.2f}/{runs[1][0]:.2f} s  per frame {1e3 * slope_alone:.2f} ->"
-            f" {1e3 * slope_replay:.2f} ms ({overhead * 100:+.1f} %)  fixed {fixed:.2f} s"
+            f" {1e3 * slope_replay:.2f} ms ({overhead * 100:+.1f} %; CPU {1e3 * slope_cpu:.2f} ms, so at"
+            f" least {floor * 100:+.1f} % on {cores} cores)  fixed {fixed:.2f} s"
             f"  fps alone {fps_alone:.0f}, in the replay {fps_replay or float('nan'):.0f}",
             flush=True,
         )
@@ -240,12 +246,14 @@ def main() -> None:
             f"on `handheld` 640x480 zstd logs of {SECONDS[0]:g} s and {SECONDS[1]:g} s, against the localizer alone on the",
             "same frames decoded beforehand. Per frame: the slope between the two lengths; fixed cost: the replay's line",
             f"at zero frames. Best of {args.repeat} runs each, {cores} cores. Targets: per-frame overhead <= +15 %, fixed cost",
-            "<= 1.5 s, the replay's `timing.fps` within 10 % of the localizer alone.",
+            "<= 1.5 s, the replay's `timing.fps` within 10 % of the localizer alone. CPU seconds count every thread and",
+            f"child; no schedule of the replay's work on {cores} cores ends before its CPU / {cores}, which bounds the overhead",
+            "from below (the column before the fixed cost).",
             "",
             f"`vico --help` {help_s:.2f} s, `vico inspect` (the 20 s log) {inspect_s:.2f} s (target < 0.5 s, best of 5).",
             "",
-            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | fixed cost [s] | fps alone | `timing.fps` |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         for r in rows:
             fps_replay = r["fps_replay"]
@@ -253,6 +261,7 @@ def main() -> None:
                 f"| {r['name']} | {r['frames'][0]} / {r['frames'][1]} | {r['alone'][0]:.2f} / {r['alone'][1]:.2f}"
                 f" | {r['replay'][0]:.2f} / {r['replay'][1]:.2f} | {r['cpu'][0]:.2f} / {r['cpu'][1]:.2f}"
                 f" | {r['slope_alone_ms']:.2f} | {r['slope_replay_ms']:.2f} | {r['overhead'] * 100:+.1f} %"
+                f" | {r['slope_cpu_ms']:.2f} | {r['floor'] * 100:+.1f} %"
                 f" | {r['fixed']:.2f} | {r['fps_alone']:.0f} | {fps_replay or float('nan'):.0f} |"
             )
         lines += grid_text
