@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import resource
 import shutil
 import subprocess
@@ -88,18 +87,21 @@ def localizer_alone(log_path: Path, name: str) -> tuple[float, int]:
         return time.perf_counter() - t0, frames
 
 
-def command(args: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
-    """Wall and CPU seconds (the process and its children) of one command, start to exit."""
+def command(args: list[str], *, check: bool = True) -> tuple[float, float, str]:
+    """Wall and CPU seconds (the process and its children) of one command, start to exit, and
+    what it printed; a failure stops the benchmark, or with ``check=False`` is printed."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    done = subprocess.run(args, capture_output=True, text=True, check=False, env=env)
+    done = subprocess.run(args, capture_output=True, text=True, check=False)
     elapsed = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
         msg = f"{' '.join(args)} failed: {done.stderr.strip()}"
-        raise SystemExit(msg)
+        if check:
+            raise SystemExit(msg)
+        print(f"  {msg}", file=sys.stderr)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return elapsed, cpu
+    return elapsed, cpu, done.stdout + done.stderr
 
 
 def replay_command(log_path: Path, name: str, repeat: int) -> tuple[float, float, float | None]:
@@ -109,7 +111,7 @@ def replay_command(log_path: Path, name: str, repeat: int) -> tuple[float, float
         with tempfile.TemporaryDirectory() as tmp:
             args = [str(VICO), "replay", str(log_path), "--localizer", name]
             args += ["--controller", "ta", "--out", tmp, "--quiet"]
-            wall, cpu = command(args)
+            wall, cpu, _ = command(args)
             metrics = json.loads(next(Path(tmp).glob("*/*/metrics.json")).read_text())
             fps = metrics.get("timing", {}).get("fps")
         if best is None or wall < best[0]:
@@ -122,27 +124,14 @@ def best_command(args: list[str], repeat: int) -> float:
     return min(command(args)[0] for _ in range(repeat))
 
 
-def grid(
-    logs: list[Path], names: list[str], jobs: int, one_core: bool = False
-) -> tuple[float, float, str]:
+def grid(logs: list[Path], names: list[str], jobs: int) -> tuple[float, float, str]:
     """Wall and CPU seconds (the command and its workers) of ``vico benchmark LOGS --localizers
     NAMES --jobs JOBS`` in a fresh process, and the line it printed about its workers."""
     with tempfile.TemporaryDirectory() as tmp:
         args = [str(VICO), "benchmark", *map(str, logs), "--localizers", ",".join(names)]
         args += ["--jobs", str(jobs), "--out", str(Path(tmp) / "b")]
-        env = dict(os.environ, OPENCV_FOR_THREADS_NUM="1") if one_core else None
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        done = subprocess.run(args, capture_output=True, text=True, check=False, env=env)
-        elapsed = time.perf_counter() - t0
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        if done.returncode != 0:
-            print(f"  vico benchmark --jobs {jobs} failed: {done.stderr.strip()}", file=sys.stderr)
-        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        workers = next(
-            (line.strip() for line in (done.stdout + done.stderr).splitlines() if "worker" in line),
-            "",
-        )
+        elapsed, cpu, output = command(args, check=False)
+        workers = next((line.strip() for line in output.splitlines() if "worker" in line), "")
         return elapsed, cpu, workers
 
 
@@ -162,9 +151,9 @@ def main() -> None:
         "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
     )
     args = parser.parse_args()
-    cores = (
-        len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    )
+    from vico.datasets.shm_events import available_cores
+
+    cores = available_cores()
     short, long = (cached_log("handheld", s, (640, 480)) for s in SECONDS)
     help_s = best_command([str(VICO), "--help"], 5)
     inspect_s = best_command([str(VICO), "inspect", str(long)], 5)

@@ -227,10 +227,7 @@ def parse_cdr_tf_message(data: bytes | memoryview) -> SimpleNamespace:
     """Parse a CDR-serialized ROS 2 ``tf2_msgs/msg/TFMessage`` (its ``transforms``, each a
     ``geometry_msgs/TransformStamped``) with the generic decoder's field names."""
     r = _Cdr(data)
-    n = r.u32()
-    if n > len(r.buf):  # every transform takes far more than one byte
-        msg = "CDR message truncated"
-        raise LogError(msg)
+    n = r.u32()  # a count beyond the data fails on the first transform that is not there
     transforms = []
     for _ in range(n):
         header = r.header()
@@ -254,11 +251,7 @@ def parse_cdr_camera_info(data: bytes | memoryview) -> SimpleNamespace:
     height = r.u32()
     width = r.u32()
     model = r.string()
-    n = r.u32()
-    if n > len(r.buf):
-        msg = "CDR message truncated"
-        raise LogError(msg)
-    d = list(r.f64s(n))
+    d = list(r.f64s(r.u32()))  # f64s checks the count against the data before reading
     k, rect, proj = r.f64s(9), r.f64s(9), r.f64s(12)
     binning_x, binning_y = r.u32(), r.u32()
     x_offset, y_offset, roi_height, roi_width = r.u32(), r.u32(), r.u32(), r.u32()

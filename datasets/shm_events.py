@@ -55,7 +55,7 @@ if TYPE_CHECKING:
     from .logs import EventStats, Log, LogOptions
     from .types import CameraIntrinsics, Trajectory
 
-__all__ = ["ProcessEvents", "process_reader_available"]
+__all__ = ["ProcessEvents", "available_cores", "process_reader_available"]
 
 _IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame anyway)
 _POLL_S = 0.5  # how often a waiting parent checks that the child is alive
@@ -67,11 +67,14 @@ def process_reader_available() -> bool:
     ``multiprocessing.Pool`` or of a dask cluster, may not)."""
     if mp.current_process().daemon:
         return False
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cores = os.cpu_count() or 1
-    return cores >= 2
+    return available_cores() >= 2
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _context() -> Any:

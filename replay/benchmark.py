@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from vico.datasets.errors import ConfigError, ReportError, VicoError
+from vico.datasets.shm_events import available_cores
 from vico.reports.resultsdir import BENCHMARK_CSV, BENCHMARK_JSON, CELL_FILE
 
 from .run import ReplayOptions, log_name, replay
@@ -278,13 +279,6 @@ class WorkerPlan:
         w = f"{self.workers} worker{'s' if self.workers != 1 else ''}"
         t = f"{self.threads} thread{'s' if self.threads != 1 else ''}"
         return f"{w} x {t} on {self.cores} core{'s' if self.cores != 1 else ''}"
-
-
-def available_cores() -> int:
-    """The cores this process may run on (its CPU affinity where the OS tells it)."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def plan_workers(jobs: int | None, cells: int, cores: int | None = None) -> WorkerPlan:

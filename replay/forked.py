@@ -18,10 +18,11 @@ cores), :func:`start` computes the value at once in the caller.
 from __future__ import annotations
 
 import multiprocessing
-import os
 import sys
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
+
+from vico.datasets.shm_events import available_cores
 
 __all__ = ["ENABLED", "Pending", "available", "start"]
 
@@ -31,16 +32,10 @@ T = TypeVar("T")
 ENABLED = True
 
 
-def _cores() -> int:
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
 def available() -> bool:
     """Whether :func:`start` runs its function in a child: enabled, a second core, ``fork``
     available and this process allowed children."""
-    if not ENABLED or _cores() < 2 or sys.platform == "win32":
+    if not ENABLED or available_cores() < 2 or sys.platform == "win32":
         return False
     if "fork" not in multiprocessing.get_all_start_methods():
         return False
