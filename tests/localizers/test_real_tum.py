@@ -10,8 +10,12 @@ hybrid RGB-D odometry run frame to frame on the same frames, measured here.
 
 from __future__ import annotations
 
+import multiprocessing
 import sys
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -49,20 +53,41 @@ def ate(reference: object, estimates: list[PoseEstimate]) -> float:
     return float(m["ape"]["trans_part"]["rmse"])
 
 
-@pytest.fixture(scope="module", params=[(s, k) for s in SEQUENCES for k in (1, 2)])
-def sequence(
-    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
-) -> tuple[Path, float]:
-    """A real subset and the ATE of stock Open3D frame-to-frame odometry on it [m]."""
+PARAMS = [(s, k) for s in SEQUENCES for k in (1, 2)]
+
+
+def stock_ate(folder: Path) -> float:
+    """ATE [m] of stock Open3D frame-to-frame odometry on the TUM folder ``folder``."""
     from peers import open3d_frame_to_frame
 
-    name, step = request.param
-    folder = tum_subset(TUM / name, tmp_path_factory.mktemp("tum"), SEQUENCES[name], step)
     with open_log(folder) as log:
         gt = log.ground_truth()
     peer = open3d_frame_to_frame(folder)
-    stock = [PoseEstimate(stamp, T, None, Status.TRACKING) for stamp, T in peer]
-    return folder, ate(gt, stock)
+    return ate(gt, [PoseEstimate(stamp, T, None, Status.TRACKING) for stamp, T in peer])
+
+
+@pytest.fixture(scope="module")
+def stock(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[tuple[str, int], Any]]:
+    """Every subset, and the stock Open3D ATE on it computed in a background process.
+
+    The peer takes about half a second per frame pair here, single-threaded; a spawned worker
+    computes all four, in the order the tests use them, on the core the localizers leave idle.
+    """
+    folders = {
+        (name, step): tum_subset(TUM / name, tmp_path_factory.mktemp("tum"), SEQUENCES[name], step)
+        for name, step in PARAMS
+    }
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        yield {key: (folder, pool.submit(stock_ate, folder)) for key, folder in folders.items()}
+
+
+@pytest.fixture(scope="module", params=PARAMS)
+def sequence(
+    request: pytest.FixtureRequest, stock: dict[tuple[str, int], Any]
+) -> tuple[Path, float]:
+    """A real subset and the ATE of stock Open3D frame-to-frame odometry on it [m]."""
+    folder, future = stock[request.param]
+    return folder, float(future.result())
 
 
 @pytest.mark.parametrize("name", NAMES)
