@@ -623,6 +623,9 @@ def _marker_cells(dictionary: str) -> int:
 
 def _tensor(array: NDArray[Any]) -> Any:
     """An Open3D tensor sharing the memory of a float32 ``(N, 6)`` ray array."""
+    from .open3d_import import install
+
+    install()
     import open3d as o3d
 
     return o3d.core.Tensor.from_numpy(np.ascontiguousarray(array, dtype=np.float32))

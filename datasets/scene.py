@@ -845,6 +845,9 @@ class Scene:
     def raycasting_scenes(self) -> tuple[Any, tuple[Any, ...]]:
         """The Open3D ``RaycastingScene`` of the static triangles and one per mover (built once)."""
         if "raycasting" not in self._cache:
+            from .open3d_import import install
+
+            install()
             import open3d as o3d
 
             def make(first: int, stop: int) -> Any:

@@ -1,5 +1,7 @@
 """vico.localizers: the Localizer protocol, the registry, one module per localizer family."""
 
+from vico.datasets import open3d_import
+
 from .base import Localizer, LocalizerContext, Need, ReportFrame
 from .registry import (
     BUILTIN,
@@ -10,6 +12,8 @@ from .registry import (
     describe,
     localizer_class,
 )
+
+open3d_import.install()  # Open3D without its plotly viewer (loaded if ever called)
 
 __all__ = [
     "BUILTIN",
