@@ -160,11 +160,11 @@ def main() -> None:
     print(f"vico --help {help_s:.2f} s, vico inspect {inspect_s:.2f} s", flush=True)
     rows = []
     for name in [n.strip() for n in args.localizers.split(",") if n.strip()]:
-        alone = [
-            min(localizer_alone(path, name)[0] for _ in range(args.repeat))
-            for path in (short, long)
+        timed = [
+            min(localizer_alone(path, name) for _ in range(args.repeat)) for path in (short, long)
         ]
-        frames = [localizer_alone(path, name)[1] for path in (short, long)]
+        alone = [t[0] for t in timed]
+        frames = [t[1] for t in timed]
         runs = [replay_command(path, name, args.repeat) for path in (short, long)]
         dn = frames[1] - frames[0]
         slope_alone = (alone[1] - alone[0]) / dn

@@ -290,10 +290,25 @@ def plan_workers(jobs: int | None, cells: int, cores: int | None = None) -> Work
     return WorkerPlan(workers, max(1, n // workers), n)
 
 
+#: Time per frame of each built-in localizer relative to ``marker``, on its own at 640x480 with
+#: the default configs (handheld, 151 frames: marker 11.9 ms, marker-ekf-imu 8.3, orb-vo 40,
+#: p2plane 79, rgbd-odometry 119, kiss-icp 169; ``benchmarks/replay_overhead.py``'s "alone"
+#: column). Only the order of the cells depends on it.
+RELATIVE_COST = {
+    "marker": 1.0,
+    "marker-ekf": 1.0,
+    "marker-ekf-imu": 0.7,
+    "orb-vo": 3.4,
+    "p2plane": 6.7,
+    "rgbd-odometry": 10.0,
+    "kiss-icp": 14.3,
+}
+
+
 def _cost(cell: Cell) -> float:
-    """A rough relative cost of a cell, to start the long ones first: the log's size on disk,
-    times 4 for localizers that register depth (ICP, RGB-D and feature odometry run several
-    times slower per frame than the marker family)."""
+    """A rough relative cost of a cell, to start the long ones first: the log's size on disk
+    (a stand-in for its frames) times the localizer's :data:`RELATIVE_COST`; a localizer not in
+    the table (a plug-in) counts 4 if it registers depth, else 1."""
     from vico.localizers import localizer_class
     from vico.localizers.base import Need
 
@@ -306,8 +321,10 @@ def _cost(cell: Cell) -> float:
         )
     except OSError:
         size = 0
-    depth = Need.DEPTH in localizer_class(cell.localizer).needs
-    return float(size) * (4.0 if depth else 1.0)
+    relative = RELATIVE_COST.get(cell.localizer)
+    if relative is None:
+        relative = 4.0 if Need.DEPTH in localizer_class(cell.localizer).needs else 1.0
+    return float(size) * relative
 
 
 def _share_cores(threads: int) -> None:

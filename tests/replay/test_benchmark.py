@@ -314,10 +314,18 @@ def test_long_cells_start_first(tmp_path: Path) -> None:
     (tum / "rgb").mkdir(parents=True)
     (tum / "rgb" / "1.png").write_bytes(b"x" * 500)
     (tum / "depth.txt").write_bytes(b"x" * 100)
-    cells = plan_cells([small, large, tum], ["marker", "p2plane"], ReplayOptions(), {})
+    names = ["marker", "orb-vo", "p2plane", "kiss-icp"]
+    cells = plan_cells([small, large, tum], names, ReplayOptions(), {})
     costs = {(Path(c.log).name, c.localizer): _cost(c) for c in cells}
     assert costs[("large.mcap", "marker")] == 3000
-    assert costs[("large.mcap", "p2plane")] == 12000  # depth registration: 4x per byte
+    assert costs[("large.mcap", "p2plane")] == pytest.approx(3000 * 6.7)  # per-frame cost
     assert costs[("tum", "marker")] == 600  # a folder: its files' bytes
     order = sorted(costs, key=lambda k: -costs[k])
-    assert order[:2] == [("large.mcap", "p2plane"), ("small.mcap", "p2plane")]
+    # bytes (frames) times the localizer's cost per frame: a 3x smaller log of kiss-icp
+    # outranks the larger log's orb-vo
+    assert order[:4] == [
+        ("large.mcap", "kiss-icp"),
+        ("large.mcap", "p2plane"),
+        ("small.mcap", "kiss-icp"),
+        ("large.mcap", "orb-vo"),
+    ]
