@@ -176,6 +176,13 @@ def main() -> None:
         # no schedule of the replay's CPU work on `cores` cores ends sooner than CPU / cores
         slope_cpu = (runs[1][1] - runs[0][1]) / dn
         floor = max(0.0, slope_cpu / cores / slope_alone - 1.0)
+        # the same from the replay's excess over the localizer alone at each length: it holds
+        # where the localizer's own cost per frame grows with the log (kiss-icp's voxel map
+        # filling up), which bends the straight line through the replay's two times
+        excess = [runs[k][0] - alone[k] for k in (0, 1)]
+        excess_per_frame = (excess[1] - excess[0]) / dn
+        overhead_excess = excess_per_frame / (alone[1] / frames[1])
+        fixed_excess = excess[0] - excess_per_frame * frames[0]
         row = {
             "name": name,
             "frames": frames,
@@ -190,6 +197,8 @@ def main() -> None:
             "fps_replay": fps_replay,
             "slope_cpu_ms": 1e3 * slope_cpu,
             "floor": floor,
+            "overhead_excess": overhead_excess,
+            "fixed_excess": fixed_excess,
         }
         rows.append(row)
         print(
@@ -197,7 +206,9 @@ def main() -> None:
             f"  replay {runs[0][0]:.2f}/{runs[1][0]:.2f} s  per frame {1e3 * slope_alone:.2f} ->"
             f" {1e3 * slope_replay:.2f} ms ({overhead * 100:+.1f} %; CPU {1e3 * slope_cpu:.2f} ms, so at"
             f" least {floor * 100:+.1f} % on {cores} cores)  fixed {fixed:.2f} s"
-            f"  fps alone {fps_alone:.0f}, in the replay {fps_replay or float('nan'):.0f}",
+            f"  fps alone {fps_alone:.0f}, in the replay {fps_replay or float('nan'):.0f}"
+            f"  | from the excess over alone: {overhead_excess * 100:+.1f} % per frame,"
+            f" fixed {fixed_excess:.2f} s",
             flush=True,
         )
     grid_text: list[str] = []
@@ -241,8 +252,13 @@ def main() -> None:
             "",
             f"`vico --help` {help_s:.2f} s, `vico inspect` (the 20 s log) {inspect_s:.2f} s (target < 0.5 s, best of 5).",
             "",
-            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "The last two columns model the replay as the localizer alone plus a fixed cost plus a cost per frame",
+            "(from the replay's excess over the localizer at each length); where the localizer's own time per frame",
+            "grows with the log (kiss-icp's voxel map filling up) the straight line through the replay's two times",
+            "bends, and only these columns mean what they say.",
+            "",
+            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` | overhead (excess) | fixed cost (excess) [s] |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         for r in rows:
             fps_replay = r["fps_replay"]
@@ -251,7 +267,8 @@ def main() -> None:
                 f" | {r['replay'][0]:.2f} / {r['replay'][1]:.2f} | {r['cpu'][0]:.2f} / {r['cpu'][1]:.2f}"
                 f" | {r['slope_alone_ms']:.2f} | {r['slope_replay_ms']:.2f} | {r['overhead'] * 100:+.1f} %"
                 f" | {r['slope_cpu_ms']:.2f} | {r['floor'] * 100:+.1f} %"
-                f" | {r['fixed']:.2f} | {r['fps_alone']:.0f} | {fps_replay or float('nan'):.0f} |"
+                f" | {r['fixed']:.2f} | {r['fps_alone']:.0f} | {fps_replay or float('nan'):.0f}"
+                f" | {r['overhead_excess'] * 100:+.1f} % | {r['fixed_excess']:.2f} |"
             )
         lines += grid_text
         lines += ["", "`.venv/bin/python benchmarks/replay_overhead.py`"]
