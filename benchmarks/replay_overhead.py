@@ -14,7 +14,8 @@
 3. Grid: the ``vico benchmark`` command (a fresh process) on 2 logs x every localizer with
    ``--jobs 1`` and ``--jobs 2``. Target: at least 1.8x with 2 workers on 2 cores.
 
-Each timed command runs ``--repeat`` times (best taken: the machine is shared).
+Each timed command runs ``--repeat`` times (best taken: the machine is shared), the localizer
+alone and its replay back to back.
 
     .venv/bin/python benchmarks/replay_overhead.py [--localizers marker-ekf,p2plane] [--repeat 2]
 """
@@ -120,6 +121,45 @@ def replay_command(log_path: Path, name: str, repeat: int) -> tuple[float, float
     return best
 
 
+#: Third-party packages a replay may import, the heavy ones (vico itself is not counted).
+LIBRARIES = (
+    "numpy", "cv2", "open3d", "kiss_icp", "pinocchio", "pyarrow", "jinja2", "zstandard",
+    "lz4", "mcap", "rich", "typer", "yaml", "scipy", "pandas", "plotly",
+)  # fmt: skip
+
+
+def replay_libraries(log_path: Path, name: str) -> list[str]:
+    """The packages of :data:`LIBRARIES` that ``vico replay LOG --localizer NAME`` imports (run
+    in a fresh process through the CLI's entry point, on a short log)."""
+    code = (
+        "import sys, tempfile\n"
+        "from vico.replay.cli import main\n"
+        "with tempfile.TemporaryDirectory() as tmp:\n"
+        "    sys.argv = ['vico', 'replay', sys.argv[1], '--localizer', sys.argv[2],"
+        " '--controller', 'ta', '--out', tmp, '--quiet']\n"
+        "    try:\n"
+        "        main()\n"
+        "    except SystemExit as exc:\n"
+        "        assert not exc.code, exc.code\n"
+        f"print(' '.join(m for m in {LIBRARIES!r} if m in sys.modules), file=sys.stderr)\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(log_path), name],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return done.stderr.strip().splitlines()[-1].split()
+
+
+def import_floor(libraries: list[str], repeat: int = 3) -> float:
+    """Best wall time of a fresh interpreter that only imports ``libraries`` (Open3D the way
+    vico imports it, without its viewer): what no replay that needs them can go below."""
+    code = "from vico.datasets import open3d_import; open3d_import.install()\n"
+    code += "".join(f"import {m}\n" for m in libraries)
+    return best_command([sys.executable, "-c", code], repeat)
+
+
 def best_command(args: list[str], repeat: int) -> float:
     return min(command(args)[0] for _ in range(repeat))
 
@@ -155,17 +195,25 @@ def main() -> None:
 
     cores = available_cores()
     short, long = (cached_log("handheld", s, (640, 480)) for s in SECONDS)
+    tiny = cached_log("handheld", 1.0, (640, 480))  # for the list of imported packages
     help_s = best_command([str(VICO), "--help"], 5)
     inspect_s = best_command([str(VICO), "inspect", str(long)], 5)
     print(f"vico --help {help_s:.2f} s, vico inspect {inspect_s:.2f} s", flush=True)
     rows = []
     for name in [n.strip() for n in args.localizers.split(",") if n.strip()]:
-        timed = [
-            min(localizer_alone(path, name) for _ in range(args.repeat)) for path in (short, long)
-        ]
-        alone = [t[0] for t in timed]
-        frames = [t[1] for t in timed]
-        runs = [replay_command(path, name, args.repeat) for path in (short, long)]
+        # the localizer alone and the replay back to back at each length, in every repeat, so a
+        # host that slows down over minutes (a shared machine) slows both alike
+        timed: list[list[tuple[float, int]]] = [[], []]
+        replays: list[list[tuple[float, float, float | None]]] = [[], []]
+        for _ in range(args.repeat):
+            for k, path in enumerate((short, long)):
+                timed[k].append(localizer_alone(path, name))
+                replays[k].append(replay_command(path, name, 1))
+        libraries = replay_libraries(tiny, name)
+        floor_imports = import_floor(libraries)
+        alone = [min(t)[0] for t in timed]
+        frames = [min(t)[1] for t in timed]
+        runs = [min(r) for r in replays]
         dn = frames[1] - frames[0]
         slope_alone = (alone[1] - alone[0]) / dn
         slope_replay = (runs[1][0] - runs[0][0]) / dn
@@ -199,6 +247,8 @@ def main() -> None:
             "floor": floor,
             "overhead_excess": overhead_excess,
             "fixed_excess": fixed_excess,
+            "libraries": libraries,
+            "import_floor": floor_imports,
         }
         rows.append(row)
         print(
@@ -208,7 +258,8 @@ def main() -> None:
             f" least {floor * 100:+.1f} % on {cores} cores)  fixed {fixed:.2f} s"
             f"  fps alone {fps_alone:.0f}, in the replay {fps_replay or float('nan'):.0f}"
             f"  | from the excess over alone: {overhead_excess * 100:+.1f} % per frame,"
-            f" fixed {fixed_excess:.2f} s",
+            f" fixed {fixed_excess:.2f} s | importing {' '.join(libraries)} alone:"
+            f" {floor_imports:.2f} s",
             flush=True,
         )
     grid_text: list[str] = []
@@ -255,10 +306,12 @@ def main() -> None:
             "The last two columns model the replay as the localizer alone plus a fixed cost plus a cost per frame",
             "(from the replay's excess over the localizer at each length); where the localizer's own time per frame",
             "grows with the log (kiss-icp's voxel map filling up) the straight line through the replay's two times",
-            "bends, and only these columns mean what they say.",
+            'bends, and only these columns mean what they say. "Its imports alone": a fresh interpreter that imports',
+            "only the third-party packages that replay loads (listed below; Open3D without its viewer, as vico imports it),",
+            "a floor under the fixed cost that no replay needing them can go below.",
             "",
-            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` | overhead (excess) | fixed cost (excess) [s] |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` | overhead (excess) | fixed cost (excess) [s] | its imports alone [s] |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         for r in rows:
             fps_replay = r["fps_replay"]
@@ -268,8 +321,19 @@ def main() -> None:
                 f" | {r['slope_alone_ms']:.2f} | {r['slope_replay_ms']:.2f} | {r['overhead'] * 100:+.1f} %"
                 f" | {r['slope_cpu_ms']:.2f} | {r['floor'] * 100:+.1f} %"
                 f" | {r['fixed']:.2f} | {r['fps_alone']:.0f} | {fps_replay or float('nan'):.0f}"
-                f" | {r['overhead_excess'] * 100:+.1f} % | {r['fixed_excess']:.2f} |"
+                f" | {r['overhead_excess'] * 100:+.1f} % | {r['fixed_excess']:.2f}"
+                f" | {r['import_floor']:.2f} |"
             )
+        lines += (
+            [
+                "",
+                "Packages each replay imports: "
+                + "; ".join(f"{r['name']}: {' '.join(r['libraries'])}" for r in rows)
+                + ".",
+            ]
+            if rows
+            else []
+        )
         lines += grid_text
         lines += ["", "`.venv/bin/python benchmarks/replay_overhead.py`"]
         update_section("replay_overhead", "\n".join(lines))
