@@ -98,7 +98,9 @@ class _Finder:
         origin = Path(next(iter(path))) / "draw_plotly.py"
         if not origin.is_file():
             return None  # not the layout this was written for: the plain import
-        return importlib.util.spec_from_loader(fullname, _StubLoader(str(origin)))
+        # a loader needs create_module and exec_module only (importlib.abc costs 20 ms to import)
+        loader: Any = _StubLoader(str(origin))
+        return importlib.util.spec_from_loader(fullname, loader)
 
 
 _FINDER = _Finder()
