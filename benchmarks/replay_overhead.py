@@ -105,20 +105,14 @@ def command(args: list[str], *, check: bool = True) -> tuple[float, float, str]:
     return elapsed, cpu, done.stdout + done.stderr
 
 
-def replay_command(log_path: Path, name: str, repeat: int) -> tuple[float, float, float | None]:
-    """Best wall time of ``vico replay`` (fresh process), its CPU seconds, and ``timing.fps``."""
-    best: tuple[float, float, float | None] | None = None
-    for _ in range(repeat):
-        with tempfile.TemporaryDirectory() as tmp:
-            args = [str(VICO), "replay", str(log_path), "--localizer", name]
-            args += ["--controller", "ta", "--out", tmp, "--quiet"]
-            wall, cpu, _ = command(args)
-            metrics = json.loads(next(Path(tmp).glob("*/*/metrics.json")).read_text())
-            fps = metrics.get("timing", {}).get("fps")
-        if best is None or wall < best[0]:
-            best = (wall, cpu, fps)
-    assert best is not None
-    return best
+def replay_command(log_path: Path, name: str) -> tuple[float, float, float | None]:
+    """Wall time of ``vico replay`` (fresh process), its CPU seconds, and ``timing.fps``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        args = [str(VICO), "replay", str(log_path), "--localizer", name]
+        args += ["--controller", "ta", "--out", tmp, "--quiet"]
+        wall, cpu, _ = command(args)
+        metrics = json.loads(next(Path(tmp).glob("*/*/metrics.json")).read_text())
+        return wall, cpu, metrics.get("timing", {}).get("fps")
 
 
 #: Third-party packages a replay may import, the heavy ones (vico itself is not counted).
@@ -208,7 +202,7 @@ def main() -> None:
         for _ in range(args.repeat):
             for k, path in enumerate((short, long)):
                 timed[k].append(localizer_alone(path, name))
-                replays[k].append(replay_command(path, name, 1))
+                replays[k].append(replay_command(path, name))
         libraries = replay_libraries(tiny, name)
         floor_imports = import_floor(libraries)
         alone = [min(t)[0] for t in timed]
@@ -303,7 +297,7 @@ def main() -> None:
             "",
             f"`vico --help` {help_s:.2f} s, `vico inspect` (the 20 s log) {inspect_s:.2f} s (target < 0.5 s, best of 5).",
             "",
-            "The last two columns model the replay as the localizer alone plus a fixed cost plus a cost per frame",
+            'The two "(excess)" columns model the replay as the localizer alone plus a fixed cost plus a cost per frame',
             "(from the replay's excess over the localizer at each length); where the localizer's own time per frame",
             "grows with the log (kiss-icp's voxel map filling up) the straight line through the replay's two times",
             'bends, and only these columns mean what they say. "Its imports alone": a fresh interpreter that imports',

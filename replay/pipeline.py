@@ -60,8 +60,11 @@ def first_frame_stamp(
     return None
 
 
-def ground_truth_near(log: Log, stamp_ns: int, half_window_s: float = 0.5) -> Trajectory | None:
+def ground_truth_near(log: Log, stamp_ns: int, half_window_s: float = 0.15) -> Trajectory | None:
     """The log's ground truth within ``half_window_s`` of ``stamp_ns`` (a short read, not the file).
+
+    The default brackets the stamp wherever :func:`pose_at` can interpolate (it bridges gaps up
+    to 0.1 s), and decompresses a few chunks rather than a second of the log.
 
     Readers whose ground truth is not in the message stream (TUM folders) give all of it.
     """

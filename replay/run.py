@@ -179,9 +179,7 @@ def _initial_pose(
         msg = f"{log.path}: no frames in the replayed span"
         raise LocalizerError(msg)
     described = "world: ground truth at the first frame"
-    # pose_at bridges gaps up to 0.1 s, so 0.15 s either side brackets the frame wherever the
-    # ground truth is usable, and decompresses a few chunks rather than a second of the log
-    near = ground_truth_near(log, stamp, half_window_s=0.15)
+    near = ground_truth_near(log, stamp)
     if near is not None and len(near) > 0:
         try:
             return pose_at(near, stamp), start_ns, described, None
