@@ -14,8 +14,9 @@
 3. Grid: the ``vico benchmark`` command (a fresh process) on 2 logs x every localizer with
    ``--jobs 1`` and ``--jobs 2``. Target: at least 1.8x with 2 workers on 2 cores.
 
-Each timed command runs ``--repeat`` times (best taken: the machine is shared), the localizer
-alone and its replay back to back.
+Each timed command runs ``--repeat`` times, the localizer alone and its replay back to back. The
+table gives the best run of each command and, the figures to read on a shared host, every
+repeat's figures from its own runs with their median ("paired").
 
     .venv/bin/python benchmarks/replay_overhead.py [--localizers marker-ekf,p2plane] [--repeat 2]
 """
@@ -26,6 +27,7 @@ import argparse
 import json
 import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -169,6 +171,25 @@ def grid(logs: list[Path], names: list[str], jobs: int) -> tuple[float, float, s
         return elapsed, cpu, workers
 
 
+def paired_figures(
+    timed: list[list[tuple[float, int]]],
+    replays: list[list[tuple[float, float, float | None]]],
+    k: int,
+) -> dict[str, float]:
+    """Repeat ``k``'s per-frame overhead and fixed cost (the excess model: replay minus the
+    localizer alone at each length) and its ``timing.fps`` against the localizer alone, from
+    that repeat's runs only."""
+    (a0, n0), (a1, n1) = timed[0][k], timed[1][k]
+    r0, r1 = replays[0][k][0], replays[1][k][0]
+    per_frame = ((r1 - a1) - (r0 - a0)) / (n1 - n0)
+    fps = replays[1][k][2]
+    return {
+        "overhead": per_frame / (a1 / n1),
+        "fixed": (r0 - a0) - per_frame * n0,
+        "fps": (fps / (n1 / a1) - 1.0) if fps else float("nan"),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -225,6 +246,13 @@ def main() -> None:
         excess_per_frame = (excess[1] - excess[0]) / dn
         overhead_excess = excess_per_frame / (alone[1] / frames[1])
         fixed_excess = excess[0] - excess_per_frame * frames[0]
+        # each repeat on its own (its alone and replay runs back to back), then the median:
+        # robust where the host's speed drifts between repeats (best-of mixes repeats)
+        paired = [paired_figures(timed, replays, k) for k in range(args.repeat)]
+        med = {key: statistics.median(p[key] for p in paired) for key in paired[0]}
+        span = {
+            key: (min(p[key] for p in paired), max(p[key] for p in paired)) for key in paired[0]
+        }
         row = {
             "name": name,
             "frames": frames,
@@ -243,6 +271,8 @@ def main() -> None:
             "fixed_excess": fixed_excess,
             "libraries": libraries,
             "import_floor": floor_imports,
+            "paired": med,
+            "paired_span": span,
         }
         rows.append(row)
         print(
@@ -252,8 +282,10 @@ def main() -> None:
             f" least {floor * 100:+.1f} % on {cores} cores)  fixed {fixed:.2f} s"
             f"  fps alone {fps_alone:.0f}, in the replay {fps_replay or float('nan'):.0f}"
             f"  | from the excess over alone: {overhead_excess * 100:+.1f} % per frame,"
-            f" fixed {fixed_excess:.2f} s | importing {' '.join(libraries)} alone:"
-            f" {floor_imports:.2f} s",
+            f" fixed {fixed_excess:.2f} s | paired repeats, median: {med['overhead'] * 100:+.1f} %"
+            f" per frame ({span['overhead'][0] * 100:+.1f} .. {span['overhead'][1] * 100:+.1f}),"
+            f" fixed {med['fixed']:.2f} s, timing.fps {med['fps'] * 100:+.1f} % of alone"
+            f" | importing {' '.join(libraries)} alone: {floor_imports:.2f} s",
             flush=True,
         )
     grid_text: list[str] = []
@@ -297,6 +329,10 @@ def main() -> None:
             "",
             f"`vico --help` {help_s:.2f} s, `vico inspect` (the 20 s log) {inspect_s:.2f} s (target < 0.5 s, best of 5).",
             "",
+            '"Paired": every repeat\'s figures from its own runs (the localizer alone and the replay back to back),',
+            "then the median over repeats; on a shared host whose speed drifts from minute to minute this is the",
+            "figure to read, and the range shows the drift.",
+            "",
             'The two "(excess)" columns model the replay as the localizer alone plus a fixed cost plus a cost per frame',
             "(from the replay's excess over the localizer at each length); where the localizer's own time per frame",
             "grows with the log (kiss-icp's voxel map filling up) the straight line through the replay's two times",
@@ -304,8 +340,8 @@ def main() -> None:
             "only the third-party packages that replay loads (listed below; Open3D without its viewer, as vico imports it),",
             "a floor under the fixed cost that no replay needing them can go below.",
             "",
-            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` | overhead (excess) | fixed cost (excess) [s] | its imports alone [s] |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` | overhead (excess) | fixed cost (excess) [s] | paired: overhead, median (range) | paired: fixed cost [s] | paired: `timing.fps` vs alone | its imports alone [s] |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         for r in rows:
             fps_replay = r["fps_replay"]
@@ -316,6 +352,9 @@ def main() -> None:
                 f" | {r['slope_cpu_ms']:.2f} | {r['floor'] * 100:+.1f} %"
                 f" | {r['fixed']:.2f} | {r['fps_alone']:.0f} | {fps_replay or float('nan'):.0f}"
                 f" | {r['overhead_excess'] * 100:+.1f} % | {r['fixed_excess']:.2f}"
+                f" | {r['paired']['overhead'] * 100:+.1f} % ({r['paired_span']['overhead'][0] * 100:+.1f}"
+                f" .. {r['paired_span']['overhead'][1] * 100:+.1f})"
+                f" | {r['paired']['fixed']:.2f} | {r['paired']['fps'] * 100:+.1f} %"
                 f" | {r['import_floor']:.2f} |"
             )
         lines += (

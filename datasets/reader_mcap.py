@@ -8,16 +8,22 @@ ROS 1 messages by rosbags' typesystem built from the schemas in the file.
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import io
 import os
 import struct
+import sys
+import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from functools import cached_property
 from itertools import islice
 from pathlib import Path
+from queue import SimpleQueue
 from typing import IO, Any
 
 from mcap.reader import McapReader, NonSeekingReader, make_reader
@@ -61,6 +67,55 @@ _CDR_FAST: dict[str, Callable[[bytes | memoryview], Any]] = {
 }
 
 
+def background_priority() -> None:
+    """Put the calling thread at idle priority: it runs only on time no thread of normal
+    priority wants (Linux ``SCHED_IDLE``, else the thread's lowest ``nice``; on other systems,
+    where a nice would apply to the whole process, nothing changes). Lowering needs no
+    privilege."""
+    tid = threading.get_native_id()
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+            return
+        except OSError:
+            pass
+    if sys.platform == "linux":  # a thread id's nice applies to that thread alone
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, 19)
+
+
+class _BackgroundLoader:
+    """One daemon thread at idle priority that runs ``load(index)`` for submitted indices, in
+    order, skipping cancelled ones. ``close()`` does not wait: the thread ends after the chunk
+    it is on (a starved thread must not hold up the reader's caller or the interpreter's
+    exit, and what it still loads is dropped)."""
+
+    def __init__(self, load: Callable[[ChunkIndex], tuple[ChunkIndex, memoryview]]) -> None:
+        self._load = load
+        self._tasks: SimpleQueue[tuple[ChunkIndex, Future[Any]] | None] = SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="vico-mcap", daemon=True)
+        self._thread.start()
+
+    def submit(self, index: ChunkIndex) -> Future[tuple[ChunkIndex, memoryview]]:
+        future: Future[tuple[ChunkIndex, memoryview]] = Future()
+        self._tasks.put((index, future))
+        return future
+
+    def close(self) -> None:
+        self._tasks.put(None)
+
+    def _run(self) -> None:
+        background_priority()
+        while (task := self._tasks.get()) is not None:
+            index, future = task
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(self._load(index))
+            except BaseException as exc:  # handed to the caller, who raises it
+                future.set_exception(exc)
+
+
 def _first(item: tuple[int, int, memoryview]) -> int:
     return item[0]
 
@@ -92,6 +147,7 @@ class McapLog(RosLog):
         # the last chunk a pass opened with: the first-message reads of opening a log (camera
         # info, first colour, first depth) usually all start in the same chunk
         self._opening: tuple[int, tuple[ChunkIndex, memoryview]] | None = None
+        self._load_rate = 0.0  # seconds per decompressed byte, from the caller's loads
 
     def _scan_summary(self) -> Summary:
         """Build channel, schema and count tables by reading a file that has no summary section."""
@@ -329,27 +385,58 @@ class McapLog(RosLog):
         The first chunk is loaded in the caller's thread and the worker starts only when a
         second is asked for: a read of a stream's first message (``vico inspect``, the first
         frame) decompresses one chunk, not three. That first chunk is kept until a pass starts
-        from another one, so the reads of one stream's first message after another's reuse it."""
+        from another one, so the reads of one stream's first message after another's reuse it.
+
+        The worker runs at idle priority (:func:`background_priority`): it decompresses on the
+        time the caller's threads leave free, instead of taking a core from a localizer whose
+        OpenCV threads use both (on 2 cores, ``timing.fps`` against the localizer alone, median of
+        eight and six paired runs of the 20 s handheld log: marker-ekf -13 % and marker-ekf-imu
+        -11.5 % with a worker at normal priority, -4 % for both at idle priority). A worker that gets no time (a busy
+        machine) cannot stall the caller: a chunk the worker has not started is loaded in the
+        caller's thread, and one it started but has not finished within twice the time the
+        caller's own last load would take for its size, plus 5 ms, is loaded there too (the
+        worker's copy is dropped)."""
         upcoming = iter(chunks)
         first = next(upcoming, None)
         if first is None:
             return
         if self._opening is None or self._opening[0] != first.chunk_start_offset:
-            self._opening = (first.chunk_start_offset, self._load_chunk(first))
+            self._opening = (first.chunk_start_offset, self._timed_load(first))
         yield self._opening[1]
-        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vico-mcap")
-        pending: deque[Future[tuple[ChunkIndex, memoryview]]] = deque()
+        worker = _BackgroundLoader(self._load_chunk)
+        pending: deque[tuple[ChunkIndex, Future[tuple[ChunkIndex, memoryview]]]] = deque()
         try:
             for index in islice(upcoming, 2):
-                pending.append(pool.submit(self._load_chunk, index))
+                pending.append((index, worker.submit(index)))
             while pending:
-                done = pending.popleft()
+                index, done = pending.popleft()
                 following = next(upcoming, None)
                 if following is not None:
-                    pending.append(pool.submit(self._load_chunk, following))
-                yield done.result()
+                    pending.append((following, worker.submit(following)))
+                yield self._collect(index, done)
         finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+            for _, future in pending:
+                future.cancel()
+            worker.close()
+
+    def _collect(
+        self, index: ChunkIndex, future: Future[tuple[ChunkIndex, memoryview]]
+    ) -> tuple[ChunkIndex, memoryview]:
+        """The worker's load of ``index``, or the caller's own when the worker is behind."""
+        if future.cancel():  # not started: the worker is behind
+            return self._timed_load(index)
+        budget = 2.0 * self._load_rate * max(index.uncompressed_size, 1) + 0.005
+        try:
+            return future.result(timeout=budget)
+        except FutureTimeout:
+            return self._timed_load(index)
+
+    def _timed_load(self, index: ChunkIndex) -> tuple[ChunkIndex, memoryview]:
+        """:meth:`_load_chunk` in the caller's thread, its speed kept for the worker's budget."""
+        t0 = time.perf_counter()
+        loaded = self._load_chunk(index)
+        self._load_rate = (time.perf_counter() - t0) / max(index.uncompressed_size, 1)
+        return loaded
 
     def _load_chunk(self, index: ChunkIndex) -> tuple[ChunkIndex, memoryview]:
         """Read one chunk record with ``pread`` (no shared file position) and decompress it."""

@@ -885,6 +885,97 @@ def test_chunk_iteration_matches_the_mcap_library(tmp_path: Path, compression: s
     log.close()
 
 
+def _chunked_log(tmp_path: Path) -> tuple[Path, set[int], list[tuple[int, int, bytes]]]:
+    """A zstd MCAP of many small chunks, its channel ids and its messages in log-time order."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    path = tmp_path / "chunks.mcap"
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=400, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="test")
+        schema = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        channel = w.register_channel("/t", "cdr", schema)
+        for i in range(200):
+            w.add_message(channel, i * 1_000_000, bytes([i % 256]) * (20 + i % 50), i * 1_000_000)
+        w.finish()
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        expected = [(c.id, m.log_time, m.data) for _, c, m in reader.iter_messages()]
+    return path, {channel}, expected
+
+
+@pytest.mark.parametrize("stall", ["never starts", "stops mid-chunk"])
+def test_a_starved_prefetch_worker_does_not_stall_the_reader(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, stall: str
+) -> None:
+    """The idle-priority worker may get no CPU on a busy machine: the caller then loads the
+    chunks itself (same messages, same order) instead of waiting for it."""
+    import threading
+    import time
+
+    from vico.datasets import reader_mcap
+    from vico.datasets.reader_mcap import McapLog
+
+    path, ids, expected = _chunked_log(tmp_path)
+    release = threading.Event()
+    if stall == "never starts":
+        monkeypatch.setattr(reader_mcap, "background_priority", lambda: release.wait(30))
+    else:
+        load = McapLog._load_chunk
+
+        def slow_in_worker(self: McapLog, index: object) -> object:
+            if threading.current_thread() is not threading.main_thread():
+                release.wait(30)
+            return load(self, index)  # type: ignore[arg-type]
+
+        monkeypatch.setattr(McapLog, "_load_chunk", slow_in_worker)
+    log = McapLog(path, LogOptions())
+    assert len(log._summary.chunk_indexes) > 20
+    t0 = time.perf_counter()
+    try:
+        got = [(cid, t, bytes(d)) for cid, t, d in log._iter_chunks(ids, None, None)]
+        elapsed = time.perf_counter() - t0
+    finally:
+        release.set()
+        log.close()
+    assert got == expected
+    assert elapsed < 5.0  # a waiting caller would have blocked for the worker's 30 s
+
+
+def test_prefetch_worker_runs_at_idle_priority(tmp_path: Path) -> None:
+    """The thread that decompresses ahead is below normal priority (SCHED_IDLE on Linux), and
+    the caller's thread keeps its own."""
+    import os
+    import threading
+
+    from vico.datasets import reader_mcap
+    from vico.datasets.reader_mcap import McapLog
+
+    if not hasattr(os, "sched_getscheduler"):
+        pytest.skip("no per-thread scheduling policy on this system")
+    seen: list[int] = []
+    load = McapLog._load_chunk
+
+    def record(self: McapLog, index: object) -> object:
+        if threading.current_thread() is not threading.main_thread():
+            seen.append(os.sched_getscheduler(0))
+        return load(self, index)  # type: ignore[arg-type]
+
+    path, ids, expected = _chunked_log(tmp_path)
+    log = McapLog(path, LogOptions())
+    try:
+        McapLog._load_chunk = record  # type: ignore[method-assign]
+        got = [(cid, t, bytes(d)) for cid, t, d in log._iter_chunks(ids, None, None)]
+    finally:
+        McapLog._load_chunk = load  # type: ignore[method-assign]
+        log.close()
+    assert got == expected
+    assert seen and set(seen) == {os.SCHED_IDLE}
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    assert reader_mcap.background_priority is not None
+
+
 def test_ground_truth_gathered_in_the_same_pass(tmp_path: Path) -> None:
     path = write_sample_log(tmp_path / "s.mcap", frames=90, size=(16, 12))
     with open_log(path) as log:
