@@ -60,6 +60,7 @@ COLUMNS = (
     "fps",
     "e_P_max",
     "e_rp_max",
+    "control_status",
     "report",
     "error",
 )
@@ -76,6 +77,7 @@ _METRIC_OF_COLUMN = {
     "fps": ("timing", "fps"),
     "e_P_max": ("control", "e_P_max"),
     "e_rp_max": ("control", "e_rp_max"),
+    "control_status": ("control", "status"),
 }
 
 

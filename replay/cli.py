@@ -3,7 +3,8 @@
 Each area registers its commands from its own module (``cli_*.py``, listed in
 ``_COMMAND_MODULES``); those modules import heavy libraries only inside the commands, so
 ``vico --help`` stays fast. Only this layer prints or exits: a :class:`VicoError` becomes one
-line on stderr and exit status 2 (``--debug`` shows the traceback instead).
+line on stderr and exit status 2, any other exception (vico's own failure) one line and exit
+status 1 (``--debug`` shows the traceback instead).
 """
 
 from __future__ import annotations
@@ -124,6 +125,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         _error_line(f"{message}{hint}")
         return int(getattr(exc, "exit_code", EXIT_BAD_INPUT))
+    except Exception as exc:  # vico's own failure, not the input's: one line, exit 1
+        if debug:
+            raise
+        text = " ".join(str(exc).split())
+        _error_line(
+            f"internal error: {type(exc).__name__}{': ' + text if text else ''}"
+            " (a bug in vico; --debug shows the traceback)"
+        )
+        return EXIT_FAILED
     if isinstance(result, int):
         return result
     return EXIT_OK

@@ -167,22 +167,21 @@ def headline(metrics: dict[str, Any]) -> list[tuple[str, str]]:
         ("ANEES (pose)", _fmt(get("nees", "pose", "anees"))),
         ("localizer speed", _fmt(get("timing", "fps"), " frames/s", 4)),
     ]
-    if get("control") is not None:
-        rows.append(
-            (
-                "control max |e_P| / |e_rp|",
-                f"{_fmt(get('control', 'e_P_max'), ' m')} / {_fmt(get('control', 'e_rp_max'))}",
-            )
-        )
-        if get("control_gt") is not None:
+    for section, label in (
+        ("control", "control max |e_P| / |e_rp|"),
+        ("control_gt", "  on ground truth"),
+    ):
+        if get(section) is None:
+            continue
+        if get(section, "status") == "infeasible":
+            rows.append((label, f"infeasible: {get(section, 'reason')}"))
+        else:
             rows.append(
                 (
-                    "  on ground truth",
-                    f"{_fmt(get('control_gt', 'e_P_max'), ' m')} / {_fmt(get('control_gt', 'e_rp_max'))}",
+                    label,
+                    f"{_fmt(get(section, 'e_P_max'), ' m')} / {_fmt(get(section, 'e_rp_max'))}",
                 )
             )
-    if get("evaluation_error") is not None:
-        rows.append(("evaluation", str(get("evaluation_error"))))
     return rows
 
 

@@ -37,6 +37,9 @@ class LocalizerRun:
     """The estimates of one localizer on one log, and where the time went [s]."""
 
     estimates: list[PoseEstimate] = field(default_factory=list)
+    #: Seconds ``update_frame`` took for each estimate (same order): the frame's processing
+    #: time, which ``--latency measured`` adds to its stamp.
+    processing_s: list[float] = field(default_factory=list)
     frames: int = 0
     imu_samples: int = 0
     localizer_seconds: float = 0.0  # inside update_frame / update_imu
@@ -160,8 +163,10 @@ def run_localizer(
             continue
         t0 = clock()
         estimate = localizer.update_frame(event)
-        in_localizer += clock() - t0
+        took = clock() - t0
+        in_localizer += took
         run.estimates.append(estimate)
+        run.processing_s.append(took)
         run.frames += 1
         if progress is not None:
             progress(event)

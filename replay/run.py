@@ -359,7 +359,13 @@ def replay(
         margin = 50_000_000
         window = reference.between(span[0] - margin, span[1] + margin)
         if len(window) == 0:
-            window = None
+            ref_s = reference.stamps_ns[[0, -1]] * 1e-9
+            msg = (
+                f"{log_path}: the ground truth ({ref_s[0]:.3f} to {ref_s[1]:.3f} s) and the"
+                f" estimates ({span[0] * 1e-9:.3f} to {span[1] * 1e-9:.3f} s) do not overlap in"
+                " time, so nothing can be scored (check --t-offset and the ground-truth source)"
+            )
+            raise EvaluationError(msg)
     handeye: HandEyeResult | None = None
     if opts.estimate_T_body_cam:
         note("hand-eye calibration")
@@ -373,10 +379,9 @@ def replay(
     if window is not None and eval_options is not None:
         note("evaluation")
         usable = [e for e in estimates if e.status is not Status.LOST]
-        try:
-            result = evaluate(window, estimates, eval_options) if usable else None
-        except EvaluationError as exc:
-            metrics["evaluation_error"] = str(exc)
+        # an evaluation error (no stamps in common, too few poses to align, ...) is the
+        # input's problem: it reaches the CLI, which says so and exits 2, writing nothing
+        result = evaluate(window, estimates, eval_options) if usable else None
         metrics.update(
             result.to_metrics() if result is not None else _availability_only(window, estimates)
         )
@@ -400,23 +405,13 @@ def replay(
     metrics["events"] = run.stats.to_dict()
     t2 = clock()
     control = control_gt = None
-    if control_cfg is not None and any(e.status is not Status.LOST for e in estimates):
+    if control_cfg is not None:
         note("controller")
-        # the run on the ground truth in a forked child, beside the one on the estimates
-        on_truth = (
-            forked.start(_simulate, window, opts.controller, control_cfg)
-            if window is not None and len(window) > 1
-            else None
+        control, control_gt, metrics["control"], metrics["control_gt"] = _control_stage(
+            estimates, window, opts.controller, control_cfg
         )
-        try:
-            control = _simulate(estimates, opts.controller, control_cfg)
-            control_gt = on_truth.result() if on_truth is not None else None
-        finally:
-            if on_truth is not None:
-                on_truth.cancel()
-        metrics["control"] = {k.split(".", 1)[1]: v for k, v in control.metrics().items()}
-        if control_gt is not None:
-            metrics["control_gt"] = {k.split(".", 1)[1]: v for k, v in control_gt.metrics().items()}
+        if metrics["control_gt"] is None:
+            del metrics["control_gt"]
     seconds["control"] = clock() - t2
     config = {
         "log": str(log_path.resolve()),
@@ -465,7 +460,16 @@ def replay(
                 else None
             )
             try:
-                _write_tables(tmp, estimates, window, result, control, control_gt, metrics, config)
+                _write_tables(
+                    tmp,
+                    estimates,
+                    run.processing_s,
+                    window,
+                    result,
+                    (control, control_gt),
+                    metrics,
+                    config,
+                )
                 rd.write_json(tmp / rd.LOG_SUMMARY, summary)
                 if poses is not None:
                     poses.result()
@@ -482,6 +486,49 @@ def replay(
     seconds["write"] = clock() - t3
     seconds["total"] = clock() - t0
     return ReplayResult(target, metrics, run, seconds)
+
+
+def _control_stage(
+    estimates: list[PoseEstimate], window: Trajectory | None, law: str, config: Any
+) -> tuple[Any, Any, dict[str, Any], dict[str, Any] | None]:
+    """The controller on the estimates and (in a forked child, beside it) on the ground truth:
+    both runs and their ``metrics.json`` sections. A run that cannot control (no usable pose,
+    no feasible task) is not a failure of the replay: its section says ``status: infeasible``
+    and why, and the localization results stand."""
+    from vico.datasets.errors import ControlError
+
+    on_truth = (
+        forked.start(_simulate, window, law, config)
+        if window is not None and len(window) > 1
+        else None
+    )
+    try:
+        if any(e.status is not Status.LOST for e in estimates):
+            try:
+                control = _simulate(estimates, law, config)
+                section: dict[str, Any] = _control_metrics(control)
+            except ControlError as exc:
+                control, section = None, {"status": "infeasible", "reason": str(exc)}
+        else:
+            control = None
+            section = {"status": "infeasible", "reason": "the localizer gave no usable pose"}
+        truth_section: dict[str, Any] | None = None
+        control_gt = None
+        if on_truth is not None:
+            try:
+                control_gt = on_truth.result()
+                truth_section = _control_metrics(control_gt)
+            except ControlError as exc:
+                truth_section = {"status": "infeasible", "reason": str(exc)}
+    finally:
+        if on_truth is not None:
+            on_truth.cancel()
+    return control, control_gt, section, truth_section
+
+
+def _control_metrics(run: Any) -> dict[str, Any]:
+    """``status: ok`` and the run's ``control.*`` figures, without the prefix."""
+    return {"status": "ok"} | {k.split(".", 1)[1]: v for k, v in run.metrics().items()}
 
 
 def _simulate(source: Any, law: str, config: Any) -> Any:
@@ -505,10 +552,10 @@ def _write_poses(
 def _write_tables(
     tmp: Path,
     estimates: list[PoseEstimate],
+    processing_s: list[float],
     window: Trajectory | None,
     result: Any,
-    control: Any,
-    control_gt: Any,
+    runs: tuple[Any, Any],
     metrics: dict[str, Any],
     config: dict[str, Any],
 ) -> None:
@@ -518,12 +565,12 @@ def _write_tables(
     from vico.reports.tables import write_parquet
 
     Trajectory.from_estimates(estimates).write_tum(tmp / rd.ESTIMATE_TUM)
-    write_estimates_parquet(tmp / rd.ESTIMATES, estimates)
+    write_estimates_parquet(tmp / rd.ESTIMATES, estimates, processing_s)
     if window is not None:
         window.write_tum(tmp / rd.REFERENCE_TUM)
     if result is not None:
         write_parquet(tmp / rd.ERRORS, result.epoch_columns)
-    for path, run in ((rd.CONTROL, control), (rd.CONTROL_GT, control_gt)):
+    for path, run in zip((rd.CONTROL, rd.CONTROL_GT), runs, strict=True):
         if run is not None:
             categories = {"state": list(run.STATE_CATEGORIES)}
             write_parquet(tmp / path, run.columns(), categorical=categories)

@@ -27,6 +27,7 @@ __all__ = [
     "COVARIANCE_COLUMNS",
     "ESTIMATE_COLUMNS",
     "POSE_COLUMNS",
+    "PROCESSING_COLUMN",
     "VELOCITY_COLUMNS",
     "EstimateTable",
     "estimates_from_dataframe",
@@ -49,6 +50,8 @@ ESTIMATE_COLUMNS: tuple[str, ...] = (
     *COVARIANCE_COLUMNS,
     *VELOCITY_COLUMNS,
 )
+#: Optional column of ``estimates.parquet``: the seconds the localizer took for each frame.
+PROCESSING_COLUMN = "processing_s"
 _STATUS_VALUES = tuple(s.value for s in Status)
 _PARQUET_SCHEMA_TAG = b"vico.estimates/1"
 #: Largest ``|R^T R - I|`` of an estimate's rotation that is accepted.
@@ -388,17 +391,28 @@ def estimates_from_dataframe(frame: pd.DataFrame, source: str = "estimates") -> 
 
 
 def write_estimates_parquet(
-    path: str | Path, estimates: Iterable[PoseEstimate] | EstimateTable | pd.DataFrame
+    path: str | Path,
+    estimates: Iterable[PoseEstimate] | EstimateTable | pd.DataFrame,
+    processing_s: ArrayLike | None = None,
 ) -> None:
     """Write ``estimates.parquet`` atomically (the file appears complete or not at all).
 
     The columns of :data:`ESTIMATE_COLUMNS`: ``stamp_ns`` int64, ``status`` string, the rest
-    float64 with NaN stored as null; built from NumPy, without pandas.
+    float64 with NaN stored as null; built from NumPy, without pandas. ``processing_s`` (one
+    value per estimate: the seconds the localizer took for that frame, as a replay measures
+    them) adds the column :data:`PROCESSING_COLUMN`, which readers of the table ignore.
     """
     from .tables import write_parquet
 
     table = EstimateTable.coerce(estimates)
-    write_parquet(path, table.to_columns(), metadata={b"vico": _PARQUET_SCHEMA_TAG})
+    columns = table.to_columns()
+    if processing_s is not None:
+        seconds = np.asarray(processing_s, dtype=np.float64).reshape(-1)
+        if seconds.shape[0] != len(table):
+            msg = f"{path}: {seconds.shape[0]} processing times for {len(table)} estimates"
+            raise DataError(msg)
+        columns[PROCESSING_COLUMN] = seconds
+    write_parquet(path, columns, metadata={b"vico": _PARQUET_SCHEMA_TAG})
 
 
 def read_estimates_columns(path: str | Path) -> EstimateTable:

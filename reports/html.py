@@ -404,7 +404,7 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
                     heading,
                     navs[key],
                     captions[key],
-                    missing=f"no controller ran (no {CONTROL})",
+                    missing=_no_control(run, "control", f"no controller ran (no {CONTROL})"),
                 )
             )
         else:
@@ -543,6 +543,16 @@ _CONTROL_ROWS = (
 )
 
 
+def _no_control(run: _Run, section: str, otherwise: str) -> str:
+    """Why a controller run is missing: the replay's own reason when it found the task
+    infeasible (``metrics.json``'s ``control.status``), else ``otherwise``."""
+    if get_path(run.metrics, f"{section}.status") == "infeasible":
+        driven = "the estimates" if section == "control" else "the ground truth"
+        reason = get_path(run.metrics, f"{section}.reason")
+        return f"the controller driven by {driven} could not run (infeasible): {reason}"
+    return otherwise
+
+
 def _control_table(run: _Run) -> dict[str, Any] | None:
     columns: list[tuple[str, figs.ControlSummary]] = []
     if run.control is not None:
@@ -679,9 +689,15 @@ def _report_page(results_dir: str | Path, max_points: int) -> str:
     if run.reference is None:
         missing.append(_no_errors(run))
     if run.control is None:
-        missing.append(f"no controller ran: no {CONTROL}")
-    if run.control is not None and run.control_gt is None:
-        missing.append(f"no ground-truth-driven controller run: no {CONTROL_GT}")
+        missing.append(_no_control(run, "control", f"no controller ran: no {CONTROL}"))
+    if run.control_gt is None and (
+        run.control is not None or get_path(run.metrics, "control_gt.status") == "infeasible"
+    ):
+        missing.append(
+            _no_control(
+                run, "control_gt", f"no ground-truth-driven controller run: no {CONTROL_GT}"
+            )
+        )
     if not run.config:
         missing.append(f"no {CONFIG}")
     if not run.log:

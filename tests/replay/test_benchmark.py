@@ -329,3 +329,32 @@ def test_long_cells_start_first(tmp_path: Path) -> None:
         ("small.mcap", "kiss-icp"),
         ("large.mcap", "orb-vo"),
     ]
+
+
+def test_an_infeasible_controller_is_not_a_failed_cell(
+    small_logs: dict[str, Path], tmp_path: Path
+) -> None:
+    """The controller finds no feasible task: the cell is ok with its localization figures,
+    and its control_status column says infeasible."""
+    out = tmp_path / "bench"
+    code = main(
+        [
+            "benchmark",
+            str(small_logs["handheld"]),
+            "--localizers",
+            "marker",
+            "--out",
+            str(out),
+            "--jobs",
+            "1",
+            "--quiet",
+            "--no-mcap",
+            "--control-set",
+            "sphere_radius=0.001",
+        ]
+    )
+    assert code == 0
+    frame = pd.read_csv(out / rd.BENCHMARK_CSV)
+    assert list(frame["status"]) == ["ok"]
+    assert list(frame["control_status"]) == ["infeasible"]
+    assert frame["ape_trans_rmse"].iloc[0] > 0 and pd.isna(frame["e_P_max"].iloc[0])

@@ -212,3 +212,81 @@ def test_replay_is_deterministic(small_logs: dict[str, Path], tmp_path: Path) ->
         assert (a.out_dir / name).read_bytes() == (b.out_dir / name).read_bytes()
     strip = lambda m: {k: v for k, v in m.items() if k != "timing"}  # noqa: E731
     assert strip(a.metrics) == strip(b.metrics)
+
+
+def _replay_args(log: Path, out: Path, *extra: str) -> list[str]:
+    return ["replay", str(log), "--localizer", "marker", "--out", str(out), "--quiet", *extra]
+
+
+def test_an_infeasible_controller_leaves_the_localization_results(
+    small_logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """No camera pose inside a 1 mm task-limit sphere: both controller runs are infeasible, the
+    replay still exits 0 with every localization figure, and the outputs say why."""
+    args = _replay_args(small_logs["handheld"], tmp_path, "--control-set", "sphere_radius=0.001")
+    assert main([*args, "--no-mcap"]) == 0
+    printed = capsys.readouterr().out
+    folder = tmp_path / "handheld" / "marker"
+    metrics = json.loads((folder / rd.METRICS).read_text())
+    for section in ("control", "control_gt"):
+        assert metrics[section]["status"] == "infeasible"
+        assert "beyond the task-limit sphere" in metrics[section]["reason"]
+        assert "e_P_max" not in metrics[section]
+    assert 0.0 < metrics["ape"]["trans_part"]["rmse"] < 0.05
+    assert metrics["availability"]["tracking"] > 0.5
+    assert not (folder / rd.CONTROL).exists() and not (folder / rd.CONTROL_GT).exists()
+    assert (folder / rd.ESTIMATES).is_file() and (folder / rd.ERRORS).is_file()
+    report = (folder / rd.REPORT).read_text()
+    assert "driven by the estimates could not run (infeasible)" in report
+    assert "driven by the ground truth could not run (infeasible)" in report
+    assert "infeasible: no camera pose" in printed
+
+
+def test_a_feasible_controller_says_ok(replayed: Path) -> None:
+    metrics = json.loads((replayed / rd.METRICS).read_text())
+    assert metrics["control"]["status"] == "ok" and metrics["control_gt"]["status"] == "ok"
+
+
+def test_processing_times_are_recorded_per_estimate(replayed: Path) -> None:
+    from vico.reports.tables import read_parquet
+
+    columns = read_parquet(replayed / rd.ESTIMATES)
+    seconds = np.asarray(columns["processing_s"], dtype=float)
+    assert seconds.shape == np.asarray(columns["stamp_ns"]).shape
+    assert np.isfinite(seconds).all() and (seconds > 0).all() and seconds.max() < 5.0
+    metrics = json.loads((replayed / rd.METRICS).read_text())
+    # the localizer's own time is the sum of its frames' times and its IMU updates'
+    assert seconds.sum() <= metrics["timing"]["seconds"] + 1e-9
+
+
+def test_an_evaluation_error_exits_2_and_writes_nothing(
+    small_logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Estimates moved 1000 s away from the ground truth match no stamp: the input's problem,
+    one line and exit 2, no results folder (it used to be a metrics key and exit 0)."""
+    code = main(_replay_args(small_logs["handheld"], tmp_path, "--t-offset", "1000"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and "do not overlap in time" in err[0] and "handheld.mcap" in err[0]
+    assert not (tmp_path / "handheld").exists()
+
+
+def test_an_internal_failure_is_one_line_and_exit_1(
+    small_logs: dict[str, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import vico.reports
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise ZeroDivisionError("float division by zero")
+
+    monkeypatch.setattr(vico.reports, "evaluate", broken)
+    code = main(_replay_args(small_logs["handheld"], tmp_path, "--controller", "none"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1
+    assert len(err) == 1
+    assert "internal error: ZeroDivisionError: float division by zero" in err[0]
+    assert "Traceback" not in err[0]
+    assert not (tmp_path / "handheld").exists()

@@ -232,3 +232,17 @@ def test_unreadable_files_name_the_path(tmp_path: Path) -> None:
     _frame().assign(status=["TRACKING", "FOUND", *["TRACKING"] * 4]).to_parquet(found)
     with pytest.raises(LogError, match=f"{found}: row 1 has status 'FOUND'"):
         read_estimates_columns(found)
+
+
+def test_processing_times_are_an_extra_column_the_readers_ignore(tmp_path: Path) -> None:
+    from vico.reports.estimates import PROCESSING_COLUMN, read_estimates_columns
+    from vico.reports.tables import read_parquet
+
+    estimates = [PoseEstimate(k * 10, np.eye(4)) for k in range(3)]
+    path = tmp_path / "e.parquet"
+    write_estimates_parquet(path, estimates, [0.01, 0.02, 0.03])
+    np.testing.assert_array_equal(read_parquet(path)[PROCESSING_COLUMN], [0.01, 0.02, 0.03])
+    assert len(read_estimates_columns(path)) == 3
+    with pytest.raises(DataError, match="2 processing times for 3 estimates"):
+        write_estimates_parquet(tmp_path / "f.parquet", estimates, [0.01, 0.02])
+    assert not (tmp_path / "f.parquet").exists()
