@@ -60,6 +60,9 @@ COLUMNS = (
     "fps",
     "e_P_max",
     "e_rp_max",
+    "e_P_true_max",
+    "e_P_true_rms",
+    "e_rp_true_max",
     "control_status",
     "report",
     "error",
@@ -77,6 +80,9 @@ _METRIC_OF_COLUMN = {
     "fps": ("timing", "fps"),
     "e_P_max": ("control", "e_P_max"),
     "e_rp_max": ("control", "e_rp_max"),
+    "e_P_true_max": ("control", "e_P_true_max"),
+    "e_P_true_rms": ("control", "e_P_true_rms"),
+    "e_rp_true_max": ("control", "e_rp_true_max"),
     "control_status": ("control", "status"),
 }
 

@@ -1033,3 +1033,59 @@ def control_figures(
         layout["legend"] = {"orientation": "h", "y": -0.12}
         figures[key] = _figure(traces, layout)
     return figures
+
+
+#: Columns of ``control.parquet`` holding the error against the true task (a replay with
+#: ground truth writes them).
+TRUE_TASK_COLUMNS = ("e_P_true_x", "e_P_true_y", "e_P_true_z", "e_rp_true")
+
+
+def true_task_figure(
+    runs: Mapping[str, ControlTable],
+    timeline: Timeline | None = None,
+    max_points: int = MAX_POINTS,
+) -> Figure | None:
+    """``||e_P_true||`` [m] and ``|e_rp_true|`` over time, the runs (``label -> table``) overlaid
+    on the same axes: the tool's error against the task of the TRUE camera pose. The run driven
+    by the ground truth shows what the controller itself leaves; the gap to the run driven by
+    the estimates is the tracking error due to localization. ``None`` when no run has the
+    columns."""
+    labels = [label for label, table in runs.items() if all(c in table for c in TRUE_TASK_COLUMNS)]
+    if not labels:
+        return None
+    layout = subplot_layout(2, 1, shared_xaxes="all", vertical_spacing=0.1)
+    traces: list[dict[str, Any]] = []
+    kept = total = 0
+    for label in labels:
+        table = runs[label]
+        x = _control_columns(table, timeline)["time"]
+        e_P = np.column_stack([_column(table, f"e_P_true_{a}", np.float64) for a in "xyz"])
+        norm = np.sqrt(np.einsum("ij,ij->i", e_P, e_P))
+        e_rp = np.abs(_column(table, "e_rp_true", np.float64))
+        cols = np.column_stack([norm, e_rp])
+        idx = minmax_indices(np.nan_to_num(cols), max_points)
+        kept, total = max(kept, len(idx)), max(total, len(x))
+        for r, values in enumerate(cols.T, 1):
+            traces.append(
+                _on_subplot(
+                    {
+                        "type": "scatter",
+                        "x": _f32(x[idx]),
+                        "y": _f32(values[idx]),
+                        "mode": "lines",
+                        "name": f"driven by the {label}",
+                        "legendgroup": label,
+                        "showlegend": r == 1,
+                        "line": {"color": EE_COLOURS.get(label, "#17becf"), "width": 1.5},
+                    },
+                    r,
+                )
+            )
+    _set_title(layout[_axis_names(1)[1]], "||e_P_true|| [m]")
+    _set_title(layout[_axis_names(2)[1]], "|e_rp_true|")
+    _set_title(layout[_axis_names(2)[0]], "time [s]")
+    dec = Decimation(kept, total, "min/max per bucket")
+    layout["title"] = _title("Error against the true task (the real camera's x_d, z_d)", dec.note())
+    layout["height"] = 560
+    layout["legend"] = {"orientation": "h", "y": -0.12}
+    return _figure(traces, layout)

@@ -413,6 +413,23 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
                     sid, heading, navs[key], captions[key] + side, figure_data(figures[key])
                 )
             )
+    true_task = figs.true_task_figure(runs, timeline, max_points) if runs else None
+    if true_task is not None:
+        caption = (
+            "The tool's error against the task of the TRUE camera pose (x_d, z_d from the ground"
+            " truth at each control step, the same h, d and task limits): for the run driven by"
+            " the ground truth it is the controller's own error; the gap to the run driven by the"
+            " estimates is the tracking error the localization causes."
+        )
+        sections.append(
+            PlotSection(
+                "control-true-task",
+                "Controller: error against the true task",
+                "true task",
+                caption,
+                figure_data(true_task),
+            )
+        )
 
     caption = (
         "The camera path and the robot's end-effector path x(t) in the world frame (the robot base "

@@ -55,6 +55,9 @@ COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("fps", "frames/s", ""),
     ("e_P_max", "max ||e_P||", "m"),
     ("e_rp_max", "max |e_rp|", ""),
+    ("e_P_true_rms", "rms ||e_P|| true task", "m"),
+    ("e_P_true_max", "max ||e_P|| true task", "m"),
+    ("e_rp_true_max", "max |e_rp| true task", ""),
 )
 _FAILED_STATUS = frozenset({"failed", "error", "crashed", "timeout"})
 
@@ -181,12 +184,27 @@ def _cells(folder: Path, table: pd.DataFrame) -> list[_Cell]:
     return out
 
 
-def ranking(table: pd.DataFrame) -> dict[str, list[tuple[str, float | None, bool]]]:
-    """Per log, its localizers ``(name, ATE rmse [m], failed)`` best first: by ATE rmse, then
-    the cells without an ATE (no ground truth), then the failed cells; ties by name."""
+#: The rankings of the index: the column, its heading, and what a cell without it lacks.
+RANKINGS: tuple[tuple[str, str, str], ...] = (
+    ("ape_trans_rmse", "by ATE rmse (APE translation, m)", "no ground truth"),
+    (
+        "e_P_true_rms",
+        "by the controller's rms ||e_P|| against the true task (m): how far the tool stays "
+        "from where the real camera needs it",
+        "no controller run against ground truth",
+    ),
+)
+
+
+def ranking(
+    table: pd.DataFrame, column: str = "ape_trans_rmse"
+) -> dict[str, list[tuple[str, float | None, bool]]]:
+    """Per log, its localizers ``(name, value, failed)`` best (smallest) first by ``column``
+    (ATE rmse [m] by default; ``e_P_true_rms`` ranks by the controller's true-task error),
+    then the cells without a value, then the failed cells; ties by name."""
     groups: dict[str, list[tuple[str, float | None, bool]]] = {}
     for _, row in table.iterrows():
-        ate = _number(_value(row, "ape_trans_rmse"))
+        ate = _number(_value(row, column))
         failed = cell_failed(row)
         groups.setdefault(str(_value(row, "log")), []).append(
             (str(_value(row, "localizer")), None if failed else ate, failed)
@@ -236,19 +254,26 @@ def index_html(benchmark_dir: str | Path) -> str:
                     {"cell": found, "text": "failed" if found.failed else text, "key": key}
                 )
         matrix.append({"localizer": loc, "entries": entries})
-    ranks = ranking(table)
-    ranked = {
-        log: [
-            {
-                "localizer": name,
-                "ate": fmt(ate, "m"),
-                "failed": failed,
-                "cell": by_key.get((name, log)),
-            }
-            for name, ate, failed in items
-        ]
-        for log, items in ranks.items()
-    }
+    ranked: dict[str, list[dict[str, Any]]] = {}
+    for column, heading, lacking in RANKINGS:
+        if column not in table.columns or table[column].isna().all():
+            continue
+        for log, items in ranking(table, column).items():
+            ranked.setdefault(log, []).append(
+                {
+                    "by": column,
+                    "heading": heading,
+                    "entries": [
+                        {
+                            "localizer": name,
+                            "ate": fmt(value, "m") if value is not None else lacking,
+                            "failed": failed,
+                            "cell": by_key.get((name, log)),
+                        }
+                        for name, value, failed in items
+                    ],
+                }
+            )
     return render_template(
         "index.html.j2",
         folder=folder.resolve().name,

@@ -760,3 +760,34 @@ def test_median_and_unique_helpers_equal_numpy() -> None:
     v = np.array([1.0, np.nan, 2.0])
     assert math.isnan(figures.median(v)) and math.isnan(float(np.median(v)))
     assert figures._sorted_unique(np.zeros(0, dtype=np.intp)).size == 0
+
+
+def test_true_task_figure_overlays_the_runs() -> None:
+    """Both runs on the same two axes: ||e_P_true|| and |e_rp_true| per step; none without
+    the columns."""
+    t = np.linspace(0.0, 1.0, 11)
+    tables = {}
+    for label, scale in (("estimate", 2.0), ("ground truth", 1.0)):
+        tables[label] = {
+            "t": t,
+            "e_P_true_x": 0.03 * scale * np.ones_like(t),
+            "e_P_true_y": 0.04 * scale * np.ones_like(t),
+            "e_P_true_z": np.zeros_like(t),
+            "e_rp_true": -0.01 * scale * np.ones_like(t),
+            "z_d_x": np.ones_like(t),
+            "z_d_y": np.zeros_like(t),
+            "z_d_z": np.zeros_like(t),
+            "state": np.array(["feasible"] * len(t)),
+            "at_joint_limit": np.zeros(len(t), dtype=bool),
+        }
+    fig = figures.true_task_figure(tables)
+    assert fig is not None
+    data = fig["data"] if isinstance(fig, dict) else fig.data
+    traces = [dict(tr) for tr in data]
+    assert len(traces) == 4
+    by = {(tr["name"], tr.get("yaxis", "y")): np.asarray(tr["y"], float) for tr in traces}
+    np.testing.assert_allclose(by[("driven by the estimate", "y")], 0.10, rtol=1e-6)
+    np.testing.assert_allclose(by[("driven by the ground truth", "y")], 0.05, rtol=1e-6)
+    np.testing.assert_allclose(by[("driven by the estimate", "y2")], 0.02, rtol=1e-6)
+    without = {k: v for k, v in tables["estimate"].items() if k != "e_rp_true"}
+    assert figures.true_task_figure({"estimate": without}) is None

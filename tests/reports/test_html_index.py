@@ -183,3 +183,27 @@ def test_vico_report_bad_folders(
     assert err.startswith("vico: error: ") and message in err
     assert len(err.strip().splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_index_also_ranks_by_the_true_task_error(tmp_path: Path) -> None:
+    """Beside ATE, the localizers of a log are ranked by the controller's rms error against
+    the true task; the two orders may differ, and a cell without the figure comes after."""
+    table = pd.DataFrame(
+        {
+            "log": ["a", "a", "a"],
+            "localizer": ["x", "y", "z"],
+            "status": ["ok", "ok", "ok"],
+            "ape_trans_rmse": [0.01, 0.02, 0.03],
+            "e_P_true_rms": [0.09, 0.05, None],
+            "error": [None, None, None],
+        }
+    )
+    assert [n for n, _, _ in ranking(table)["a"]] == ["x", "y", "z"]
+    assert [n for n, _, _ in ranking(table, "e_P_true_rms")["a"]] == ["y", "x", "z"]
+    table.to_csv(tmp_path / "benchmark.csv", index=False)
+    text = index_html(tmp_path)
+    by_true = text[text.index('data-by="e_P_true_rms"') :]
+    by_true = by_true[: by_true.index("</ol>")]
+    assert by_true.index(">y<") < by_true.index(">x<") < by_true.index(">z<")
+    assert "no controller run against ground truth" in by_true
+    assert 'data-by="ape_trans_rmse"' in text
