@@ -202,6 +202,8 @@ def _metadata(
         "stretches": json.dumps([s.to_list() for s in plan.stretches]),
         "movers": json.dumps([m.shape.name for m in plan.movers]),
         "scene": json.dumps(spec.to_dict()),
+        # T_world_base of the robot (4x4, metres): the scene is built around a base at the origin
+        "robot_base": json.dumps(np.eye(4).tolist()),
         "topics": json.dumps(
             {"rgb": RGB_TOPIC, "depth": DEPTH_TOPIC, "camera_info": INFO_TOPIC, "imu": IMU_TOPIC}
             | {"ground_truth": GT_TOPIC, "tf": f"/tf {WORLD_FRAME}->{GT_CHILD_FRAME}"}
