@@ -20,7 +20,7 @@ from vico.datasets.errors import ControlError
 from .robot import DEFAULT_TOOL_OFFSET
 from .tasks import DEFAULT_ALPHA_D_DEG, DEFAULT_D, DEFAULT_H
 
-__all__ = ["ControlConfig", "Gains", "control_config", "gains_from"]
+__all__ = ["ControlConfig", "Gains", "control_config", "gains_from", "parse_latency"]
 
 F64 = NDArray[np.float64]
 
@@ -109,8 +109,16 @@ class ControlConfig:
         default="hold",
     )
     max_extrapolation_s: float = doc(
-        "hold mode with feed-forward: extrapolate a pose by its velocity at most this long [s]",
+        "hold mode with feed-forward: extrapolate a pose by its velocity at most this long [s]; "
+        "with predict, at most the pose's latency plus this long",
         default=0.1,
+    )
+    predict: bool = doc(
+        "hold mode: extrapolate the held pose from its stamp to the current control instant with "
+        "its velocity (the estimate's own, else a finite difference of the last two arrived "
+        "poses; position linearly, rotation by the exponential map), for at most its latency + "
+        "max_extrapolation_s [s], after which it freezes",
+        default=False,
     )
     qp_solver: Literal["daqp", "proxqp"] = doc("QP backend for qpsolvers", default="daqp")
     qp_regularization: float = doc(
@@ -143,6 +151,9 @@ class ControlConfig:
                 raise ControlError(msg)
         if self.alpha_d_deg >= 90.0 or self.alpha_max_deg >= 90.0:
             msg = "alpha_d_deg and alpha_max_deg must be below 90 deg"
+            raise ControlError(msg)
+        if self.predict and self.reference != "hold":
+            msg = "predict extrapolates the held pose: it needs reference='hold'"
             raise ControlError(msg)
         if self.ts > 0.1:
             msg = (
@@ -177,3 +188,20 @@ def control_config(
         values["gains"] = gains
         config = ControlConfig(**values)
     return config
+
+
+def parse_latency(text: str) -> float | Literal["measured"]:
+    """A ``--latency`` value: a number of seconds ``>= 0`` (the delay from a pose's stamp to its
+    arrival at the controller), or the word ``measured`` (each estimate's own processing time,
+    which only a replay records). Anything else raises :class:`ControlError` (one line)."""
+    value = text.strip()
+    if value.lower() == "measured":
+        return "measured"
+    try:
+        seconds = float(value)
+    except ValueError:
+        seconds = math.nan
+    if not (math.isfinite(seconds) and seconds >= 0.0):
+        msg = f"--latency must be a number of seconds >= 0 or 'measured', got {text!r}"
+        raise ControlError(msg)
+    return seconds if seconds > 0.0 else 0.0  # "-0" is 0.0

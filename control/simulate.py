@@ -12,14 +12,21 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vico.datasets.errors import ControlError, DataError
-from vico.datasets.geometry import quat_slerp, quat_to_rotmat, rotmat_to_quat
+from vico.datasets.geometry import (
+    quat_conjugate,
+    quat_multiply,
+    quat_slerp,
+    quat_to_rotmat,
+    quat_to_rotvec,
+    rotmat_to_quat,
+)
 from vico.datasets.paths import CameraPath, PaperCircle, PaperYaw
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
@@ -179,26 +186,199 @@ def _rotvec_matrices(phi: F64) -> F64:
     return quat_to_rotmat(quat)
 
 
+def _control_times(length: float, ts: float) -> F64:
+    """The control instants ``k Ts`` [s] from 0 to ``length`` [s]."""
+    return np.arange(math.floor(length / ts + 1e-9) + 1, dtype=np.float64) * ts
+
+
+def _interpolated(
+    stream: PoseStream, rel: F64, t: F64, what: str
+) -> tuple[NDArray[np.intp], NDArray[np.intp], F64, F64, F64]:
+    """The stream interpolated at the times ``t`` [s] (its stamps are ``rel`` [s] on the same
+    clock): the bracketing indices ``i``, ``j``, the fraction ``s`` in ``[0, 1]`` (clipped:
+    before the first pose it is the first, after the last the last), positions ``(K, 3)``
+    linearly and rotations ``(K, 3, 3)`` along the shorter arc, ``R_i exp(s log(R_i^T R_j))``.
+    A stream of one pose gives that pose."""
+    T_src = stream.T_world_cam
+    p_src = T_src[:, :3, 3]
+    R_src = T_src[:, :3, :3]
+    i = np.clip(np.searchsorted(rel, t + 1e-12, side="right") - 1, 0, len(rel) - 1)
+    if len(rel) == 1:
+        return i, i, np.zeros_like(t), p_src[i].copy(), R_src[i].copy()
+    j = np.minimum(i + 1, len(rel) - 1)
+    span = rel[j] - rel[i]
+    s = np.divide(t - rel[i], span, out=np.zeros_like(t), where=span > 0)
+    s = np.clip(s, 0.0, 1.0)
+    quats = _quaternions(R_src, what)
+    R = quat_to_rotmat(quat_slerp(quats[i], quats[j], s))
+    p = p_src[i] + s[:, None] * (p_src[j] - p_src[i])
+    return i, j, s, p, R
+
+
+def _rotation_rates(q_from: F64, q_to: F64, dt: F64) -> F64:
+    """World-frame angular velocities ``(N, 3)`` [rad/s] turning the rotations of unit
+    quaternions ``q_from`` into those of ``q_to`` ``(N, 4)`` in ``dt`` [s]: ``log(R_to
+    R_from^T) / dt`` (the shorter arc)."""
+    turn = quat_multiply(q_to, quat_conjugate(q_from))
+    return np.asarray(quat_to_rotvec(turn) / dt[:, None], dtype=np.float64)
+
+
+def _arrivals(arrival: F64, t: F64) -> tuple[NDArray[np.bool_], NDArray[np.intp], NDArray[np.intp]]:
+    """For each control time ``t`` [s]: whether any pose has arrived (``arrival <= t``, on
+    the same clock), the index of the newest arrived pose (latest stamp; 0 before the first
+    arrival) and of the second newest (-1 if none)."""
+    order = np.argsort(arrival, kind="stable")
+    newest = np.empty(len(order), dtype=np.intp)
+    second = np.empty(len(order), dtype=np.intp)
+    best, runner_up = -1, -1
+    for c, k in enumerate(order.tolist()):  # poses in their order of arrival
+        if k > best:
+            best, runner_up = k, best
+        elif k > runner_up:
+            runner_up = k
+        newest[c], second[c] = best, runner_up
+    count = np.searchsorted(arrival[order], t + 1e-12, side="right")
+    arrived = count > 0
+    last = np.maximum(count - 1, 0)
+    return arrived, np.where(arrived, newest[last], 0), np.where(arrived, second[last], -1)
+
+
+def _extrapolated(p: F64, R: F64, v: F64, w: F64, dt: F64) -> tuple[F64, F64]:
+    """Positions ``p + dt v`` and rotations ``exp(w dt) R`` (world-frame ``v`` [m/s], ``w``
+    [rad/s], ``dt`` [s] per row)."""
+    return p + dt[:, None] * v, _rotvec_matrices(w * dt[:, None]) @ R
+
+
+def _held_with_latency(
+    stream: PoseStream, rel: F64, t: F64, latency: F64, config: ControlConfig
+) -> tuple[F64, F64, F64 | None, F64 | None]:
+    """Hold mode with the poses arriving ``latency`` [s] (one per pose) after their stamps:
+    positions, rotations and (with feed-forward) rates at the control times ``t`` [s].
+
+    At each instant the pose held is the newest ARRIVED one (an older pose arriving after a
+    newer one is ignored); before the first arrival, the first pose (the robot starts on its
+    task) with zero rates. Without ``predict`` it is held as today (with feed-forward:
+    extrapolated by its own velocity for at most ``max_extrapolation_s`` from its stamp). With
+    ``predict`` it is extrapolated from its stamp to the instant by its own velocity, else by
+    the finite difference of the two newest arrived poses, for at most its latency +
+    ``max_extrapolation_s`` (the known delay, then at most that long waiting for the next
+    pose); feed-forward then feeds that velocity until the cap, zero after.
+    """
+    arrived, i, j = _arrivals(rel + latency, t)
+    age = np.where(arrived, t - rel[i], 0.0)
+    T_src = stream.T_world_cam
+    p = T_src[i, :3, 3]
+    R = T_src[i, :3, :3]
+    zero = np.zeros((len(t), 3))
+    if config.predict:
+        own = arrived & stream.has_velocity[i]
+        fd = arrived & ~own & (j >= 0)
+        v = zero.copy()
+        w = zero.copy()
+        v[own] = stream.v[i[own]]
+        w[own] = stream.omega[i[own]]
+        if fd.any():
+            a, b = i[fd], j[fd]
+            dt_pair = rel[a] - rel[b]
+            v[fd] = (T_src[a, :3, 3] - T_src[b, :3, 3]) / dt_pair[:, None]
+            quats = _quaternions(T_src[:, :3, :3], "pose stream")
+            w[fd] = _rotation_rates(quats[b], quats[a], dt_pair)
+        ok = own | fd
+        cap = latency[i] + config.max_extrapolation_s
+        p, R = _extrapolated(p, R, v, w, np.where(ok, np.minimum(age, cap), 0.0))
+        if not config.feed_forward:
+            return p, R, None, None
+        fresh = (ok & (age <= cap))[:, None]
+        return p, R, np.where(fresh, v, 0.0), np.where(fresh, w, 0.0)
+    if not (config.feed_forward and bool(stream.has_velocity.any())):
+        return p.copy(), R.copy(), None, None
+    ok = arrived & stream.has_velocity[i]
+    fresh = ok & (age <= config.max_extrapolation_s)
+    v_i = np.where(ok[:, None], stream.v[i], 0.0)
+    w_i = np.where(ok[:, None], stream.omega[i], 0.0)
+    p, R = _extrapolated(
+        p, R, v_i, w_i, np.where(ok, np.minimum(age, config.max_extrapolation_s), 0.0)
+    )
+    return p, R, np.where(fresh[:, None], v_i, 0.0), np.where(fresh[:, None], w_i, 0.0)
+
+
+def _to_base(stream: PoseStream, T_base_world: F64 | None) -> PoseStream:
+    """The stream in the robot's base frame: ``T_base_world @ T_world_cam``, the velocities
+    rotated by ``R_base_world`` (unchanged when ``T_base_world`` is ``None``)."""
+    if T_base_world is None:
+        return stream
+    R = T_base_world[:3, :3]
+    return PoseStream(
+        stream.stamps_ns,
+        np.matmul(T_base_world, stream.T_world_cam),
+        stream.v @ R.T,
+        stream.omega @ R.T,
+        stream.has_velocity,
+    )
+
+
+def _poses(p: F64, R: F64) -> F64:
+    T = np.zeros((len(p), 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = p
+    T[:, 3, 3] = 1.0
+    return T
+
+
 def _camera_at_control_times(
-    source: PoseSource, config: ControlConfig, duration_s: float | None
+    source: PoseSource,
+    config: ControlConfig,
+    duration_s: float | None,
+    latency: F64 | float | None = None,
+    T_base_world: F64 | None = None,
 ) -> tuple[int, F64, F64, F64 | None, F64 | None]:
     """Start stamp [ns], control times [s] from it, camera poses ``(K, 4, 4)`` and velocities
-    ``(K, 3)`` (or ``None`` without feed-forward) at the control rate."""
+    ``(K, 3)`` (or ``None`` without feed-forward) at the control rate, in the base frame when
+    ``T_base_world`` is given (else the source's). ``latency`` [s]: ``None`` for none, a
+    number for a :class:`CameraPath`, one per usable pose of a stream (see
+    :func:`_held_with_latency`)."""
     ts = config.ts
     if isinstance(source, CameraPath):
         length = source.duration_s if duration_s is None else min(duration_s, source.duration_s)
-        t: F64 = np.arange(math.floor(length / ts + 1e-9) + 1, dtype=np.float64) * ts
-        sample = source.sample(t)
-        T = sample.poses()
+        t: F64 = _control_times(length, ts)
+        if latency is None and not config.predict:
+            sample = source.sample(t)
+            T = sample.poses()
+            v_path, w_path = sample.velocity, sample.omega
+        else:
+            # the pose with stamp s arrives at s + L: the newest arrived is the path at t - L,
+            # before the first arrival its start; extrapolated and fed forward as a stream's
+            lag = 0.0 if latency is None else float(latency)
+            before = t < lag - 1e-12
+            tau = np.where(before, 0.0, t - lag)
+            sample = source.sample(tau)
+            age = np.where(before, 0.0, t - tau)
+            p, R = sample.position, sample.R_world_cam
+            v_path = np.where(before[:, None], 0.0, sample.velocity)
+            w_path = np.where(before[:, None], 0.0, sample.omega)
+            cap = lag + config.max_extrapolation_s if config.predict else config.max_extrapolation_s
+            if config.predict or config.feed_forward:
+                p, R = _extrapolated(p, R, v_path, w_path, np.minimum(age, cap))
+            fresh = (~before & (age <= cap))[:, None]
+            v_path, w_path = np.where(fresh, v_path, 0.0), np.where(fresh, w_path, 0.0)
+            T = _poses(p, R)
+        if T_base_world is not None:
+            T = np.matmul(T_base_world, T)
+            v_path = v_path @ T_base_world[:3, :3].T
+            w_path = w_path @ T_base_world[:3, :3].T
         if config.feed_forward:
-            return 0, t, T, sample.velocity, sample.omega
+            return 0, t, T, v_path, w_path
         return 0, t, T, None, None
 
-    stream = pose_stream(source)
+    stream = _to_base(pose_stream(source), T_base_world)
     start = int(stream.stamps_ns[0])
     rel = (stream.stamps_ns - start).astype(np.float64) * 1e-9
     length = float(rel[-1]) if duration_s is None else min(duration_s, float(rel[-1]))
-    t = np.arange(math.floor(length / ts + 1e-9) + 1, dtype=np.float64) * ts
+    t = _control_times(length, ts)
+    if latency is not None or config.predict:
+        lags = np.zeros(len(rel)) if latency is None else np.asarray(latency, dtype=np.float64)
+        p_held, R_held, v_held, w_held = _held_with_latency(stream, rel, t, lags, config)
+        return start, t, _poses(p_held, R_held), v_held, w_held
     i = np.clip(np.searchsorted(rel, t + 1e-12, side="right") - 1, 0, len(rel) - 1)
     T_src = stream.T_world_cam
     p_src = T_src[:, :3, 3]
@@ -207,14 +387,7 @@ def _camera_at_control_times(
     v: F64 | None = None
     w: F64 | None = None
     if config.reference == "interpolate" and len(rel) > 1:
-        j = np.minimum(i + 1, len(rel) - 1)
-        span = rel[j] - rel[i]
-        s = np.divide(t - rel[i], span, out=np.zeros_like(t), where=span > 0)
-        s = np.clip(s, 0.0, 1.0)
-        # rotations along the shorter arc from pose i to pose j: R_i exp(s log(R_i^T R_j))
-        quats = _quaternions(R_src, "pose stream")
-        R = quat_to_rotmat(quat_slerp(quats[i], quats[j], s))
-        p = p_src[i] + s[:, None] * (p_src[j] - p_src[i])
+        i, j, s, p, R = _interpolated(stream, rel, t, "pose stream")
         if use_ff:
             ok = stream.has_velocity[i] & stream.has_velocity[j]
             v = np.where(
@@ -239,11 +412,7 @@ def _camera_at_control_times(
             R = _rotvec_matrices(w_i * dt[:, None]) @ R
             v = np.where(fresh[:, None], v_i, 0.0)
             w = np.where(fresh[:, None], w_i, 0.0)
-    T = np.zeros((len(t), 4, 4))
-    T[:, :3, :3] = R
-    T[:, :3, 3] = p
-    T[:, 3, 3] = 1.0
-    return start, t, T, v, w
+    return start, t, _poses(p, R), v, w
 
 
 def control_references(
@@ -586,17 +755,28 @@ def initial_configuration(
     return best_q
 
 
+def _identity4() -> F64:
+    return np.eye(4)
+
+
 @dataclass(frozen=True, eq=False)
 class TrackingResult:
-    """Per-step record of a closed-loop run (``K`` steps of ``ts`` seconds), world frame.
+    """Per-step record of a closed-loop run (``K`` steps of ``ts`` seconds), world frame (the
+    frame of the source; the robot's base stands at ``T_world_base`` in it).
 
     ``t`` [s] from the first pose, ``stamps_ns`` absolute; ``q`` [rad] and the applied command
     ``q_dot`` [rad/s] ``(K, 7)``; the reference ``x_d`` [m], ``z_d`` ``(K, 3)``; the tool position
     ``x`` [m]; the errors ``e_P = x_d - x`` [m] ``(K, 3)`` and ``e_rp`` ``(K,)`` at ``q``;
     ``alpha`` the angle between ``z_e`` and ``z_d`` [rad]; the task-limit ``state`` codes
     (indices into :data:`~vico.control.limits.STATES`); ``at_joint_limit`` (a joint at its
-    position limit after the step); ``speed_ratio`` (largest joint speed of the unscaled
-    command over its limit).
+    position limit after the step); ``speed_ratio`` (largest joint speed of the applied command
+    over its limit, at most 1: the command is scaled to the limits) and ``speed_demand_ratio``
+    (the same of the law's unscaled command: above 1 where it was scaled down).
+
+    With a truth (:func:`simulate`'s ``truth``): ``e_P_true = x_d_true - x`` [m] ``(K, 3)`` and
+    ``e_rp_true = f_d - z_d_true^T z_e`` ``(K,)``, the errors against the task of the true
+    camera pose at each step's stamp (NaN where the step is outside the truth's time span);
+    ``None`` without a truth.
     """
 
     law: str
@@ -614,8 +794,13 @@ class TrackingResult:
     state: NDArray[np.int8]
     at_joint_limit: NDArray[np.bool_]
     speed_ratio: F64
+    speed_demand_ratio: F64
     sigma_min: F64
     qp_failures: int = 0
+    e_P_true: F64 | None = None
+    e_rp_true: F64 | None = None
+    #: The robot's base in the world frame (4 x 4; the identity: the base at the origin).
+    T_world_base: F64 = field(default_factory=_identity4)
 
     #: The categories of the ``state`` column, in order (:data:`~vico.control.limits.STATES`;
     #: the codes in :attr:`state` index them).
@@ -629,22 +814,30 @@ class TrackingResult:
         """``||e_P||`` per step [m]."""
         return np.asarray(np.linalg.norm(self.e_P, axis=1), dtype=np.float64)
 
+    @property
+    def has_truth(self) -> bool:
+        """Whether the run was scored against a truth (``e_P_true``, ``e_rp_true``)."""
+        return self.e_P_true is not None and self.e_rp_true is not None
+
     def states(self) -> list[TaskState]:
         return [STATES[int(c)] for c in self.state]
 
     def summary(self) -> dict[str, Any]:
-        """Summary figures: max and RMS of ``||e_P||`` [m] and ``|e_rp|``, the peak speed ratio,
-        the time holding and the time at joint limits [s], the largest pointing angle [deg]."""
+        """Summary figures: max and RMS of ``||e_P||`` [m] and ``|e_rp|``, the peak applied and
+        demanded speed ratios, the time holding and the time at joint limits [s], the largest
+        pointing angle [deg]; with a truth, max and RMS of ``||e_P_true||`` [m] and
+        ``|e_rp_true|`` over the steps inside the truth's time span."""
         e_P = self.e_P_norm
         e_rp = np.abs(self.e_rp)
         holding = self.state == STATE_CODES[TaskState.HOLDING]
-        return {
+        out: dict[str, Any] = {
             "law": self.law,
             "e_P_max": float(e_P.max()),
             "e_P_rms": float(np.sqrt(np.mean(e_P**2))),
             "e_rp_max": float(e_rp.max()),
             "e_rp_rms": float(np.sqrt(np.mean(e_rp**2))),
             "q_dot_peak_ratio": float(self.speed_ratio.max()),
+            "q_dot_demand_peak_ratio": float(self.speed_demand_ratio.max()),
             "time_holding_s": float(holding.sum()) * self.ts,
             "time_at_joint_limits_s": float(self.at_joint_limit.sum()) * self.ts,
             "alpha_max_deg": float(np.degrees(self.alpha.max())),
@@ -652,20 +845,34 @@ class TrackingResult:
             "steps": len(self),
             "qp_failures": int(self.qp_failures),
         }
+        if self.e_P_true is not None and self.e_rp_true is not None:
+            e_P_true = np.linalg.norm(self.e_P_true, axis=1)
+            e_rp_true = np.abs(self.e_rp_true)
+            e_P_true = e_P_true[np.isfinite(e_P_true)]
+            e_rp_true = e_rp_true[np.isfinite(e_rp_true)]
+            out["e_P_true_max"] = float(e_P_true.max())
+            out["e_P_true_rms"] = float(np.sqrt(np.mean(e_P_true**2)))
+            out["e_rp_true_max"] = float(e_rp_true.max())
+            out["e_rp_true_rms"] = float(np.sqrt(np.mean(e_rp_true**2)))
+        return out
 
     def metrics(self) -> dict[str, Any]:
-        """The ``control.*`` keys of ``metrics.json`` (the README's table)."""
+        """The ``control.*`` keys of ``metrics.json`` (the README's table); the
+        ``control.e_P_true_*`` and ``control.e_rp_true_*`` keys only with a truth."""
         s = self.summary()
-        keys = (
+        keys = [
             "law",
             "e_P_max",
             "e_P_rms",
             "e_rp_max",
             "e_rp_rms",
             "q_dot_peak_ratio",
+            "q_dot_demand_peak_ratio",
             "time_holding_s",
             "time_at_joint_limits_s",
-        )
+        ]
+        if self.has_truth:
+            keys += ["e_P_true_max", "e_P_true_rms", "e_rp_true_max", "e_rp_true_rms"]
         return {f"control.{k}": s[k] for k in keys}
 
     def columns(self) -> dict[str, NDArray[Any]]:
@@ -674,8 +881,10 @@ class TrackingResult:
         ``q_dot1..q_dot7``, ``x_d_x..x_d_z``, ``z_d_*``, ``x_*``, ``e_P_*``, ``e_P_norm``,
         ``e_rp``, ``alpha_deg`` (float64), ``state`` (str: the task-limit state of each step,
         a categorical column of :meth:`to_dataframe` whose categories are, in order,
-        :attr:`STATE_CATEGORIES`), ``at_joint_limit`` (bool), ``speed_ratio``, ``sigma_min``
-        (float64). Each array is a fresh contiguous copy."""
+        :attr:`STATE_CATEGORIES`), ``at_joint_limit`` (bool), ``speed_ratio`` (applied),
+        ``speed_demand_ratio`` (unscaled), ``sigma_min`` (float64), and with a truth
+        ``e_P_true_x..e_P_true_z``, ``e_rp_true`` (float64, NaN outside the truth's time span).
+        Each array is a fresh contiguous copy."""
         data: dict[str, NDArray[Any]] = {"stamp_ns": self.stamps_ns.copy(), "t": self.t.copy()}
         n = self.q.shape[1]
         for j in range(n):
@@ -691,7 +900,12 @@ class TrackingResult:
         data["state"] = np.array(self.STATE_CATEGORIES)[self.state]
         data["at_joint_limit"] = self.at_joint_limit.copy()
         data["speed_ratio"] = self.speed_ratio.copy()
+        data["speed_demand_ratio"] = self.speed_demand_ratio.copy()
         data["sigma_min"] = self.sigma_min.copy()
+        if self.e_P_true is not None and self.e_rp_true is not None:
+            for j, axis in enumerate("xyz"):
+                data[f"e_P_true_{axis}"] = self.e_P_true[:, j].copy()
+            data["e_rp_true"] = self.e_rp_true.copy()
         return data
 
     def to_dataframe(self) -> pd.DataFrame:
@@ -702,6 +916,145 @@ class TrackingResult:
         data: dict[str, Any] = dict(self.columns())
         data["state"] = pd.Categorical(data["state"], categories=list(self.STATE_CATEGORIES))
         return pd.DataFrame(data)
+
+
+def _latency_of(latency: float | ArrayLike, source: PoseSource) -> F64 | float | None:
+    """``latency`` [s] checked and aligned with the usable poses of ``source``: ``None`` when
+    it is zero everywhere, a number for a :class:`CameraPath`, else one value per usable pose
+    (a :class:`PoseEstimate` list's values are one per element, LOST ones dropped)."""
+    try:
+        values = np.asarray(latency, dtype=np.float64)
+    except (TypeError, ValueError):
+        msg = f"latency must be a number of seconds or one per pose, got {latency!r}"
+        raise ControlError(msg) from None
+    if values.ndim == 0:
+        value = float(values)
+        if not (math.isfinite(value) and value >= 0.0):
+            msg = f"latency must be a finite number of seconds >= 0, got {value}"
+            raise ControlError(msg)
+        if value == 0.0:
+            return None
+        if isinstance(source, CameraPath):
+            return value
+        values = np.full(len(source), value)
+    elif values.ndim != 1:
+        msg = f"latency must be a number of seconds or one per pose, got an array of shape {values.shape}"
+        raise ControlError(msg)
+    elif isinstance(source, CameraPath):
+        msg = "a camera path takes one latency [s], not one per pose"
+        raise ControlError(msg)
+    count = len(source)
+    if len(values) != count:
+        msg = f"latency has {len(values)} values for the source's {count} poses (one per pose)"
+        raise ControlError(msg)
+    bad = ~np.isfinite(values) | (values < 0.0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        msg = f"latency must be finite and >= 0 [s]: value {k} is {values[k]}"
+        raise ControlError(msg)
+    if not isinstance(source, Trajectory):
+        usable = np.array([e.status is not Status.LOST for e in source], dtype=bool)
+        values = values[usable]
+    if not (values > 0.0).any():
+        return None
+    return values.astype(np.float64, copy=True)
+
+
+def _base_world(T_world_base: ArrayLike | None) -> tuple[F64, F64 | None]:
+    """``T_world_base`` checked (4 x 4, a rigid transform) and its inverse ``T_base_world``
+    (``None`` for the identity: no transform at all)."""
+    if T_world_base is None:
+        return np.eye(4), None
+    try:
+        T = np.array(T_world_base, dtype=np.float64)
+    except (TypeError, ValueError):
+        msg = "T_world_base must be a 4 x 4 matrix of numbers"
+        raise ControlError(msg) from None
+    if T.shape != (4, 4):
+        msg = f"T_world_base must be 4 x 4, got shape {T.shape}"
+        raise ControlError(msg)
+    if not np.isfinite(T).all():
+        msg = "T_world_base has NaN or infinite entries"
+        raise ControlError(msg)
+    R = T[:3, :3]
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) <= 0.0:
+        msg = "T_world_base: its upper-left 3 x 3 block is not a rotation matrix"
+        raise ControlError(msg)
+    if np.abs(T[3] - [0.0, 0.0, 0.0, 1.0]).max() > 1e-12:
+        msg = f"T_world_base: its last row must be [0, 0, 0, 1], got {T[3].tolist()}"
+        raise ControlError(msg)
+    if np.array_equal(T, np.eye(4)):
+        return T, None
+    inverse = np.eye(4)
+    inverse[:3, :3] = R.T
+    inverse[:3, 3] = -R.T @ T[:3, 3]
+    return T, inverse
+
+
+def _truth_at_control_times(
+    truth: PoseSource, start_ns: int, t: F64, stamps: NDArray[np.int64], T_base_world: F64 | None
+) -> tuple[F64, NDArray[np.bool_]]:
+    """True camera poses ``(K, 4, 4)`` at the control times ``t`` [s] from ``start_ns`` (the
+    absolute ``stamps``), in the base frame when ``T_base_world`` is given: a stream
+    interpolated (positions linearly, rotations along the shorter arc, as the run's
+    ``interpolate`` reference), a camera path sampled exactly (its time 0 is stamp 0); and
+    which steps lie inside the truth's time span (the others are NaN)."""
+    if isinstance(truth, CameraPath):
+        times = t if start_ns == 0 else start_ns * 1e-9 + t
+        inside = (times >= -1e-12) & (times <= truth.duration_s + 1e-12)
+        T = truth.sample(np.clip(times, 0.0, truth.duration_s)).poses()
+        if T_base_world is not None:
+            T = np.matmul(T_base_world, T)
+    else:
+        stream = _to_base(pose_stream(truth, "truth"), T_base_world)
+        rel = (stream.stamps_ns - start_ns).astype(np.float64) * 1e-9
+        _, _, _, p, R = _interpolated(stream, rel, t, "truth")
+        T = _poses(p, R)
+        inside = (stamps >= stream.stamps_ns[0]) & (stamps <= stream.stamps_ns[-1])
+    T[~inside] = np.nan
+    return T, inside
+
+
+def _true_errors(
+    truth: PoseSource,
+    start_ns: int,
+    t: F64,
+    stamps: NDArray[np.int64],
+    T_base_world: F64 | None,
+    sphere: TaskLimitSphere,
+    config: ControlConfig,
+    robot: KukaLWR4,
+    q: F64,
+    x_d: F64,
+    z_d: F64,
+    e_P: F64,
+    e_rp: F64,
+) -> tuple[F64, F64]:
+    """``e_P_true`` ``(K, 3)`` [m] and ``e_rp_true`` ``(K,)`` (base frame): the errors of the
+    recorded configurations ``q`` against the task of the true camera poses (task limits and
+    the holding rule of :func:`control_references`), as ``(x_d_true - x_d) + e_P`` and
+    ``e_rp + (z_d - z_d_true)^T z_e``: equal to ``x_d_true - x``, ``f_d - z_d_true^T z_e``, and
+    exactly the run's own errors where the true task is the run's."""
+    T_true, inside = _truth_at_control_times(truth, start_ns, t, stamps, T_base_world)
+    if not inside.any():
+        first, last = int(stamps[0]), int(stamps[-1])
+        msg = f"truth: no pose within the run's time span ({first} to {last} ns)"
+        raise ControlError(msg)
+    try:
+        x_true, z_true, _, _, _ = control_references(T_true[inside], sphere, config)
+    except ControlError as exc:
+        raise ControlError(f"truth: {exc}") from None
+    x_d_true = np.full_like(x_d, np.nan)
+    z_d_true = np.full_like(z_d, np.nan)
+    x_d_true[inside] = x_true
+    z_d_true[inside] = z_true
+    kin = Kinematics(robot.n)
+    z_e = np.empty_like(z_d)
+    for k, q_k in enumerate(q):
+        z_e[k] = robot.kinematics(q_k, kin).z_e
+    dz = z_d - z_d_true
+    e_rp_true = e_rp + (dz[:, 0] * z_e[:, 0] + dz[:, 1] * z_e[:, 1] + dz[:, 2] * z_e[:, 2])
+    return (x_d_true - x_d) + e_P, e_rp_true
 
 
 def simulate(
@@ -715,6 +1068,9 @@ def simulate(
     q0: ArrayLike | None = None,
     progress: Callable[[int, int], None] | None = None,
     strict_start: bool = True,
+    truth: PoseSource | None = None,
+    latency: float | ArrayLike = 0.0,
+    T_world_base: ArrayLike | None = None,
 ) -> TrackingResult:
     """Run the closed loop on ``source`` with the law ``law`` (``ta``, ``pg``, ``qp``).
 
@@ -726,14 +1082,41 @@ def simulate(
     cannot be solved, e.g. a replayed camera pose the arm cannot reach). Each step: errors and
     command at ``q_k``, then ``q_{k+1} = q_k + Ts q_dot_k`` clamped to the joint limits.
     ``progress(done, total)`` is called every 500 steps.
+
+    ``truth`` (a :class:`Trajectory`, :class:`PoseEstimate` sequence or :class:`CameraPath`,
+    in the source's world frame): the true camera poses, interpolated at each step's stamp
+    (positions linearly, rotations by slerp; NaN outside the truth's time span), give the true
+    task (same ``h``, ``d``, task limits and holding rule as the run) and the errors
+    ``e_P_true``, ``e_rp_true`` of the run's configurations against it. Where the run's own
+    reference is the interpolated truth (``truth`` is the source with ``reference =
+    "interpolate"``, or a camera path), they equal ``e_P``, ``e_rp`` exactly; a held
+    reference (``hold``) lags the true task between samples, and that lag is in the true error.
+
+    ``latency`` [s], a number or one per pose of the source (one per element of a
+    :class:`PoseEstimate` list, LOST ones included): the pose stamped ``s`` reaches the
+    controller at ``s + latency``; between arrivals the newest arrived pose is held (before the
+    first arrival, the first pose); ``config.predict`` extrapolates it to the control instant.
+    A non-zero latency needs ``reference = "hold"``. The control steps still span the source's
+    stamps (poses arriving after the last stamp are not used). Latency 0 is the run without it.
+
+    ``T_world_base`` (4 x 4 rigid transform, default the identity): the robot's base in the
+    world frame. The source and the truth are moved into the base frame (``T_base_world
+    T_world_cam``, velocities rotated), the loop runs there (the task-limit sphere at the
+    shoulder, the kinematics of the base at the origin), and ``x_d``, ``z_d``, ``x``, ``e_P``
+    and ``e_P_true`` are returned in the world frame.
     """
     config = ControlConfig() if config is None else config
     robot = KukaLWR4(tool_offset=config.tool_offset) if robot is None else robot
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         msg = f"duration must be positive [s], got {duration_s}"
         raise ControlError(msg)
+    lags = _latency_of(latency, source)
+    if lags is not None and config.reference != "hold":
+        msg = "a latency needs reference='hold' (the controller holds the latest arrived pose), not 'interpolate'"
+        raise ControlError(msg)
+    T_wb, T_bw = _base_world(T_world_base)
     try:
-        start_ns, t, T_cam, v, w = _camera_at_control_times(source, config, duration_s)
+        start_ns, t, T_cam, v, w = _camera_at_control_times(source, config, duration_s, lags, T_bw)
     except DataError as exc:
         raise ControlError(str(exc)) from None
     sphere = TaskLimitSphere(tuple(float(c) for c in robot.shoulder), config.sphere_radius)  # type: ignore[arg-type]
@@ -788,15 +1171,31 @@ def simulate(
     EP = np.array([o.e_P for o in outs])
     ERP = np.array([o.e_rp for o in outs])
     F = np.array([o.f for o in outs])
-    RATIO = np.array([o.speed_ratio for o in outs])
+    DEMAND = np.array([o.speed_ratio for o in outs])
+    # the applied command is the demand scaled down to the limits where it exceeded them: its
+    # ratio is 1 there by construction (values up to 1e-12 above are the division's rounding)
+    RATIO = np.max(np.abs(QD) * (1.0 / robot.limits.velocity), axis=1)  # as Controller.step
+    RATIO[(RATIO > 1.0) & (RATIO <= 1.0 + 1e-12)] = 1.0
     SIGMA = np.array(sigmas)
     AT = np.zeros(K, dtype=bool)
     AT[clamped] = True
     # at_joint_limit: the step ended with a joint at (clamped to) its limit, or started there
     AT |= ((lower >= Q) | (upper <= Q)).any(axis=1)
-    x = X_d - EP
     alpha = np.arccos(np.clip(F, -1.0, 1.0))
     stamps = start_ns + np.round(t * 1e9).astype(np.int64)
+    EP_true = ERP_true = None
+    if truth is not None:
+        EP_true, ERP_true = _true_errors(
+            truth, start_ns, t, stamps, T_bw, sphere, config, robot, Q, X_d, Z_d, EP, ERP
+        )
+    if T_bw is not None:  # base frame -> world frame
+        R_wb, p_wb = T_wb[:3, :3], T_wb[:3, 3]
+        X_d = X_d @ R_wb.T + p_wb
+        Z_d = Z_d @ R_wb.T
+        EP = EP @ R_wb.T
+        if EP_true is not None:
+            EP_true = EP_true @ R_wb.T
+    x = X_d - EP
     return TrackingResult(
         law=controller.law.name,
         ts=ts,
@@ -813,6 +1212,10 @@ def simulate(
         state=codes,
         at_joint_limit=AT,
         speed_ratio=RATIO,
+        speed_demand_ratio=DEMAND,
         sigma_min=SIGMA,
         qp_failures=int(getattr(controller.law, "failures", 0)),
+        e_P_true=EP_true,
+        e_rp_true=ERP_true,
+        T_world_base=T_wb,
     )

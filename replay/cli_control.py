@@ -148,16 +148,24 @@ def _print_summary(result: TrackingResult, source: str) -> None:
     table = Table(show_edge=False, show_header=False)
     table.add_column(style="bold")
     table.add_column(justify="right")
-    rows = (
+    rows = [
         ("max |e_P| [m]", f"{s['e_P_max']:.3e}"),
         ("rms |e_P| [m]", f"{s['e_P_rms']:.3e}"),
         ("max |e_rp|", f"{s['e_rp_max']:.3e}"),
         ("rms |e_rp|", f"{s['e_rp_rms']:.3e}"),
         ("max angle(z_e, z_d) [deg]", f"{s['alpha_max_deg']:.3f}"),
-        ("peak joint speed / limit", f"{s['q_dot_peak_ratio']:.3f}"),
+        ("peak joint speed / limit (applied)", f"{s['q_dot_peak_ratio']:.3f}"),
+        ("peak joint speed / limit (demanded)", f"{s['q_dot_demand_peak_ratio']:.3f}"),
         ("time holding [s]", f"{s['time_holding_s']:.3f}"),
         ("time at joint limits [s]", f"{s['time_at_joint_limits_s']:.3f}"),
-    )
+    ]
+    if result.has_truth:
+        rows += [
+            ("max |e_P| against the truth [m]", f"{s['e_P_true_max']:.3e}"),
+            ("rms |e_P| against the truth [m]", f"{s['e_P_true_rms']:.3e}"),
+            ("max |e_rp| against the truth", f"{s['e_rp_true_max']:.3e}"),
+            ("rms |e_rp| against the truth", f"{s['e_rp_true_rms']:.3e}"),
+        ]
     for name, value in rows:
         table.add_row(Text(name), value)
     if s["qp_failures"]:
@@ -204,6 +212,22 @@ def control(
         str | None,
         typer.Option("--topic", help="Pose topic of a log (default: its ground truth)."),
     ] = None,
+    truth: Annotated[
+        Path | None,
+        typer.Option(
+            "--truth",
+            help="True camera poses (a TUM text file, or a log's ground truth): the errors are also scored against the task they give.",
+            metavar="FILE",
+        ),
+    ] = None,
+    latency: Annotated[
+        str,
+        typer.Option(
+            "--latency",
+            help="Seconds from a pose's stamp to its arrival at the controller, which holds the newest arrived pose (reference=hold; --set predict=true extrapolates it). 'measured' is for vico replay only.",
+            metavar="SECONDS",
+        ),
+    ] = "0",
     duration: Annotated[
         float | None,
         typer.Option("--duration", help="Simulated time [s] (default: the whole stream)."),
@@ -223,7 +247,7 @@ def control(
     with it); poses do not depend on it."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from vico.control.config import control_config, gains_from
+    from vico.control.config import control_config, gains_from, parse_latency
     from vico.control.laws import LAWS
     from vico.control.simulate import SCENARIOS, scenario_path, simulate
     from vico.datasets.errors import ControlError
@@ -244,6 +268,10 @@ def control(
     if duration is not None and not duration > 0:
         msg = f"--duration must be positive [s], got {duration}"
         raise ControlError(msg)
+    delay = parse_latency(latency)
+    if delay == "measured":
+        msg = "--latency measured needs each estimate's processing time, which only vico replay records; give a number of seconds"
+        raise ControlError(msg)
     gain_values = _assignments(gains or [], "--gains")
     setting_values = _assignments(settings or [], "--set")
     if "gains" in setting_values:
@@ -262,6 +290,7 @@ def control(
         assert poses is not None
         source = read_pose_file(poses, topic, log_options)
         label = str(poses)
+    true_poses = None if truth is None else read_pose_file(truth, None, log_options)
 
     with Progress(
         TextColumn("[progress.description]{task.description}"),
@@ -282,6 +311,8 @@ def control(
             config,
             duration_s=None if isinstance(source, CameraPath) else duration,
             progress=report,
+            truth=true_poses,
+            latency=delay,
         )
 
     if out is not None:

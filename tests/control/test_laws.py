@@ -89,8 +89,11 @@ def test_dls_closed_loop_through_a_stretched_arm(robot: KukaLWR4) -> None:
     assert damped.sigma_min[last].max() < 0.02  # it sits at the singularity, at rest
     assert damped.speed_ratio[last].max() < 0.05
     assert damped.e_P_norm[-1] == pytest.approx(0.995 - 0.988, abs=1e-3)
-    # the plain pseudoinverse asks for many times the joint speed limits there
-    assert plain.speed_ratio[last].min() > 10.0
+    # the plain pseudoinverse asks for many times the joint speed limits there; the command
+    # applied is scaled down to them
+    assert plain.speed_demand_ratio[last].min() > 10.0
+    assert plain.speed_ratio.max() <= 1.0
+    np.testing.assert_allclose(plain.speed_ratio[last], 1.0, rtol=1e-12)
 
 
 @pytest.mark.parametrize("law", ["ta", "pg"])

@@ -29,6 +29,7 @@ METRIC_KEYS = {
     "control.e_rp_max",
     "control.e_rp_rms",
     "control.q_dot_peak_ratio",
+    "control.q_dot_demand_peak_ratio",
     "control.time_holding_s",
     "control.time_at_joint_limits_s",
 }
