@@ -69,6 +69,25 @@ End = Annotated[
     float | None, typer.Option("--end", help="End time, seconds after the log's first stamp.")
 ]
 NoMcap = Annotated[bool, typer.Option("--no-mcap", help="Do not write poses.mcap.")]
+Latency = Annotated[
+    str,
+    typer.Option(
+        "--latency",
+        help="When an estimate reaches the controller: its frame's stamp plus SECONDS, or plus "
+        "that frame's processing time (measured). Held between arrivals; --control-set "
+        "predict=true extrapolates it to the current instant.",
+        metavar="SECONDS|measured",
+    ),
+]
+RobotBase = Annotated[
+    str,
+    typer.Option(
+        "--robot-base",
+        help="Where the robot stands: auto (a vico log's own base, else the base that makes the "
+        "task feasible for most of the camera path) or x,y,z[,yaw_deg] in the world frame.",
+        metavar="auto|x,y,z[,yaw_deg]",
+    ),
+]
 
 
 def _items(text: str | None) -> list[str]:
@@ -93,11 +112,17 @@ def _replay_options(
     no_mcap: bool,
     log_options: Any,
     estimate_T_body_cam: bool = False,
+    latency: str = "0",
+    robot_base: str = "auto",
 ) -> Any:
+    from vico.control.config import parse_latency
+    from vico.control.placement import parse_robot_base
     from vico.datasets.config import load_config_file, parse_assignments
     from vico.datasets.errors import LogError
 
     from .run import ReplayOptions
+
+    parse_robot_base(robot_base)  # a bad value fails here, before any work
 
     for path, what in (
         (markers, "marker map"),
@@ -125,6 +150,8 @@ def _replay_options(
         log_options=log_options,
         write_mcap=not no_mcap,
         estimate_T_body_cam=estimate_T_body_cam,
+        latency=parse_latency(latency),
+        robot_base=robot_base.strip(),
     )
 
 
@@ -222,6 +249,8 @@ def replay_command(
     intrinsics: Intrinsics = None,
     gt_T_body_cam: GtTBodyCam = None,
     t_offset: TOffset = 0.0,
+    latency: Latency = "0",
+    robot_base: RobotBase = "auto",
 ) -> int:
     """Replay LOG through a localizer, score it, drive the controller, write the results and report."""
     from rich.progress import (
@@ -270,6 +299,8 @@ def replay_command(
         no_mcap,
         log_options,
         estimates_T_body_cam(gt_T_body_cam),
+        latency,
+        robot_base,
     )
     total = None
     with open_log(log, log_options) as opened:
@@ -377,6 +408,8 @@ def benchmark_command(
     intrinsics: Intrinsics = None,
     gt_T_body_cam: GtTBodyCam = None,
     t_offset: TOffset = 0.0,
+    latency: Latency = "0",
+    robot_base: RobotBase = "auto",
 ) -> int:
     """Run every localizer on every log; write benchmark.csv, benchmark.json and index.html.
 
@@ -428,6 +461,8 @@ def benchmark_command(
             t_offset,
         ),
         estimates_T_body_cam(gt_T_body_cam),
+        latency,
+        robot_base,
     )
     # the config file and --set items are sorted out per localizer
     configs = localizer_configs(names, shared.localizer_config)

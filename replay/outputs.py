@@ -45,6 +45,7 @@ OUTPUT_TOPICS = {
     "x_d": "/vico/task/x_d",
     "tool": "/vico/robot/tool",
     "joints": "/joint_states",
+    "robot_base": "/tf_static",
 }
 JOINT_NAMES = tuple(f"lwr_joint_{i}" for i in range(1, 8))
 
@@ -133,7 +134,13 @@ def _write_control(w: McapLogWriter, result: Any) -> None:
         return
     x_d = encode_point_stamped_series(stamps, "world", result.x_d)
     tool = encode_point_stamped_series(stamps, "world", result.x)
-    state = encode_joint_state_series(stamps, "lwr_base", JOINT_NAMES, result.q, result.q_dot)
+    state = encode_joint_state_series(stamps, "robot_base", JOINT_NAMES, result.q, result.q_dot)
+    # where the robot stands: world -> robot_base, once, on /tf_static (latched in ROS terms)
+    T_world_base = getattr(result, "T_world_base", None)
+    base = np.eye(4) if T_world_base is None else np.asarray(T_world_base, dtype=np.float64)
+    position, quat = poses_to_pq(base[None])
+    static = encode_tf_series(stamps[:1], "world", "robot_base", position, quat)
+    w.write_cdr_on(w.cdr_channel("/tf_static", "tf2_msgs/msg/TFMessage"), static[0], int(stamps[0]))
     x_d_ch = w.cdr_channel(OUTPUT_TOPICS["x_d"], point)
     tool_ch = w.cdr_channel(OUTPUT_TOPICS["tool"], point)
     joints_ch = w.cdr_channel(OUTPUT_TOPICS["joints"], joints)

@@ -66,6 +66,12 @@ class ReplayOptions:
     #: solve ``T_body_cam`` by hand-eye calibration from the estimates and the ground truth
     #: (``--gt-T-body-cam estimate``) and evaluate against ``T_world_body T_body_cam``
     estimate_T_body_cam: bool = False
+    #: when a frame's estimate reaches the controller: its stamp plus this many seconds, or
+    #: plus that frame's processing time (``"measured"``)
+    latency: float | Literal["measured"] = 0.0
+    #: where the robot stands: ``auto`` (the pose a vico synthetic log carries, else the base
+    #: that makes the task feasible for most of the camera path), or ``x,y,z[,yaw_deg]``
+    robot_base: str = "auto"
 
     def __post_init__(self) -> None:
         if self.initial not in ("ground-truth", "first-marker", "identity"):
@@ -81,6 +87,13 @@ class ReplayOptions:
                 raise ReportError(msg)
         if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
             msg = f"end time {self.end_s} s is not after start time {self.start_s} s"
+            raise ReportError(msg)
+        if self.latency != "measured" and not (
+            isinstance(self.latency, int | float)
+            and math.isfinite(self.latency)
+            and self.latency >= 0
+        ):
+            msg = f"latency must be a number of seconds >= 0 or 'measured', got {self.latency!r}"
             raise ReportError(msg)
         if self.estimate_T_body_cam and self.log_options.gt_T_body_cam is not None:
             msg = "T_body_cam is both given and to be estimated; choose one"
@@ -328,6 +341,23 @@ def replay(
         localizer = build_localizer(opts.localizer, dict(opts.localizer_config), context)
         reports_in = ReportFrame(localizer.reports_in)
         start_ns, end_ns = _time_range(log, opts)
+        # where the robot stands: a given base is checked before any work; auto is resolved
+        # after the localizer, from the ground truth (or the estimates without one)
+        base_of_log = given_base = None
+        if control_cfg is not None:
+            from vico.control.placement import (
+                check_robot_base,
+                parse_robot_base,
+                robot_base_from_log,
+                scene_from_log,
+            )
+
+            parsed = parse_robot_base(opts.robot_base)
+            if isinstance(parsed, str):  # auto
+                base_of_log = robot_base_from_log(log)
+            else:
+                check_robot_base(parsed, scene_from_log(log))
+                given_base = parsed
         initial, run_start, frame_note, reference = _initial_pose(
             log, reports_in, context, opts, start_ns, end_ns
         )
@@ -405,10 +435,17 @@ def replay(
     metrics["events"] = run.stats.to_dict()
     t2 = clock()
     control = control_gt = None
+    robot_base: _RobotBase | None = None
     if control_cfg is not None:
         note("controller")
+        robot_base = _RobotBase.resolve(given_base, base_of_log, window, estimates, control_cfg)
+        latency: Any = (
+            np.asarray(run.processing_s, dtype=np.float64)
+            if opts.latency == "measured"
+            else float(opts.latency)
+        )
         control, control_gt, metrics["control"], metrics["control_gt"] = _control_stage(
-            estimates, window, opts.controller, control_cfg
+            estimates, window, opts.controller, control_cfg, latency, robot_base.T_world_base
         )
         if metrics["control_gt"] is None:
             del metrics["control_gt"]
@@ -437,6 +474,18 @@ def replay(
         },
         "controller": opts.controller,
         "control_config": config_to_dict(control_cfg) if control_cfg is not None else None,
+        "latency": {
+            "model": "measured" if opts.latency == "measured" else "constant",
+            "seconds": None if opts.latency == "measured" else float(opts.latency),
+            "note": "an estimate reaches the controller at its frame's stamp plus "
+            + (
+                "that frame's processing time (estimates.parquet: processing_s)"
+                if opts.latency == "measured"
+                else f"{float(opts.latency):g} s"
+            )
+            + ", held between arrivals at the control rate",
+        },
+        "robot_base": robot_base.to_dict() if robot_base is not None else None,
         "evaluation": config_to_dict(eval_options) if eval_options is not None else None,
         "versions": _versions(),
     }
@@ -488,8 +537,63 @@ def replay(
     return ReplayResult(target, metrics, run, seconds)
 
 
+@dataclass(frozen=True)
+class _RobotBase:
+    """Where the simulated robot stands in the world, and how that was decided."""
+
+    T_world_base: Any  # 4x4
+    source: str  # "given", "log" or "auto"
+    placement: Any = None  # control.placement.Placement for auto
+
+    @classmethod
+    def resolve(
+        cls,
+        given: Any,
+        of_log: Any,
+        window: Trajectory | None,
+        estimates: list[PoseEstimate],
+        config: Any,
+    ) -> _RobotBase:
+        if given is not None:
+            return cls(np.asarray(given, dtype=np.float64), "given")
+        if of_log is not None:
+            return cls(np.asarray(of_log, dtype=np.float64), "log")
+        from vico.control.placement import choose_robot_base
+        from vico.datasets.errors import ControlError
+
+        if window is not None and len(window) > 1:
+            poses = window.poses()
+        else:
+            usable = [e.T_world_cam for e in estimates if e.status is not Status.LOST]
+            poses = np.stack(usable) if usable else np.zeros((0, 4, 4))
+        try:
+            placement = choose_robot_base(poses, config)
+        except ControlError:  # nothing to place against: the controller will say infeasible
+            return cls(np.eye(4), "auto")
+        return cls(np.asarray(placement.T_world_base, dtype=np.float64), "auto", placement)
+
+    def to_dict(self) -> dict[str, Any]:
+        from vico.datasets.geometry import pose_to_pq
+
+        position, quat = pose_to_pq(self.T_world_base)
+        out: dict[str, Any] = {
+            "source": self.source,
+            "position": position.tolist(),
+            "quaternion_xyzw": quat.tolist(),
+            "T_world_base": self.T_world_base.tolist(),
+        }
+        if self.placement is not None:
+            out["auto"] = self.placement.to_dict()
+        return out
+
+
 def _control_stage(
-    estimates: list[PoseEstimate], window: Trajectory | None, law: str, config: Any
+    estimates: list[PoseEstimate],
+    window: Trajectory | None,
+    law: str,
+    config: Any,
+    latency: Any = 0.0,
+    T_world_base: Any = None,
 ) -> tuple[Any, Any, dict[str, Any], dict[str, Any] | None]:
     """The controller on the estimates and (in a forked child, beside it) on the ground truth:
     both runs and their ``metrics.json`` sections. A run that cannot control (no usable pose,
@@ -498,14 +602,14 @@ def _control_stage(
     from vico.datasets.errors import ControlError
 
     on_truth = (
-        forked.start(_simulate, window, law, config)
+        forked.start(_simulate, window, law, config, window, 0.0, T_world_base)
         if window is not None and len(window) > 1
         else None
     )
     try:
         if any(e.status is not Status.LOST for e in estimates):
             try:
-                control = _simulate(estimates, law, config)
+                control = _simulate(estimates, law, config, window, latency, T_world_base)
                 section: dict[str, Any] = _control_metrics(control)
             except ControlError as exc:
                 control, section = None, {"status": "infeasible", "reason": str(exc)}
@@ -531,10 +635,26 @@ def _control_metrics(run: Any) -> dict[str, Any]:
     return {"status": "ok"} | {k.split(".", 1)[1]: v for k, v in run.metrics().items()}
 
 
-def _simulate(source: Any, law: str, config: Any) -> Any:
+def _simulate(
+    source: Any,
+    law: str,
+    config: Any,
+    truth: Trajectory | None = None,
+    latency: Any = 0.0,
+    T_world_base: Any = None,
+) -> Any:
+    """One closed-loop run on ``source``, scored also against the task of ``truth``."""
     from vico.control import simulate
 
-    return simulate(source, law, config, strict_start=False)
+    return simulate(
+        source,
+        law,
+        config,
+        strict_start=False,
+        truth=truth if truth is not None and len(truth) > 1 else None,
+        latency=latency,
+        T_world_base=T_world_base,
+    )
 
 
 def _write_poses(

@@ -93,8 +93,16 @@ def test_a_replay_writes_the_same_files_with_its_stages_forked_or_not(
     assert sorted(p.name for p in folders[0].iterdir()) == sorted(
         p.name for p in folders[1].iterdir()
     )
-    for name in ("poses.mcap", "estimates.parquet", "control.parquet", "control_gt.parquet"):
+    for name in ("poses.mcap", "control.parquet", "control_gt.parquet"):
         assert (folders[0] / name).read_bytes() == (folders[1] / name).read_bytes(), name
+    # estimates.parquet: equal but for the frames' measured processing times
+    from vico.reports.estimates import PROCESSING_COLUMN
+    from vico.reports.tables import read_parquet
+
+    tables = [read_parquet(f / "estimates.parquet") for f in folders]
+    assert set(tables[0]) == set(tables[1]) and PROCESSING_COLUMN in tables[0]
+    for column in set(tables[0]) - {PROCESSING_COLUMN}:
+        np.testing.assert_array_equal(tables[0][column], tables[1][column], err_msg=column)
     metrics = [json.loads((f / "metrics.json").read_text()) for f in folders]
     for m in metrics:
         m.pop("timing")

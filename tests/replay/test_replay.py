@@ -137,6 +137,16 @@ def test_poses_mcap_reads_back_through_rosbags_and_evo(replayed: Path) -> None:
             for c, _, r in reader.messages(connections=tf)
         }
         assert frames == {"camera_est", "camera_gt"}
+        static = [c for c in reader.connections if c.topic == OUTPUT_TOPICS["robot_base"]]
+        (base,) = [
+            reader.deserialize(r, c.msgtype) for c, _, r in reader.messages(connections=static)
+        ]
+        (tf_base,) = base.transforms
+        assert (tf_base.header.frame_id, tf_base.child_frame_id) == ("world", "robot_base")
+        config = json.loads((replayed / rd.CONFIG).read_text())
+        x, y, z = config["robot_base"]["position"]
+        t = tf_base.transform.translation
+        np.testing.assert_allclose([t.x, t.y, t.z], [x, y, z], atol=1e-12)
 
 
 def test_ros_covariance_rotates_the_rotation_block() -> None:
@@ -290,3 +300,56 @@ def test_an_internal_failure_is_one_line_and_exit_1(
     assert "internal error: ZeroDivisionError: float division by zero" in err[0]
     assert "Traceback" not in err[0]
     assert not (tmp_path / "handheld").exists()
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--latency", "-0.1"], "--latency must be a number of seconds >= 0 or 'measured'"),
+        (["--latency", "soon"], "--latency must be a number of seconds >= 0 or 'measured'"),
+        (["--robot-base", "left"], "--robot-base must be auto or x,y,z[,yaw_deg], got 'left'"),
+        (["--robot-base", "1,2"], "--robot-base takes 3 or 4 numbers"),
+        (["--robot-base", "0.1,0.2,-0.3"], "is inside the table"),
+    ],
+)
+def test_bad_latency_and_robot_base_are_one_line(
+    small_logs: dict[str, Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    extra: list[str],
+    message: str,
+) -> None:
+    code = main(_replay_args(small_logs["handheld"], tmp_path, *extra))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "handheld").exists()
+
+
+def test_measured_latency_and_a_given_base_reach_the_controller(
+    small_logs: dict[str, Path], tmp_path: Path
+) -> None:
+    """--latency measured holds each estimate from its stamp plus its frame's processing time;
+    the run is recorded as such, and --robot-base places the robot where it is told."""
+    code = main(
+        _replay_args(
+            small_logs["handheld"],
+            tmp_path,
+            "--latency",
+            "measured",
+            "--robot-base",
+            "0.05,0,0,10",
+            "--no-mcap",
+        )
+    )
+    assert code == 0
+    folder = tmp_path / "handheld" / "marker"
+    config = json.loads((folder / rd.CONFIG).read_text())
+    assert config["latency"]["model"] == "measured" and config["latency"]["seconds"] is None
+    assert config["robot_base"]["source"] == "given"
+    np.testing.assert_allclose(config["robot_base"]["position"], [0.05, 0.0, 0.0], atol=1e-12)
+    T = np.asarray(config["robot_base"]["T_world_base"])
+    np.testing.assert_allclose(np.degrees(np.arctan2(T[1, 0], T[0, 0])), 10.0, atol=1e-9)
+    metrics = json.loads((folder / rd.METRICS).read_text())
+    assert metrics["control"]["status"] == "ok"
+    assert np.isfinite(metrics["control"]["e_P_true_rms"])
