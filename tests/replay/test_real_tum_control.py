@@ -50,5 +50,7 @@ def test_auto_robot_base_lets_the_controller_run_on_a_real_recording(tmp_path: P
     # a localizer with centimetre errors moves the robot off the true task by about as much
     ate = metrics["ape"]["trans_part"]["rmse"]
     assert metrics["control"]["e_P_true_rms"] >= metrics["control_gt"]["e_P_true_rms"]
-    assert metrics["control"]["e_P_true_rms"] < metrics["control_gt"]["e_P_true_rms"] + 5 * ate + 0.02
+    assert (
+        metrics["control"]["e_P_true_rms"] < metrics["control_gt"]["e_P_true_rms"] + 5 * ate + 0.02
+    )
     assert config["latency"]["model"] == "constant" and config["latency"]["seconds"] == 0.0
