@@ -228,6 +228,14 @@ def control(
             metavar="SECONDS",
         ),
     ] = "0",
+    robot_base: Annotated[
+        str,
+        typer.Option(
+            "--robot-base",
+            help="Where the robot stands: auto (for --scenario and a vico log, their own base; else the base that makes the task feasible for most of the poses, or of --truth) or x,y,z[,yaw_deg] in the poses' frame.",
+            metavar="auto|x,y,z[,yaw_deg]",
+        ),
+    ] = "auto",
     duration: Annotated[
         float | None,
         typer.Option("--duration", help="Simulated time [s] (default: the whole stream)."),
@@ -268,6 +276,9 @@ def control(
     if duration is not None and not duration > 0:
         msg = f"--duration must be positive [s], got {duration}"
         raise ControlError(msg)
+    from vico.control.placement import parse_robot_base
+
+    given_base = parse_robot_base(robot_base)
     delay = parse_latency(latency)
     if delay == "measured":
         msg = "--latency measured needs each estimate's processing time, which only vico replay records; give a number of seconds"
@@ -291,6 +302,9 @@ def control(
         source = read_pose_file(poses, topic, log_options)
         label = str(poses)
     true_poses = None if truth is None else read_pose_file(truth, None, log_options)
+    T_world_base, base_note = _robot_base(
+        given_base, poses, source, true_poses, config, log_options
+    )
 
     with Progress(
         TextColumn("[progress.description]{task.description}"),
@@ -313,6 +327,7 @@ def control(
             progress=report,
             truth=true_poses,
             latency=delay,
+            T_world_base=T_world_base,
         )
 
     if out is not None:
@@ -321,9 +336,54 @@ def control(
         out_console.print(json.dumps(result.metrics(), indent=2), markup=False, highlight=False)
     else:
         _print_summary(result, label)
+        position = ", ".join(f"{v:.3f}" for v in base_note["position"])
+        out_console.print(f"robot base ({base_note['source']}): ({position}) m", markup=False)
         if out is not None:
             out_console.print(f"wrote {out / 'control.parquet'} and {out / 'metrics.json'}")
     return 0
+
+
+def _robot_base(
+    given: Any,
+    poses: Path | None,
+    source: Any,
+    truth: Any,
+    config: Any,
+    log_options: Any,
+) -> tuple[Any, dict[str, Any]]:
+    """``T_world_base`` for ``vico control`` and what to say about it: the given base; for
+    ``auto`` a paper scenario's (the origin) or a vico log's own, else the base that makes the
+    task feasible for most of the true poses (or of the poses without ``--truth``)."""
+    import numpy as np
+
+    from vico.control.placement import choose_robot_base, robot_base_from_log
+    from vico.datasets.geometry import pose_to_pq
+    from vico.datasets.paths import CameraPath
+
+    placement = None
+    T: Any = None
+    if not isinstance(given, str):
+        T, how = np.asarray(given, dtype=np.float64), "given"
+    elif isinstance(source, CameraPath):
+        T, how = np.eye(4), "scenario"
+    else:
+        if poses is not None and (poses.is_dir() or poses.suffix.lower() in _LOG_SUFFIXES):
+            open_log = _log_opener()
+            with open_log(poses, log_options) as log:
+                T = robot_base_from_log(log)
+        how = "log"
+        if T is None:
+            placement = choose_robot_base((truth if truth is not None else source).poses(), config)
+            T, how = np.asarray(placement.T_world_base, dtype=np.float64), "auto"
+    position, quat = pose_to_pq(T)
+    note: dict[str, Any] = {
+        "source": how,
+        "position": position.tolist(),
+        "quaternion_xyzw": quat.tolist(),
+    }
+    if placement is not None:
+        note["auto"] = placement.to_dict()
+    return T, note
 
 
 def register(app: typer.Typer) -> None:

@@ -58,6 +58,8 @@ def test_pose_file_writes_results(tmp_path: Path, capsys: pytest.CaptureFixture[
             "control",
             "--poses",
             str(tum),
+            "--robot-base",
+            "0,0,0",  # the paper's circle is around the robot at the origin
             "--law",
             "qp",
             "--gains",
@@ -203,3 +205,32 @@ def test_ground_truth_of_a_log(tmp_path: Path, capsys: pytest.CaptureFixture[str
     frame = pd.read_parquet(out / "control.parquet")
     assert frame["t"].iloc[-1] == pytest.approx(29 / 30, abs=0.005)  # the log's 30 poses at 30 Hz
     assert frame["e_P_norm"].iloc[0] < 1e-12
+
+
+def test_auto_robot_base_follows_poses_far_from_the_origin(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The paper's circle moved 3 m away: at the origin no task is feasible, auto places the
+    robot where it tracks as well as at home; a given base and a bad one."""
+    home = sample_trajectory(PaperCircle(duration=2.0), 30.0)
+    far = Trajectory(home.stamps_ns, home.positions + np.array([3.0, -2.0, 0.5]), home.quats_xyzw)
+    tum = tmp_path / "far.tum"
+    far.write_tum(tum)
+    home_tum = tmp_path / "home.tum"
+    home.write_tum(home_tum)
+    code, out, _ = run(["control", "--poses", str(tum)], capsys)
+    assert code == 0, out
+    assert "robot base (auto)" in out
+    code, shifted, _ = run(
+        ["control", "--poses", str(tum), "--robot-base", "3,-2,0.5", "--json"], capsys
+    )
+    code_home, at_home, _ = run(
+        ["control", "--poses", str(home_tum), "--robot-base", "0,0,0", "--json"], capsys
+    )
+    assert code == code_home == 0
+    a, b = json.loads(shifted), json.loads(at_home)
+    assert a["control.e_P_rms"] == pytest.approx(b["control.e_P_rms"], rel=1e-9, abs=1e-12)
+    code, _, err = run(["control", "--poses", str(tum), "--robot-base", "3,-2"], capsys)
+    assert code == 2 and "--robot-base takes 3 or 4 numbers" in err
+    code, _, err = run(["control", "--poses", str(tum), "--robot-base", "0,0,0"], capsys)
+    assert code == 2 and "beyond the task-limit sphere" in err
