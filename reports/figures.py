@@ -521,9 +521,12 @@ def _estimate_path_traces(
     return traces, Decimation(len(idx), n, "stride, status changes and jumps kept")
 
 
-def top_view_figure(data: PathData, max_points: int = MAX_POINTS) -> Figure:
+def top_view_figure(
+    data: PathData, max_points: int = MAX_POINTS, robot_base: ArrayLike | None = None
+) -> Figure:
     """Fig. 5: x-y projection of the ground truth and the estimate coloured by status, LOST
-    stamps marked at the true position, outliers marked, the robot base at the origin."""
+    stamps marked at the true position, outliers marked, the robot base at ``robot_base``
+    (``T_world_base``), else at the origin."""
     traces: list[dict[str, Any]] = []
     notes: list[str] = []
     if data.reference_xyz is not None and len(data.reference_xyz):
@@ -571,13 +574,14 @@ def top_view_figure(data: PathData, max_points: int = MAX_POINTS) -> Figure:
                 },
             }
         )
+    where = [0.0, 0.0] if robot_base is None else np.asarray(robot_base, float)[:2, 3].tolist()
     traces.append(
         {
             "type": "scatter",
-            "x": [0.0],
-            "y": [0.0],
+            "x": [where[0]],
+            "y": [where[1]],
             "mode": "markers",
-            "name": "robot base (world origin)",
+            "name": "robot base" + (" (world origin)" if robot_base is None else ""),
             "marker": {"color": "#555555", "symbol": "circle", "size": 14, "opacity": 0.5},
         }
     )
@@ -596,9 +600,12 @@ def view_3d_figure(
     data: PathData,
     end_effector: Mapping[str, F64],
     max_points: int = MAX_POINTS,
+    robot_base: ArrayLike | None = None,
 ) -> Figure:
     """The camera path (ground truth and estimate by status) and the robot's end-effector paths
-    ``x(t)`` (one per controller run) in 3D, world frame [m], equal axis scales."""
+    ``x(t)`` (one per controller run) in 3D, world frame [m], equal axis scales; the robot's base
+    at ``robot_base`` (``T_world_base`` 4x4, its up axis drawn 0.3 m long), else at the world
+    origin."""
     traces: list[dict[str, Any]] = []
     notes: list[str] = []
     if data.reference_xyz is not None and len(data.reference_xyz):
@@ -635,15 +642,18 @@ def view_3d_figure(
             }
         )
         notes.append(Decimation(len(eidx), len(xyz), "stride").note())
+    base = np.eye(4) if robot_base is None else np.asarray(robot_base, dtype=np.float64)
+    origin, up = base[:3, 3], base[:3, 3] + 0.3 * base[:3, 2]
     traces.append(
         {
             "type": "scatter3d",
-            "x": [0.0],
-            "y": [0.0],
-            "z": [0.0],
-            "mode": "markers",
-            "name": "robot base (world origin)",
-            "marker": {"color": "#555555", "size": 6},
+            "x": [float(origin[0]), float(up[0])],
+            "y": [float(origin[1]), float(up[1])],
+            "z": [float(origin[2]), float(up[2])],
+            "mode": "lines+markers",
+            "name": "robot base" + (" (world origin)" if robot_base is None else ", its up axis"),
+            "marker": {"color": "#555555", "size": [6, 2]},
+            "line": {"color": "#555555", "width": 5},
         }
     )
     layout = {

@@ -318,7 +318,11 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
                 "Top view",
                 "Top view",
                 caption,
-                figure_data(figs.top_view_figure(paths, max_points)),
+                figure_data(
+                    figs.top_view_figure(
+                        paths, max_points, get_path(run.config, "robot_base.T_world_base")
+                    )
+                ),
             )
         )
 
@@ -445,7 +449,8 @@ def _plot_sections(run: _Run, max_points: int) -> list[PlotSection]:
     else:
         if paths is None:
             paths = figs.PathData(np.zeros(0), np.zeros((0, 3)), np.zeros(0, dtype="<U9"))
-        fig = figs.view_3d_figure(paths, ee, max_points)
+        base = get_path(run.config, "robot_base.T_world_base")
+        fig = figs.view_3d_figure(paths, ee, max_points, base)
         sections.append(PlotSection("view-3d", "3D view", "3D view", caption, figure_data(fig)))
     return sections
 

@@ -104,7 +104,7 @@ def _go_estimate_path_traces(
     return traces, Decimation(len(idx), n, "stride, status changes and jumps kept")
 
 
-def go_top_view_figure(data: PathData, max_points: int = MAX_POINTS) -> Any:
+def go_top_view_figure(data: PathData, max_points: int = MAX_POINTS, robot_base: Any = None) -> Any:
     """Fig. 5: x-y projection of the ground truth and the estimate coloured by status, LOST
     stamps marked at the true position, outliers marked, the robot base at the origin."""
     import plotly.graph_objects as go
@@ -154,12 +154,13 @@ def go_top_view_figure(data: PathData, max_points: int = MAX_POINTS) -> Any:
                 },
             )
         )
+    where = [0.0, 0.0] if robot_base is None else np.asarray(robot_base, float)[:2, 3].tolist()
     fig.add_trace(
         go.Scatter(
-            x=[0.0],
-            y=[0.0],
+            x=[where[0]],
+            y=[where[1]],
             mode="markers",
-            name="robot base (world origin)",
+            name="robot base" + (" (world origin)" if robot_base is None else ""),
             marker={"color": "#555555", "symbol": "circle", "size": 14, "opacity": 0.5},
         )
     )
@@ -178,6 +179,7 @@ def go_view_3d_figure(
     data: PathData,
     end_effector: Mapping[str, F64],
     max_points: int = MAX_POINTS,
+    robot_base: Any = None,
 ) -> Any:
     """The camera path (ground truth and estimate by status) and the robot's end-effector paths
     ``x(t)`` (one per controller run) in 3D, world frame [m], equal axis scales."""
@@ -217,14 +219,17 @@ def go_view_3d_figure(
             )
         )
         notes.append(Decimation(len(eidx), len(xyz), "stride").note())
+    base = np.eye(4) if robot_base is None else np.asarray(robot_base, dtype=np.float64)
+    origin, up = base[:3, 3], base[:3, 3] + 0.3 * base[:3, 2]
     fig.add_trace(
         go.Scatter3d(
-            x=[0.0],
-            y=[0.0],
-            z=[0.0],
-            mode="markers",
-            name="robot base (world origin)",
-            marker={"color": "#555555", "size": 6},
+            x=[float(origin[0]), float(up[0])],
+            y=[float(origin[1]), float(up[1])],
+            z=[float(origin[2]), float(up[2])],
+            mode="lines+markers",
+            name="robot base" + (" (world origin)" if robot_base is None else ", its up axis"),
+            marker={"color": "#555555", "size": [6, 2]},
+            line={"color": "#555555", "width": 5},
         )
     )
     fig.update_layout(
@@ -791,3 +796,23 @@ def test_true_task_figure_overlays_the_runs() -> None:
     np.testing.assert_allclose(by[("driven by the estimate", "y2")], 0.02, rtol=1e-6)
     without = {k: v for k, v in tables["estimate"].items() if k != "e_rp_true"}
     assert figures.true_task_figure({"estimate": without}) is None
+
+
+def test_the_views_draw_the_robot_base_where_it_stands() -> None:
+    """A placed base (config.json's robot_base) is drawn there in both views, and the same
+    figures as plotly's."""
+    data = PathData(
+        np.array([0.0, 1.0]),
+        np.array([[1.0, 0.0, 0.5], [1.1, 0.1, 0.5]]),
+        np.array(["TRACKING"] * 2),
+    )
+    base = np.eye(4)
+    base[:3, 3] = [2.0, -1.0, 0.7]
+    top = figures.top_view_figure(data, robot_base=base)
+    (marker,) = [t for t in top["data"] if t["name"] == "robot base"]
+    assert (marker["x"], marker["y"]) == ([2.0], [-1.0])
+    view = figures.view_3d_figure(data, {}, robot_base=base)
+    (axis,) = [t for t in view["data"] if t["name"].startswith("robot base")]
+    np.testing.assert_allclose([axis["x"], axis["y"], axis["z"]], [[2, 2], [-1, -1], [0.7, 1.0]])
+    assert_same_figure(top, go_top_view_figure(data, robot_base=base))
+    assert_same_figure(view, go_view_3d_figure(data, {}, robot_base=base))
