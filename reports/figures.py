@@ -426,6 +426,11 @@ class ControlSummary:
     alpha_max_deg: float
     duration_s: float
     steps: int
+    #: against the task of the true camera pose (NaN when the table has no such columns)
+    e_P_true_max: float = math.nan  # [m]
+    e_P_true_rms: float = math.nan  # [m]
+    e_rp_true_max: float = math.nan
+    q_dot_demand_peak_ratio: float = math.nan
 
 
 def _column(table: ControlTable, name: str, dtype: Any = None) -> NDArray[Any]:
@@ -452,7 +457,28 @@ def control_summary(table: ControlTable) -> ControlSummary:
         alpha_max_deg=float(_column(table, "alpha_deg", np.float64).max()),
         duration_s=float(t[-1] - t[0]) if t.size else 0.0,
         steps=len(t),
+        **_true_task_summary(table),
     )
+
+
+def _true_task_summary(table: ControlTable) -> dict[str, float]:
+    """``e_P_true_max``, ``e_P_true_rms`` [m], ``e_rp_true_max`` (steps without a true pose
+    left out) and ``q_dot_demand_peak_ratio``, for the columns the table has."""
+    out: dict[str, float] = {}
+    if all(c in table for c in TRUE_TASK_COLUMNS):
+        e = np.column_stack([_column(table, f"e_P_true_{a}", np.float64) for a in "xyz"])
+        norm = np.sqrt(np.einsum("ij,ij->i", e, e))
+        rp = np.abs(_column(table, "e_rp_true", np.float64))
+        if np.isfinite(norm).any():
+            out["e_P_true_max"] = float(np.nanmax(norm))
+            out["e_P_true_rms"] = float(np.sqrt(np.nanmean(norm**2)))
+        if np.isfinite(rp).any():
+            out["e_rp_true_max"] = float(np.nanmax(rp))
+    if "speed_demand_ratio" in table:
+        out["q_dot_demand_peak_ratio"] = float(
+            _column(table, "speed_demand_ratio", np.float64).max()
+        )
+    return out
 
 
 # ----------------------------------------------------------------------------- top view / 3D

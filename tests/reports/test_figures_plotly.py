@@ -816,3 +816,28 @@ def test_the_views_draw_the_robot_base_where_it_stands() -> None:
     np.testing.assert_allclose([axis["x"], axis["y"], axis["z"]], [[2, 2], [-1, -1], [0.7, 1.0]])
     assert_same_figure(top, go_top_view_figure(data, robot_base=base))
     assert_same_figure(view, go_view_3d_figure(data, {}, robot_base=base))
+
+
+def test_control_summary_has_the_true_task_figures() -> None:
+    t = np.arange(4) * 0.005
+    table = {
+        "t": t,
+        "e_P_norm": np.full(4, 0.01),
+        "e_rp": np.zeros(4),
+        "e_P_true_x": np.array([0.03, np.nan, 0.0, 0.0]),
+        "e_P_true_y": np.array([0.04, np.nan, 0.0, 0.0]),
+        "e_P_true_z": np.zeros(4),
+        "e_rp_true": np.array([-0.2, np.nan, 0.1, 0.0]),
+        "state": np.array(["feasible"] * 4),
+        "at_joint_limit": np.zeros(4, dtype=bool),
+        "speed_ratio": np.array([0.5, 1.0, 1.0, 0.2]),
+        "speed_demand_ratio": np.array([0.5, 3.0, 1.5, 0.2]),
+        "alpha_deg": np.zeros(4),
+    }  # fmt: skip
+    s = figures.control_summary(table)
+    assert s.e_P_true_max == pytest.approx(0.05)
+    assert s.e_P_true_rms == pytest.approx(np.sqrt(0.05**2 / 3))  # the NaN step left out
+    assert s.e_rp_true_max == pytest.approx(0.2)
+    assert (s.q_dot_peak_ratio, s.q_dot_demand_peak_ratio) == (1.0, 3.0)
+    del table["e_rp_true"], table["speed_demand_ratio"]
+    assert np.isnan(figures.control_summary(table).e_P_true_rms)
