@@ -929,6 +929,11 @@ def _control_columns(table: ControlTable, timeline: Timeline | None) -> dict[str
         codes[state == name] = code
     out["state_code"] = codes
     out["at_joint_limit_num"] = _column(table, "at_joint_limit", bool).astype(np.float64)
+    # the command the law demanded, before the scaling to the speed limits (older tables kept
+    # it in speed_ratio)
+    demand = "speed_demand_ratio" if "speed_demand_ratio" in table else "speed_ratio"
+    if demand in table:
+        out["demand_ratio"] = _column(table, demand, np.float64)
     return out
 
 
@@ -987,7 +992,9 @@ _CONTROL_KINDS: dict[str, tuple[str, list[tuple[str, list[_Series]]]]] = {
             (
                 "joints",
                 [
-                    _Series("speed_ratio", "speed ratio (max |q_dot| / limit)", "#ff7f0e"),
+                    _Series(
+                        "demand_ratio", "demanded max |q_dot| / limit (before scaling)", "#ff7f0e"
+                    ),
                     _Series("at_joint_limit_num", "at a joint limit (1 = yes)", "#d62728"),
                 ],
             ),

@@ -445,6 +445,8 @@ def _go_control_columns(table: pd.DataFrame, timeline: Timeline | None) -> pd.Da
     codes = {s: i for i, s in enumerate(states)}
     out["state_code"] = [codes[str(s)] for s in table["state"].astype(str)]
     out["at_joint_limit_num"] = table["at_joint_limit"].to_numpy(bool).astype(np.float64)
+    demand = "speed_demand_ratio" if "speed_demand_ratio" in table.columns else "speed_ratio"
+    out["demand_ratio"] = table[demand].to_numpy(np.float64)
     return out
 
 
