@@ -259,33 +259,63 @@ class ProjectedGradient(_DLSLaw):
 
 
 class QPLaw(_DLSLaw):
-    """Positional task as the objective, the pointing cone as a true inequality, joint limits
-    as bounds; solved with ``qpsolvers`` (daqp or proxqp).
+    """Positional task as the objective, the pointing cone as a hard inequality wherever it can
+    be met, joint limits as bounds; solved with ``qpsolvers`` (daqp or proxqp).
 
-    Decision variables ``(q_dot, s)``: minimize
-    ``1/2 |J_P q_dot - (x_d_dot + K_P e_P)|^2 + w/2 |q_dot|^2 + w_s/2 |q_dot - q_dot_prev|^2
-    + c s`` (``w`` a small regularization, ``w_s`` damps step-to-step chattering of the
-    solution when constraints switch, ``q_dot_prev`` the last step's command) subject to
+    Each step minimizes over ``q_dot`` [rad/s]
+    ``1/2 |J_P q_dot - (x_d_dot + K_P e_P)|^2 + w/2 |q_dot|^2 + w_s/2 |q_dot - q_dot_prev|^2``
+    (TA's positional feedback as the target velocity, in m^2/s^2; ``w`` =
+    ``qp_regularization`` and ``w_s`` = ``qp_smoothing`` in m^2/rad^2, the latter only when
+    the step continues from the configuration the last one commanded, ``q_dot_prev`` its
+    command) subject to
 
-    - the cone ``angle(z_e, z_d) <= alpha_max``, i.e. ``f = z_d^T z_e >= c = cos(alpha_max -
-      margin)``, linearized as ``df/dt = J_rp q_dot + z_d_dot^T z_e >= -k_cone (f - c) - s``
-      (the boundary is approached at most exponentially, and regained from outside). Three
-      terms absorb the error of the linearization over one period: the small ``margin``
-      (``cone_margin_deg``); the second-order bound ``Ts^2 |omega|^2 / 2`` of the step, with
-      the tool's angular speed ``omega`` of the last step; and, when the configuration is the
-      one the last step commanded, the shortfall of ``f`` against the last step's linear
-      prediction (an unmodelled motion of ``z_d``, say) added to the next step's demand;
-      ``s >= 0`` with the exact penalty ``c`` keeps the problem feasible when the cone cannot
-      be regained within the velocity limits, and is zero otherwise;
     - ``max(-q_dot_max, k_joint (q_min - q)) <= q_dot <= min(q_dot_max, k_joint (q_max - q))``
       with ``k_joint <= 1 / Ts``: the integrated configuration stays within its limits, joints
-      slow down as they approach them (no sudden stop that the cone could not follow), and no
-      joint exceeds its speed.
+      slow down as they approach them, and no joint exceeds its speed;
+    - the cone ``angle(z_e, z_d) <= alpha_max``, i.e. ``f = z_d^T z_e >= c = cos(alpha_max -
+      margin)`` (``margin`` = ``cone_margin_deg``), at the next step. With ``z_n`` the
+      pointing direction the feed-forward predicts for it (``z_d + Ts z_d_dot`` normalized;
+      ``z_d`` without feed-forward), ``f_n = z_n^T z_e`` and its gradient ``J_n = (z_e x
+      z_n)^T J_O``, the next ``f`` is predicted as ``f_n + Ts J_n q_dot + D - L`` and bounded
+      below by ``c`` inside the cone (``f >= c``), where also ``f_n + Ts J_n q_dot >= f -
+      k_cone Ts (f - c)`` (the boundary is approached at most exponentially), and by ``f +
+      k_cone Ts (c - f)`` outside it (the cone is regained exponentially at rate ``k_cone``).
+      ``D <= 0`` is the last step's shortfall against the direction it predicted, ``(z_d -
+      z_n_prev)^T z_e`` (the motion of ``z_d`` the feed-forward missed, at most
+      :attr:`RESIDUAL_CAP`), assumed to repeat; ``L >= 0`` the second-order loss of the
+      linear prediction, ``f_n + Ts J_n q_dot - z_n^T z_e(q + Ts q_dot)``: the last step's,
+      and when ``f`` evaluated at the candidate's configuration misses its bound, the
+      candidate's own (the QP is solved again, at most :attr:`MAX_CORRECTIONS` times;
+      :attr:`corrections` counts them). Neither term enters the exponential bound, so that
+      close to the cone's axis, where ``J_n ~ sin(alpha)`` vanishes, it never asks ``f`` to
+      grow.
+
+    Over the joint bounds ``J_n q_dot`` is at most ``r_max = sum_i max(J_n_i lb_i, J_n_i
+    ub_i)``, so whether the cone can be met is known before the solve. Where the bound asks a
+    rate ``r > r_max`` (the cone is out of reach in one step, or cannot be regained at rate
+    ``k_cone``), it becomes ``J_n q_dot >= theta r_max`` (``theta`` =
+    :attr:`INFEASIBLE_FRACTION`: the cone is still regained, at a fraction of the fastest rate)
+    and the objective gains TA's weighting of the pointing rate, ``w_c/2 (J_n q_dot - r)^2``
+    (``w_c`` = :attr:`INFEASIBLE_WEIGHT` [m^2]), so that the joints' remaining capacity tracks
+    the position as TA's least squares would; :attr:`feasible` is false for that step and
+    :attr:`slack` is ``r - r_max`` [1/s]. The QP always has a solution; should the solver still
+    return none, the step commands zero (:attr:`failures` counts them).
     """
 
     name: ClassVar[str] = "qp"
-    SLACK_COST = 1e3  # exact penalty of the cone slack
-    SLACK_CURVATURE = 1e-8  # keeps the Hessian positive definite
+    #: Where the cone cannot be met, it is regained at least at this fraction of the largest
+    #: rate ``J_n q_dot`` [1/s] the joint bounds allow.
+    INFEASIBLE_FRACTION = 0.1
+    #: Where the cone cannot be met, weight [m^2] of ``(J_n q_dot - r)^2`` [1/s^2] beside the
+    #: positional objective [m^2/s^2]: 1, the balance of TA's least squares.
+    INFEASIBLE_WEIGHT = 1.0
+    #: Largest shortfall of ``f`` per step taken from the unpredicted motion of ``z_d`` (a jump
+    #: of the reference, e.g. when the task leaves the holding state, counts this much).
+    RESIDUAL_CAP = 1e-3
+    #: Solves again with the candidate's own second-order loss at most this many times.
+    MAX_CORRECTIONS = 3
+    #: ``f`` at the candidate's configuration may fall short of the prediction by this much.
+    PREDICTION_TOLERANCE = 1e-10
 
     def __init__(self, robot: KukaLWR4, config: ControlConfig) -> None:
         super().__init__(robot, config)
@@ -308,82 +338,133 @@ class QPLaw(_DLSLaw):
         self.ts = config.ts
         n = robot.n
         self.w = config.qp_regularization
-        self._P = np.zeros((n + 1, n + 1))
-        self._c = np.zeros(n + 1)
-        self._G = np.zeros((1, n + 1))
-        self._G[0, n] = -1.0
-        self._h = np.zeros(1)
-        self._lb = np.zeros(n + 1)
-        self._ub = np.full(n + 1, np.inf)
-        self._reg = self.w * np.eye(n)
         self.w_smooth = config.qp_smoothing
+        self._P = np.zeros((n, n))
+        self._c = np.zeros(n)
+        self._G = np.zeros((1, n))
+        self._h = np.zeros(1)
+        self._lb = np.zeros(n)
+        self._ub = np.zeros(n)
+        self._reg = self.w * np.eye(n)
         self._smooth = self.w_smooth * np.eye(n)
-        self._q_dot_prev = np.zeros(n)
-        self._omega2_prev = 0.0
         self._neg_speed = -robot.limits.velocity
         # joints approach their position limits at most exponentially at rate k_joint, and no
         # faster than reaching them in one period
         self.k_joint = min(config.gains.k_joint, 1.0 / self.ts)
         self._lower_k = robot.limits.lower * self.k_joint
         self._upper_k = robot.limits.upper * self.k_joint
-        # one qpsolvers Problem over these buffers, which each step refills in place
+        # one qpsolvers Problem over these buffers, which each solve refills in place
         self._problem = qpsolvers.Problem(
             self._P, self._c, self._G, self._h, lb=self._lb, ub=self._ub
         )
+        self._kin_next = Kinematics(n)  # the kinematics at a candidate's next configuration
         self.failures = 0  # steps where the solver returned no solution (zero command sent)
-        self.slack = 0.0  # cone slack of the last step
-        # the last step's prediction of f at the next configuration, for the residual term
-        self._f_next = math.nan
+        self.corrections = 0  # solves repeated with a candidate's own second-order loss
+        self.infeasible_steps = 0  # steps where the cone could not be met
+        self.feasible = True  # whether the last step could meet the cone
+        self.slack = 0.0  # the rate of f the joint bounds could not give in the last step [1/s]
+        # the last step: its command, the configuration it leads to, the pointing direction it
+        # predicted for this step and its second-order loss
+        self._q_dot_prev = np.zeros(n)
         self._q_next = np.full(n, np.nan)
+        self._z_n_prev = np.zeros(3)
+        self._loss_prev = 0.0
+
+    def _solve(self) -> F64 | None:
+        """The solution of the problem in the buffers, clipped to the (exact) joint bounds, or
+        ``None`` when the solver finds none."""
+        solution = self._solve_problem(self._problem, solver=self.solver, **self._options)
+        if not solution.found or solution.x is None:
+            return None
+        x = np.asarray(solution.x, dtype=np.float64)
+        if not np.isfinite(x).all():
+            return None
+        # the box is exact: remove the solver's tolerance-level excursions from it
+        return np.minimum(np.maximum(x, self._lb), self._ub)
 
     def __call__(self, q: F64, kin: Kinematics, ref: Reference) -> F64:
         n = self.robot.n
-        e_P, e_rp, J_rp = self._tasks(kin, ref)
+        ts = self.ts
+        c_min = self.cos_max
+        e_P, e_rp, _ = self._tasks(kin, ref)
         J_P = self.position.jacobian_at(kin)
         v_P = ref.x_d_dot + self.K_P * e_P
-        P, c, G, h = self._P, self._c, self._G, self._h
+        P, c, G, h, lb, ub = self._P, self._c, self._G, self._h, self._lb, self._ub
         # continuing from the configuration the last step commanded?
         continued = abs(q - self._q_next).max() <= 1e-9
-        P[:n, :n] = J_P.T @ J_P + self._reg
-        P[n, n] = self.SLACK_CURVATURE
-        c[:n] = -(J_P.T @ v_P)
-        c[n] = self.SLACK_COST
+        np.matmul(J_P.T, J_P, out=P)
+        P += self._reg
+        np.matmul(v_P, J_P, out=c)
+        c *= -1.0
         if continued:  # w_s/2 |q_dot - q_dot_prev|^2: no step-to-step chattering
-            P[:n, :n] += self._smooth
-            c[:n] -= self.w_smooth * self._q_dot_prev
+            P += self._smooth
+            c -= self.w_smooth * self._q_dot_prev
         f = self.f_d - e_rp
-        G[0, :n] = -J_rp
-        ff = float(ref.z_d_dot @ kin.z_e)
-        residual = 0.0
+        # the pointing direction at the next step as the feed-forward predicts it (z_d when
+        # there is none), f for it at this configuration and its gradient
+        z_e = kin.z_e
+        z_n = ref.z_d + ts * ref.z_d_dot
+        z_n /= math.sqrt(float(z_n @ z_n))
+        f_n = float(z_n @ z_e)
+        J_n = np.cross(z_e, z_n) @ kin.J_O  # d(z_n^T z_e)/dq [1/rad]
+        unpredicted = 0.0  # D
+        loss = 0.0  # L
         if continued:
-            # what the linear prediction of the last step missed (curvature of f, unmodelled
-            # motion of z_d); only a shortfall tightens the constraint, by at most 1e-3 a step
-            residual = min(0.0, max(f - self._f_next, -1e-3))
-        # second-order bound of the step: |f(q + Ts q_dot) - linear| <= Ts^2 |omega|^2 / 2,
-        # with the last step's tool angular speed as the estimate of omega
-        curvature = 0.5 * self.ts * self._omega2_prev if continued else 0.0
-        h[0] = self.k_cone * (f - self.cos_max) + ff + residual / self.ts - curvature
-        lb, ub = self._lb[:n], self._ub[:n]
+            missed = float((ref.z_d - self._z_n_prev) @ z_e)
+            unpredicted = min(0.0, max(missed, -self.RESIDUAL_CAP))
+            loss = self._loss_prev
         q_k = q * self.k_joint
         np.maximum(self._neg_speed, self._lower_k - q_k, out=lb)
         np.minimum(self.robot.limits.velocity, self._upper_k - q_k, out=ub)
         np.minimum(lb, ub, out=lb)  # q exactly at a limit: keep lb <= ub
-        solution = self._solve_problem(self._problem, solver=self.solver, **self._options)
-        x = solution.x if solution.found else None
+        r_max = float(np.maximum(J_n * lb, J_n * ub).sum())  # largest J_n q_dot
+        tolerance = 1e-9 * max(1.0, abs(r_max))
+        inside = f >= c_min
+        target = c_min if inside else f + self.k_cone * ts * (c_min - f)  # f at the next step
+        approach = (f - self.k_cone * ts * (f - c_min) - f_n) / ts
+        np.negative(J_n, out=G[0])
+        q_dot: F64 | None = None
+        f_new = math.nan
+        feasible = True
+        for attempt in range(self.MAX_CORRECTIONS + 1):
+            rate = (target - f_n - unpredicted + loss) / ts  # the bound on J_n q_dot
+            if inside:
+                rate = max(rate, approach)
+            feasible = rate <= r_max - tolerance
+            if feasible:
+                h[0] = -rate
+            else:  # the cone cannot be met: regain it at theta r_max, balance the rest as TA
+                w_c = self.INFEASIBLE_WEIGHT
+                P += w_c * np.outer(J_n, J_n)
+                c -= (w_c * rate) * J_n
+                h[0] = -(min(self.INFEASIBLE_FRACTION * r_max, r_max) - tolerance)
+                self.slack = rate - r_max
+            candidate = self._solve()
+            if candidate is None:
+                break
+            q_dot = candidate
+            f_new = float(z_n @ self.robot.kinematics(q + ts * q_dot, self._kin_next).z_e)
+            if not feasible or f_new + unpredicted >= target - self.PREDICTION_TOLERANCE:
+                break
+            if attempt < self.MAX_CORRECTIONS:
+                # the linear prediction missed f by more than the assumed loss: its own loss
+                loss = f_n + ts * float(J_n @ q_dot) - f_new + 1e-12
+                self.corrections += 1
         self.sigma_min = math.nan
-        if x is None or not np.isfinite(x).all():
+        self.feasible = feasible
+        if feasible:
+            self.slack = 0.0
+        else:
+            self.infeasible_steps += 1
+        if q_dot is None:
             self.failures += 1
             self.slack = math.nan
-            self._f_next = math.nan
+            self._q_next = np.full(n, np.nan)
             return np.zeros(n)
-        self.slack = float(x[n])
-        # the box is exact: remove the solver's tolerance-level excursions from it
-        q_dot = np.minimum(np.maximum(np.asarray(x[:n], dtype=np.float64), lb), ub)
         self._q_dot_prev = q_dot
-        omega = kin.J_O @ q_dot
-        self._omega2_prev = float(omega @ omega)
-        self._q_next = q + self.ts * q_dot
-        self._f_next = f + self.ts * (float(J_rp @ q_dot) + ff)
+        self._q_next = q + ts * q_dot
+        self._z_n_prev = z_n
+        self._loss_prev = max(0.0, f_n + ts * float(J_n @ q_dot) - f_new)
         return q_dot
 
 
