@@ -51,11 +51,17 @@ PAPER_SIM1 = {"e_P_max": 2e-3, "e_rp_max": 5.4e-4}
 
 def line(label: str, result: TrackingResult) -> str:
     s = result.summary()
-    return (
+    text = (
         f"  {label:<28s} max|e_P| {s['e_P_max']:.2e} m  rms {s['e_P_rms']:.2e} m  "
         f"max|e_rp| {s['e_rp_max']:.2e}  max angle {s['alpha_max_deg']:.3f} deg  "
         f"peak speed {s['q_dot_peak_ratio']:.2f} of limit"
     )
+    if result.has_truth:
+        text += (
+            f"  | true task: max|e_P| {s['e_P_true_max']:.2e} m  rms {s['e_P_true_rms']:.2e} m"
+            f"  max|e_rp| {s['e_rp_true_max']:.2e}"
+        )
+    return text
 
 
 def localizer_stream(path: PaperCircle | PaperYaw, rate_hz: float) -> list[PoseEstimate]:
@@ -359,29 +365,43 @@ def experiment() -> None:
         "experiment (section V-B): handheld, 640x480, 40 s, TA with K_P = 1.5 I, k_rp = 1.5; paper: max||e_P|| ~ 0.14 m, max e_rp ~ 0.04"
     )
     print(
-        line(
-            "marker-ekf poses, no ff",
-            simulate(run.estimates, "ta", control_config({}, gains), strict_start=False),
-        )
+        "  (true task: the errors against the task of the true camera pose; the estimate-driven"
+        " run's own e_P leaves the localization error out)"
     )
-    if truth is not None:
+    plain = control_config({}, gains)
+    latency = np.asarray(run.processing_s, dtype=np.float64)
+    rows = [
+        ("marker-ekf poses, no ff", run.estimates, plain, 0.0),
+        ("ground-truth poses, no ff", truth, plain, 0.0),
+        (
+            "marker-ekf poses, EKF velocity ff",
+            run.estimates,
+            control_config({"feed_forward": True}, gains),
+            0.0,
+        ),
+        (
+            f"marker-ekf, measured latency (median {1e3 * np.median(latency):.1f} ms)",
+            run.estimates,
+            plain,
+            latency,
+        ),
+        ("marker-ekf, 0.1 s latency", run.estimates, plain, 0.1),
+        (
+            "marker-ekf, 0.1 s latency, predict",
+            run.estimates,
+            control_config({"predict": True}, gains),
+            0.1,
+        ),
+    ]
+    for label, source, config, lat in rows:
+        if source is None:
+            continue
         print(
             line(
-                "ground-truth poses, no ff",
-                simulate(truth, "ta", control_config({}, gains), strict_start=False),
+                label,
+                simulate(source, "ta", config, strict_start=False, truth=truth, latency=lat),
             )
         )
-    print(
-        line(
-            "marker-ekf poses, EKF velocity ff",
-            simulate(
-                run.estimates,
-                "ta",
-                control_config({"feed_forward": True}, gains),
-                strict_start=False,
-            ),
-        )
-    )
 
 
 if __name__ == "__main__":

@@ -373,7 +373,12 @@ def _camera_at_control_times(
     stream = _to_base(pose_stream(source), T_base_world)
     start = int(stream.stamps_ns[0])
     rel = (stream.stamps_ns - start).astype(np.float64) * 1e-9
-    length = float(rel[-1]) if duration_s is None else min(duration_s, float(rel[-1]))
+    end = float(rel[-1])
+    if not isinstance(source, Trajectory):
+        # LOST estimates after the last usable one keep the run going: the controller holds
+        # that pose until the last estimate's stamp, as a robot whose localizer lost track would
+        end = max(end, (max(int(e.stamp_ns) for e in source) - start) * 1e-9)
+    length = end if duration_s is None else min(duration_s, end)
     t = _control_times(length, ts)
     if latency is not None or config.predict:
         lags = np.zeros(len(rel)) if latency is None else np.asarray(latency, dtype=np.float64)
@@ -734,6 +739,10 @@ def initial_configuration(
         # what to report: the closest configuration from the start nearest to the task
         start = min(starts, key=lambda item: item[1])[0]
         best_q, best_residual = _closest_configuration(task, start)
+        if q_seed is None and best_residual <= tolerance:
+            # no seed was asked for, and the least-squares pass from the best start solves the
+            # task exactly (the damped Gauss-Newton runs stalled at joint limits)
+            return best_q
         reach = (
             f", {distance:.3f} m from the shoulder, beyond the arm's reach of {robot.reach:.3f} m"
             if beyond_reach

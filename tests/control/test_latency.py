@@ -301,7 +301,7 @@ def run_cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, s
 def test_cli_latency(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     tum = tmp_path / "camera.tum"
     circle_at_30_hz(2.0).write_tum(tum)
-    base = ["control", "--poses", str(tum), "--truth", str(tum), "--json"]
+    base = ["control", "--poses", str(tum), "--truth", str(tum), "--robot-base", "0,0,0", "--json"]
     figures = {}
     for name, extra in (
         ("on time", []),

@@ -328,7 +328,15 @@ def test_cli_scores_a_pose_file_against_a_truth_file(
     truth.write_tum(truth_file)
     poses_file = tmp_path / "biased.tum"
     moved(truth, translation(0.05, 0.0, 0.0)).write_tum(poses_file)
-    argv = ["control", "--poses", str(poses_file), "--truth", str(truth_file)]
+    argv = [
+        "control",
+        "--poses",
+        str(poses_file),
+        "--truth",
+        str(truth_file),
+        "--robot-base",
+        "0,0,0",
+    ]
     code, out, err = run_cli([*argv, "--json"], capsys)
     assert code == 0, err
     metrics = json.loads(out)
@@ -390,3 +398,34 @@ def test_desired_task_matches_the_true_task_of_a_still_camera(robot: KukaLWR4) -
     x_d_true, _ = desired_task(T)
     np.testing.assert_allclose(r.e_P_true, x_d_true - r.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(r.e_P_true[-1], [0.0, -0.02, 0.0], atol=1e-9)
+
+
+def test_lost_estimates_at_the_end_hold_the_last_pose_to_their_stamp(robot: KukaLWR4) -> None:
+    """A localizer that loses track for the last second: the robot holds the last usable pose
+    until the last estimate, and the true-task error grows while the camera moves on."""
+    truth = sample_trajectory(scenario_path("paper-circle", 4.0), 30.0)
+    T = truth.poses()
+    keep = truth.stamps_ns < truth.stamps_ns[0] + 3_000_000_000
+    estimates = [
+        PoseEstimate(int(s), T[i]) if keep[i] else PoseEstimate.lost(int(s))
+        for i, s in enumerate(truth.stamps_ns)
+    ]
+    run = simulate(estimates, "ta", ControlConfig(), robot=robot, truth=truth)
+    tracked = simulate(
+        [e for e in estimates if keep[estimates.index(e)]],
+        "ta",
+        ControlConfig(),
+        robot=robot,
+        truth=truth,
+    )
+    assert run.stamps_ns[-1] - truth.stamps_ns[-1] == pytest.approx(0, abs=5_000_000)
+    assert tracked.stamps_ns[-1] < truth.stamps_ns[0] + 3_000_000_000 + 5_000_000
+    n = len(tracked)
+    np.testing.assert_array_equal(run.q[:n], tracked.q)  # the same run up to the loss
+    # holding: the reference stays at the last usable pose's task while the camera moves on
+    held = run.x_d[n + 1 :]
+    np.testing.assert_allclose(held, np.broadcast_to(held[0], held.shape), atol=1e-12)
+    x_last, _ = desired_task(T[np.flatnonzero(keep)[-1]])
+    np.testing.assert_allclose(held[0], x_last, atol=1e-12)
+    lost_part = run.e_P_true[n:]
+    assert rms_norm(lost_part) > 5 * rms_norm(tracked.e_P_true)
