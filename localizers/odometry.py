@@ -15,6 +15,11 @@ the one loop of ``p2plane``, ``rgbd-odometry``, ``kiss-icp`` and ``orb-vo``:
    well-conditioned covariance (``max_position_std_m``, ``max_rotation_std_deg``).
 5. An accepted frame moves the motion model and may change the reference (``commit``): only
    accepted frames ever enter a keyframe or a map.
+6. The reported covariance is the registration's composed onto the reference's own
+   (:func:`~vico.localizers.uncertainty.compose_covariance`): the reference (keyframe) carries
+   the covariance its frame had when it became the reference, so a pose's covariance holds
+   everything accumulated since the first frame (whose pose is the odometry frame, exactly),
+   and grows with the drift of the chain of keyframes.
 
 A rejected frame is not the end. For up to ``max_predict_s`` after the last accepted frame
 the pose is ``PREDICTED`` by the constant-velocity model (its covariance growing with the
@@ -42,6 +47,7 @@ from vico.datasets.types import ImuSample, PoseEstimate, RGBDFrame, Status
 from .base import LocalizerContext, Need, ReportFrame
 from .clouds import Motion, OdometryFrame, require_intrinsics
 from .depth_noise import DEPTH_NOISE, DepthNoise, depth_noise
+from .uncertainty import compose_covariance
 
 __all__ = [
     "PREDICTION_NOISE",
@@ -123,8 +129,9 @@ def check_recovery_config(config: RecoveryConfig) -> None:
 class Fit:
     """A registration's result: the pose, its covariance and how well the frame fits.
 
-    ``covariance`` is over vico's ``[position, body rotation]`` of ``T_odom_cam`` (``None``:
-    singular, a degenerate scene); ``fitness`` the fraction of the frame matched;
+    ``covariance`` is over vico's ``[position in the odometry frame, body rotation]`` of
+    ``T_odom_cam`` with the reference (keyframe, map) held exact, m^2 and rad^2 (``None``:
+    singular, a degenerate scene): the template composes it onto the reference's own; ``fitness`` the fraction of the frame matched;
     ``noise_ratio`` the robust residual spread over the depth noise (NaN when the family's
     residuals are not depths, e.g. reprojection errors, which it judges itself).
     """
@@ -210,6 +217,11 @@ class OdometryLocalizer(ABC, Generic[P]):
     def reset_reference(self) -> None:
         """Forget the reference (keyframes, maps); called by ``reset``."""
 
+    def moves_reference(self, fit: Fit, new_keyframe: bool) -> bool:
+        """Whether the accepted frame of ``fit`` becomes the reference the next registrations'
+        covariances are composed onto (default: when ``commit`` made it a keyframe)."""
+        return new_keyframe
+
     @contextlib.contextmanager
     def threads(self) -> Iterator[None]:
         """The thread settings the family's library runs under during one frame."""
@@ -230,6 +242,9 @@ class OdometryLocalizer(ABC, Generic[P]):
         self._started = False
         self._misses = 0
         self._last_covariance: F64 | None = None
+        # the covariance chain: the reference's pose and accumulated covariance (odometry frame)
+        self._reference_pose = np.eye(4)
+        self._reference_covariance = np.zeros((6, 6))
         self._recent_ratios: deque[float] = deque(maxlen=_RECENT)
         self.last_check: Check | None = None
         self.reset_reference()
@@ -277,10 +292,17 @@ class OdometryLocalizer(ABC, Generic[P]):
             return self._miss(stamp, result, attempts)
 
         T = result.T_odom_cam
+        assert result.covariance is not None  # the gate rejects a singular registration
+        covariance = compose_covariance(
+            self._reference_pose, self._reference_covariance, T, result.covariance
+        )
         self._motion.accept(T, stamp)
         new_kf = self.commit(prepared, result)
+        if self.moves_reference(result, new_kf):
+            self._reference_pose = T.copy()
+            self._reference_covariance = covariance
         self._misses = 0
-        self._last_covariance = result.covariance
+        self._last_covariance = covariance
         if math.isfinite(result.noise_ratio):
             self._recent_ratios.append(result.noise_ratio)
         self.last_check = Check(
@@ -294,7 +316,7 @@ class OdometryLocalizer(ABC, Generic[P]):
             new_kf,
             result.details,
         )
-        return self.odometry_frame.estimate(stamp, T, result.covariance, self._motion.velocity())
+        return self.odometry_frame.estimate(stamp, T, covariance, self._motion.velocity())
 
     def _predicted(self, stamp_ns: int) -> F64:
         """The constant-velocity pose at ``stamp_ns``, extrapolated at most ``max_predict_s``."""
