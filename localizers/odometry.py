@@ -346,12 +346,19 @@ class OdometryLocalizer(ABC, Generic[P]):
         cov = fit.covariance
         if cov is None:
             return Miss("degenerate geometry (singular information)", details)
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        if std[:3].max() > cfg.max_position_std_m or math.degrees(std[3:].max()) > (
-            cfg.max_rotation_std_deg
-        ):
+        if self.degenerate(cov):
             return Miss("degenerate geometry", details)
         return fit
+
+    def degenerate(self, covariance: F64) -> bool:
+        """Whether a registration's covariance exceeds the configured position or rotation
+        standard deviation (``max_position_std_m``, ``max_rotation_std_deg``)."""
+        cfg = self.config
+        std = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+        return bool(
+            std[:3].max() > cfg.max_position_std_m
+            or math.degrees(std[3:].max()) > cfg.max_rotation_std_deg
+        )
 
     def _miss(self, stamp_ns: int, miss: Miss, attempts: int) -> PoseEstimate:
         if self._started:

@@ -262,3 +262,76 @@ def test_template_carries_the_initial_pose_in_the_world() -> None:
     A = relative_jacobian(T0)
     expected = A @ _expected(5, 1) @ A.T
     np.testing.assert_allclose(estimates[5].covariance, expected, rtol=1e-10, atol=1e-18)
+
+
+# -- each registration's information: its Jacobian against finite differences of its residuals
+
+
+def _numeric_jacobian(residuals: Any, T: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """``d r / d e`` of a residual function of the pose, ``e`` vico's error of ``T``."""
+    columns = []
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = h
+        columns.append((residuals(perturb_pose(T, e)) - residuals(perturb_pose(T, -e))) / (2 * h))
+    return np.stack(columns, axis=1)
+
+
+def _scene(seed: int, n: int = 200) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    T = _pose(rng, 0.7, 1.0)
+    p = rng.uniform([-1.0, -0.8, 0.5], [1.0, 0.8, 3.0], size=(n, 3))  # camera frame
+    q = p @ T[:3, :3].T + T[:3, 3] + rng.normal(scale=0.01, size=(n, 3))  # world
+    return T, p, q
+
+
+def test_point_to_point_information_finite_differences() -> None:
+    from vico.localizers.kiss import point_to_point_information
+
+    T, p, q = _scene(3)
+
+    def residuals(T_: np.ndarray) -> np.ndarray:
+        return (p @ T_[:3, :3].T + T_[:3, 3] - q).ravel()
+
+    J = _numeric_jacobian(residuals, T)
+    r = residuals(T)
+    sigma2 = float(r @ r) / (r.size - 6)
+    np.testing.assert_allclose(
+        point_to_point_information(p, q, T) * sigma2, J.T @ J, rtol=1e-6, atol=1e-6
+    )
+
+
+def test_point_to_plane_information_finite_differences() -> None:
+    from vico.localizers.icp import point_to_plane_information
+
+    T, p, q = _scene(4)
+    rng = np.random.default_rng(5)
+    n = rng.normal(size=q.shape)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+
+    def residuals(T_: np.ndarray) -> np.ndarray:
+        return np.einsum("ij,ij->i", n, p @ T_[:3, :3].T + T_[:3, 3] - q)
+
+    J = _numeric_jacobian(residuals, T)
+    information, sigma = point_to_plane_information(p, q, n, T)
+    np.testing.assert_allclose(information * sigma**2, J.T @ J, rtol=1e-6, atol=1e-6)
+
+
+def test_reprojection_information_finite_differences() -> None:
+    from vico.localizers.orb_vo import reprojection_information
+
+    T, p, _ = _scene(6)
+    X = p @ T[:3, :3].T + T[:3, 3]  # world points in front of the camera
+    K = CameraIntrinsics(320, 240, 250.0, 260.0, 160.0, 120.0)
+
+    def residuals(T_: np.ndarray) -> np.ndarray:
+        Xc = (X - T_[:3, 3]) @ T_[:3, :3]
+        return np.column_stack(
+            [K.fx * Xc[:, 0] / Xc[:, 2] + K.cx, K.fy * Xc[:, 1] / Xc[:, 2] + K.cy]
+        ).ravel()
+
+    J = _numeric_jacobian(residuals, T)
+    px = np.random.default_rng(7).normal(scale=0.8, size=(X.shape[0], 2))
+    information, sigma = reprojection_information(X, T, K, px)
+    np.testing.assert_allclose(sigma**2, float((px**2).sum()) / (px.size - 6), rtol=1e-12)
+    np.testing.assert_allclose(information * sigma**2, J.T @ J, rtol=1e-5)
