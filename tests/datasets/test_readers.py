@@ -943,9 +943,12 @@ def test_a_starved_prefetch_worker_does_not_stall_the_reader(
     assert elapsed < 5.0  # a waiting caller would have blocked for the worker's 30 s
 
 
-def test_prefetch_worker_runs_at_idle_priority(tmp_path: Path) -> None:
-    """The thread that decompresses ahead is below normal priority (SCHED_IDLE on Linux), and
-    the caller's thread keeps its own."""
+def test_prefetch_worker_runs_at_idle_priority(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The thread that decompresses ahead puts itself below normal priority (SCHED_IDLE on
+    Linux) before it loads anything; the caller's thread keeps its own. (Whether the worker
+    then gets CPU depends on the machine's load: the starved case is the test above.)"""
     import os
     import threading
 
@@ -954,26 +957,26 @@ def test_prefetch_worker_runs_at_idle_priority(tmp_path: Path) -> None:
 
     if not hasattr(os, "sched_getscheduler"):
         pytest.skip("no per-thread scheduling policy on this system")
-    seen: list[int] = []
-    load = McapLog._load_chunk
+    policies: list[int] = []
+    started = threading.Event()
+    real = reader_mcap.background_priority
 
-    def record(self: McapLog, index: object) -> object:
-        if threading.current_thread() is not threading.main_thread():
-            seen.append(os.sched_getscheduler(0))
-        return load(self, index)  # type: ignore[arg-type]
+    def record() -> None:
+        real()
+        policies.append(os.sched_getscheduler(0))
+        started.set()
 
+    monkeypatch.setattr(reader_mcap, "background_priority", record)
     path, ids, expected = _chunked_log(tmp_path)
     log = McapLog(path, LogOptions())
     try:
-        McapLog._load_chunk = record  # type: ignore[method-assign]
         got = [(cid, t, bytes(d)) for cid, t, d in log._iter_chunks(ids, None, None)]
+        assert started.wait(30.0)
     finally:
-        McapLog._load_chunk = load  # type: ignore[method-assign]
         log.close()
     assert got == expected
-    assert seen and set(seen) == {os.SCHED_IDLE}
+    assert policies == [os.SCHED_IDLE]
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
-    assert reader_mcap.background_priority is not None
 
 
 def test_ground_truth_gathered_in_the_same_pass(tmp_path: Path) -> None:
