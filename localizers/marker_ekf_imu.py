@@ -4,6 +4,12 @@ Gyro and accelerometer samples propagate the IMU state (with biases and gravity)
 of the camera, moved through ``T_cam_imu``, correct it; while a detector on the IMU says the
 camera is at rest, zero-velocity and zero-rate updates hold the estimate still, so that it
 stays put when the camera stops with no marker in view (the paper's Fig. 5, red line).
+
+Each zero-velocity update (ZUPT) uses one window of ``zupt_window_s`` of IMU samples and that
+window is then spent: the next one needs a fresh, non-overlapping window, so no sample enters
+the filter twice as if independent. Like a marker pose, a ZUPT is gated: beyond the
+chi-square quantile (6 dof) at ``gate_probability`` of its innovation it is rejected, as when
+the detector is fooled by a camera gliding at constant velocity without turning.
 """
 
 from __future__ import annotations
@@ -19,11 +25,12 @@ from numpy.typing import NDArray
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
 from vico.datasets.geometry import invert_pose, so3_exp
-from vico.datasets.types import ImuSample
+from vico.datasets.types import ImuSample, PoseEstimate
 
 from .base import LocalizerContext, Need
 from .ekf import (
     ErrorStateFilter,
+    GatedUpdate,
     ImuNoise,
     InertialState,
     camera_pose_jacobian,
@@ -35,9 +42,12 @@ from .ekf import (
 from .marker import MarkerFix
 from .marker_ekf import FilterConfig, MarkerFilterLocalizer
 
-__all__ = ["MarkerEkfImuConfig", "MarkerEkfImuLocalizer", "RestDetector"]
+__all__ = ["MarkerEkfImuConfig", "MarkerEkfImuLocalizer", "RestDetector", "zupt_rate_sigma"]
 
 F64 = NDArray[np.float64]
+
+#: dimension of the zero-velocity update: velocity (3) and angular rate (3)
+ZUPT_DIM = 6
 
 
 @dataclass(frozen=True)
@@ -68,7 +78,8 @@ class MarkerEkfImuConfig(FilterConfig):
         "apply zero-velocity updates while the IMU says the camera is at rest", default=True
     )
     zupt_window_s: float = doc(
-        "length of the IMU window the rest detector looks at [s]", default=0.15
+        "length of the IMU window the rest detector looks at; each window feeds at most one zero-velocity update [s]",
+        default=0.15,
     )
     zupt_gyro_std_rad_s: float = doc(
         "at rest: standard deviation of each gyroscope axis over the window below this [rad/s]",
@@ -83,7 +94,9 @@ class MarkerEkfImuConfig(FilterConfig):
         default=0.03,
     )
     zupt_velocity_sigma_m_s: float = doc(
-        "standard deviation of the zero-velocity pseudo-measurement, per axis [m/s]", default=0.005
+        "standard deviation of one window's zero-velocity pseudo-measurement, per axis: the velocity change "
+        "the accelerometer threshold lets through over one window [m/s]",
+        default=0.005,
     )
     max_imu_gap_s: float = doc(
         "an IMU gap longer than this is not integrated across (the filter waits for markers) [s]",
@@ -122,9 +135,30 @@ class MarkerEkfImuConfig(FilterConfig):
         )
 
 
+def zupt_rate_sigma(
+    gyro_noise_density: float, gyro_std_rad_s: float, coverage_s: float, samples: int
+) -> float:
+    """Standard deviation [rad/s] of one window's zero-rate pseudo-measurement, per axis.
+
+    The window's mean gyroscope reading carries the white noise of ``gyro_noise_density``
+    [rad/s/sqrt(Hz)] averaged over its coverage ``T`` [s] (``density / sqrt(T)``) and whatever
+    rotation the rest detector cannot tell from noise: a rate varying with a spread up to
+    the threshold ``gyro_std_rad_s`` [rad/s] less the per-sample noise
+    ``density / sqrt(T / samples)``, added in quadrature.
+    """
+    per_sample = gyro_noise_density**2 * samples / coverage_s
+    hidden = max(gyro_std_rad_s**2 - per_sample, 0.0)
+    return math.sqrt(gyro_noise_density**2 / coverage_s + hidden)
+
+
 class RestDetector:
     """Says the IMU is at rest when, over the last ``window_s`` [s], the spread of each gyroscope
-    and accelerometer axis and the mean bias-corrected rate are all below their thresholds."""
+    and accelerometer axis and the mean bias-corrected rate are all below their thresholds.
+
+    A window is complete once its samples cover ``window_s``: ``n`` samples ``span`` [ns] apart
+    end to end cover ``span * n / (n - 1)`` (each sample stands for one sampling interval).
+    :meth:`clear` spends the window: the detector then waits for a whole new one.
+    """
 
     def __init__(
         self,
@@ -148,13 +182,23 @@ class RestDetector:
             self.samples.popleft()
 
     def mean_gyro(self) -> F64:
+        """Mean gyroscope reading over the window [rad/s] (IMU frame)."""
         return np.mean([g for _, g, _ in self.samples], axis=0)
 
+    def coverage_s(self) -> float:
+        """Time the window's samples stand for [s] (0 with fewer than two)."""
+        n = len(self.samples)
+        if n < 2:
+            return 0.0
+        return (self.samples[-1][0] - self.samples[0][0]) * 1e-9 * n / (n - 1)
+
+    def complete(self) -> bool:
+        """Whether the samples cover the whole window (to a thousandth of it)."""
+        return len(self.samples) >= 4 and self.coverage_s() * 1e9 >= 0.999 * self.window_ns
+
     def at_rest(self, gyro_bias: F64) -> bool:
-        if len(self.samples) < 4:
-            return False
-        span = self.samples[-1][0] - self.samples[0][0]
-        if span < 0.8 * self.window_ns:
+        """Whether a complete window says the IMU is still (``gyro_bias`` [rad/s], IMU frame)."""
+        if not self.complete():
             return False
         gyro = np.array([g for _, g, _ in self.samples])
         accel = np.array([a for _, _, a in self.samples])
@@ -194,6 +238,19 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
         )
         self._Q_cache: dict[int, F64] = {}
         super().__init__(config, context)
+        from vico.datasets.chi2 import chi2_ppf
+
+        #: gate of the zero-velocity update: chi-square quantile of its 6 dof
+        self.zupt_gate_d2 = chi2_ppf(config.gate_probability, ZUPT_DIM)
+
+    def reset(self, initial: PoseEstimate | None = None) -> None:
+        """Reset as every marker filter does; the zero-velocity update counters restart at 0."""
+        #: zero-velocity updates applied / rejected by the gate since the last reset
+        self.zupt_accepted = 0
+        self.zupt_rejected = 0
+        #: the last zero-velocity update tried (its NIS in ``d2``), None before the first
+        self.last_zupt: GatedUpdate | None = None
+        super().reset(initial)
 
     # -- model hooks
     def _reset_model(self) -> None:
@@ -232,8 +289,14 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
                 self._Q_cache[key] = Q
         return Q
 
-    def _propagate(self, stamp_ns: int) -> None:
-        """Integrate the latest IMU sample (held) from the state time to ``stamp_ns``."""
+    def _propagate(self, stamp_ns: int, following: ImuSample | None = None) -> None:
+        """Integrate the IMU from the state time to ``stamp_ns`` in one step.
+
+        With ``following`` (the sample at ``stamp_ns``) the rate and specific force of the step
+        are those interpolated linearly between the latest sample and it at the middle of the
+        step (second order: a zero-order hold would lag half a sampling interval, 2.5 ms at
+        200 Hz); without it (up to a frame time, before the next sample) the latest sample is held.
+        """
         if self.state is None or self.filter is None or self.state_ns is None:
             return
         dt = (stamp_ns - self.state_ns) * 1e-9
@@ -245,16 +308,22 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
         ):
             self.state_ns = stamp_ns  # no IMU to integrate across: keep the state, grow nothing
             return
-        E = so3_exp((imu.gyro_rad_s - self.state.b_g) * dt)
-        F = imu_transition(self.state, imu.gyro_rad_s, imu.accel_m_s2, dt, E)
+        gyro, accel = imu.gyro_rad_s, imu.accel_m_s2
+        if following is not None and following.stamp_ns > imu.stamp_ns:
+            mid_ns = 0.5 * (self.state_ns + stamp_ns)
+            w = (mid_ns - imu.stamp_ns) / (following.stamp_ns - imu.stamp_ns)
+            gyro = gyro + w * (following.gyro_rad_s - gyro)
+            accel = accel + w * (following.accel_m_s2 - accel)
+        E = so3_exp((gyro - self.state.b_g) * dt)
+        F = imu_transition(self.state, gyro, accel, dt, E)
         self.filter.predict(F, self._process_noise(dt))
-        self.state = imu_propagate(self.state, imu.gyro_rad_s, imu.accel_m_s2, dt, self.gravity, E)
+        self.state = imu_propagate(self.state, gyro, accel, dt, self.gravity, E)
         self.state_ns = stamp_ns
 
     def update_imu(self, sample: ImuSample) -> None:
-        """Integrate up to this sample with the previous one, then hold this one."""
+        """Integrate up to this sample (between the previous one and it), then keep it."""
         if self.initialized:
-            self._propagate(sample.stamp_ns)
+            self._propagate(sample.stamp_ns, sample)
         self._last_imu = sample
         self.rest.add(sample)
 
@@ -279,26 +348,41 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
         return result.accepted
 
     def _after_update(self, stamp_ns: int) -> None:
-        """Zero-velocity and zero-rate updates while the IMU is at rest."""
+        """Zero-velocity and zero-rate update while a complete IMU window says the camera is at rest.
+
+        The pseudo-measurement (6): the IMU velocity is zero (world frame, per-axis standard
+        deviation ``zupt_velocity_sigma_m_s``) and the bias-corrected mean gyroscope reading of
+        the window is zero (IMU frame, the mean of white noise of density ``gyro_noise_density``
+        over the window's coverage ``T``: ``density / sqrt(T)`` per axis). It is gated at
+        :attr:`zupt_gate_d2`; accepted or not, the window is spent.
+        """
         assert self.state is not None
         assert self.filter is not None
         self.at_rest = self.config.zupt and self.rest.at_rest(self.state.b_g)
         if not self.at_rest:
             return
-        n = len(self.rest.samples)
-        H = np.zeros((6, 15))
+        H = np.zeros((ZUPT_DIM, 15))
         H[:3, 6:9] = np.eye(3)
         H[3:, 9:12] = np.eye(3)
-        r = np.empty(6)
+        r = np.empty(ZUPT_DIM)
         r[:3] = -self.state.v
         r[3:] = self.rest.mean_gyro() - self.state.b_g
-        rate = n / max(self.config.zupt_window_s, 1e-9)
-        sigma_rate = self.config.gyro_noise_density * math.sqrt(rate / n)
-        R = np.diag([self.config.zupt_velocity_sigma_m_s**2] * 3 + [sigma_rate**2 + 1e-8] * 3)
-        result = self.filter.update(r, H, R)
+        sigma_rate = zupt_rate_sigma(
+            self.config.gyro_noise_density,
+            self.config.zupt_gyro_std_rad_s,
+            self.rest.coverage_s(),
+            len(self.rest.samples),
+        )
+        R = np.diag([self.config.zupt_velocity_sigma_m_s**2] * 3 + [sigma_rate**2] * 3)
+        result = self.filter.update(r, H, R, self.zupt_gate_d2)
+        self.rest.clear()  # this window is spent: the next update needs a fresh one
+        self.last_zupt = result
         if result.accepted:
+            self.zupt_accepted += 1
             self.state = self.state.inject(result.dx)
             self.last_fix_ns = stamp_ns  # at rest the estimate holds: no timeout
+        else:
+            self.zupt_rejected += 1
 
     def _velocity(self) -> tuple[F64, F64]:
         assert self.state is not None

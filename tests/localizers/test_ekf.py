@@ -104,6 +104,78 @@ def test_imu_transition_is_the_jacobian_of_the_propagation(seed: int) -> None:
     np.testing.assert_allclose(imu_propagate(x, gyro, accel, dt, g, E).R, nominal.R, atol=1e-15)
 
 
+def test_imu_filter_prediction_is_the_jacobian_of_its_propagation() -> None:
+    """The localizer's prediction over IMU samples and a frame time between two of them: the
+    product of the transitions it hands the filter equals the finite-difference Jacobian of
+    its whole propagation (state after, as a function of the state before)."""
+    rng = np.random.default_rng(8)
+    samples = [
+        ImuSample(
+            k * 5_000_000,
+            np.array([0.4, -0.3, 0.8]) + 0.2 * np.sin(k / 3) + 0.01 * rng.normal(size=3),
+            np.array([0.5, -1.0, 9.81]) + np.cos(k / 4) + 0.05 * rng.normal(size=3),
+        )
+        for k in range(12)
+    ]
+    x0 = InertialState(
+        rng.normal(size=3),
+        _random_rotation(rng),
+        rng.normal(size=3),
+        0.01 * rng.normal(size=3),
+        0.1 * rng.normal(size=3),
+    )
+    Fs: list[np.ndarray] = []
+
+    def run(d: np.ndarray, record: bool = False) -> InertialState:
+        loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(init_fixes=1, zupt=False), _context())
+        loc.update_imu(samples[0])
+        loc.update_fix(0, MarkerFix(np.eye(4), np.eye(6) * 1e-4, (0,), 0.0, False))
+        assert loc.filter is not None
+        loc.state = x0.inject(d)
+        if record:
+            predict = loc.filter.predict
+
+            def recording(F: np.ndarray, Q: np.ndarray) -> None:
+                Fs.append(F)
+                predict(F, Q)
+
+            loc.filter.predict = recording  # type: ignore[method-assign]
+        for k, sample in enumerate(samples[1:], 1):
+            loc.update_imu(sample)
+            if k == 6:
+                loc._predict(sample.stamp_ns + 2_000_000)  # a frame between samples 6 and 7
+        assert loc.state is not None
+        return loc.state
+
+    nominal = run(np.zeros(15), record=True)
+    assert len(Fs) == 12  # 11 steps, one of them split by the frame
+    Phi = np.eye(15)
+    for F in Fs:
+        Phi = F @ Phi
+    J: np.ndarray = _numeric_jacobian(lambda d: _imu_minus(run(d), nominal), 15)
+    np.testing.assert_allclose(Phi, J, atol=1e-6)
+
+
+def test_imu_integration_is_second_order() -> None:
+    """A rate ramping linearly: integrated between consecutive samples (their mean over each
+    step) the turn is exact; a held sample would lag it by half a sampling interval."""
+    loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(init_fixes=1), _context())
+    R0 = DEFAULT_T_CAM_IMU[:3, :3]  # camera at identity: R_world_imu = R_cam_imu
+    f = R0.T @ np.array([0.0, 0.0, 9.81])
+
+    def rate(t: float) -> np.ndarray:  # [rad/s], about the IMU's z
+        return np.array([0.0, 0.0, 2.0 * t])
+
+    loc.update_imu(ImuSample(0, rate(0.0), f))
+    loc.update_fix(0, MarkerFix(np.eye(4), np.eye(6) * 1e-4, (0,), 0.0, False))
+    for k in range(1, 201):
+        t = k * 0.005
+        loc.update_imu(ImuSample(round(t * 1e9), rate(t), f))
+    assert loc.state is not None
+    # over 1 s the angle is t^2 = 1 rad about the IMU's z
+    np.testing.assert_allclose(so3_log(R0.T @ loc.state.R), [0.0, 0.0, 1.0], atol=1e-9)
+
+
 def test_imu_propagation_follows_a_known_motion() -> None:
     """At rest the accelerometer reads -g; a constant body rate turns R at that rate."""
     x = InertialState(np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.zeros(3))
@@ -249,8 +321,9 @@ def test_marker_ekf_is_consistent_on_its_own_model() -> None:
 
 def test_marker_ekf_imu_is_consistent_on_a_synthetic_imu() -> None:
     """The same with the IMU filter: a hand-held path, its IMU synthesized with the filter's
-    noise model (white noise, turn-on bias and bias random walk), fixes at 30 Hz."""
-    cfg = MarkerEkfImuConfig(zupt=False, gate_probability=0.999999)
+    noise model (white noise, turn-on bias and bias random walk), fixes at 30 Hz; the
+    zero-velocity update on (its gate keeps it out while the camera moves)."""
+    cfg = MarkerEkfImuConfig(zupt=True, gate_probability=0.999999)
     model = ImuModel()
     R = _measurement_covariance()
     path = plan_scenario("handheld", 3.0, 5).path
