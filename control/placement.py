@@ -103,8 +103,9 @@ _REFINE_DIVISIONS = 2
 #: Median shell margins [m] this close to the best are equal: the shoulder nearest the preferred
 #: one (the middle of the shell along the mean line of sight) is taken among them.
 _SCORE_TOLERANCE = 0.01
-#: Candidates times poses evaluated at once [elements] (bounds the search's memory).
-_CHUNK_ELEMENTS = 1 << 21
+#: Candidates times poses evaluated at once [elements]: bounds the search's memory to a few MB
+#: (at 2^21 a replay's peak grew by 32 MB with the log, tests/replay/test_memory.py).
+_CHUNK_ELEMENTS = 1 << 18
 
 
 # ----------------------------------------------------------------------------- explicit bases
