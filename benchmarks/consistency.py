@@ -17,7 +17,6 @@ The table goes into the ``consistency`` section of ``benchmarks/RESULTS.md``.
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import time
@@ -26,7 +25,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from control_latency import ensure_log  # the same cached logs
+from control_latency import ensure_log, localize, suite_arguments  # the same cached logs
 
 MARKERS = ("marker", "marker-ekf", "marker-ekf-imu")
 ODOMETRY_SCENARIOS = ("slow-static", "fast-static")
@@ -35,20 +34,9 @@ ODOMETRY_SCENARIOS = ("slow-static", "fast-static")
 def run_cell(path: Path, name: str) -> dict[str, Any]:
     """The ``nees`` section of the cell's metrics (``{}`` when nothing could be scored)."""
     from vico.datasets.errors import VicoError
-    from vico.datasets.logs import open_log
-    from vico.localizers import LocalizerContext, ReportFrame, build_localizer
-    from vico.replay.pipeline import first_frame_stamp, pose_at, run_localizer
     from vico.reports import EvalOptions, evaluate
 
-    with open_log(path) as log:
-        truth = log.ground_truth()
-        localizer = build_localizer(name, {}, LocalizerContext.from_log(log))
-        initial = None
-        if localizer.reports_in is ReportFrame.ODOMETRY and truth is not None:
-            stamp = first_frame_stamp(log)
-            initial = pose_at(truth, stamp) if stamp is not None else None
-        run = run_localizer(log, localizer, initial=initial)
-    assert truth is not None
+    run, truth, _ = localize(path, name)
     try:
         metrics = evaluate(truth, run.estimates, EvalOptions(align="none")).to_metrics()
     except VicoError:
@@ -97,17 +85,7 @@ def markdown(rows: dict[str, dict[str, dict[str, Any]]], seconds: float) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--localizers", default="all")
-    parser.add_argument("--scenarios", default="all")
-    parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--no-write", action="store_true")
-    args = parser.parse_args()
-    from vico.datasets.scenarios import SCENARIOS
-    from vico.localizers import available
-
-    names = sorted(available()) if args.localizers == "all" else args.localizers.split(",")
-    scenarios = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
+    args, names, scenarios = suite_arguments(__doc__.splitlines()[0])
     rows: dict[str, dict[str, dict[str, Any]]] = {}
     for scenario in scenarios:
         path = ensure_log(scenario, args.seconds)

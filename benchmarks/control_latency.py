@@ -76,9 +76,9 @@ def control_figures(
     return {k: float(s[k]) for k in ("e_P_true_rms", "e_P_true_max", "e_rp_true_rms")}
 
 
-def run_cell(path: Path, name: str) -> dict[str, Any]:
-    import numpy as np
-
+def localize(path: Path, name: str) -> tuple[Any, Any, Any]:
+    """The localizer ``name`` (default config) on the log: its run, the log's ground truth and
+    the robot base the log carries. Odometry localizers start at the true first pose."""
     from vico.control.placement import robot_base_from_log
     from vico.datasets.logs import open_log
     from vico.localizers import LocalizerContext, ReportFrame, build_localizer
@@ -94,6 +94,29 @@ def run_cell(path: Path, name: str) -> dict[str, Any]:
             initial = pose_at(truth, stamp) if stamp is not None else None
         run = run_localizer(log, localizer, initial=initial)
     assert truth is not None
+    return run, truth, base
+
+
+def suite_arguments(description: str) -> tuple[argparse.Namespace, list[str], list[str]]:
+    """The options of the suite benchmarks, and the localizers and scenarios they name."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--localizers", default="all")
+    parser.add_argument("--scenarios", default="all")
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    from vico.datasets.scenarios import SCENARIOS
+    from vico.localizers import available
+
+    names = sorted(available()) if args.localizers == "all" else args.localizers.split(",")
+    scenarios = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
+    return args, names, scenarios
+
+
+def run_cell(path: Path, name: str) -> dict[str, Any]:
+    import numpy as np
+
+    run, truth, base = localize(path, name)
     latency = np.asarray(run.processing_s, dtype=np.float64)
     row: dict[str, Any] = {
         "latency_ms": 1e3 * float(np.median(latency)) if len(latency) else math.nan
@@ -147,19 +170,10 @@ def markdown(rows: dict[str, dict[str, dict[str, Any]]], seconds: float) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--localizers", default="all")
-    parser.add_argument("--scenarios", default="all")
-    parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--no-write", action="store_true")
-    args = parser.parse_args()
+    args, names, scenarios = suite_arguments(__doc__.splitlines()[0])
     from vico.control.placement import robot_base_from_log
     from vico.datasets.logs import open_log
-    from vico.datasets.scenarios import SCENARIOS
-    from vico.localizers import available
 
-    names = sorted(available()) if args.localizers == "all" else args.localizers.split(",")
-    scenarios = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
     rows: dict[str, dict[str, dict[str, Any]]] = {}
     for scenario in scenarios:
         path = ensure_log(scenario, args.seconds)
