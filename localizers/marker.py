@@ -7,6 +7,7 @@ the frame is ``LOST`` when no usable marker is in view.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import ClassVar, Literal
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
-from vico.datasets.geometry import invert_pose
+from vico.datasets.geometry import invert_pose, so3_right_jacobian_inv
 from vico.datasets.types import (
     CameraIntrinsics,
     ImuSample,
@@ -29,6 +30,7 @@ from vico.datasets.types import (
 
 from .aruco import CornerRefinement, Detection, MarkerDetector, Region
 from .base import LocalizerContext, Need, ReportFrame
+from .uncertainty import pose_error
 
 __all__ = [
     "MarkerConfig",
@@ -71,6 +73,12 @@ class MarkerConfig:
     max_reprojection_px: float = doc(
         "markers whose RMS reprojection error exceeds this are not used [px]", default=2.5
     )
+    continuity_s: float = doc(
+        "marker: a single-marker fix takes the IPPE solution nearest in orientation to the last"
+        " trusted fix when that is at most this old [s]; without one an ambiguous fix's"
+        " covariance is widened to cover both (the filters choose by their prediction instead)",
+        default=0.5,
+    )
 
     def __post_init__(self) -> None:
         if self.select not in ("best", "all"):
@@ -88,6 +96,9 @@ class MarkerConfig:
             raise LocalizerError(msg)
         if not (math.isfinite(self.max_reprojection_px) and self.max_reprojection_px > 0):
             msg = f"max_reprojection_px must be positive, got {self.max_reprojection_px}"
+            raise LocalizerError(msg)
+        if not (math.isfinite(self.continuity_s) and self.continuity_s >= 0):
+            msg = f"continuity_s must be non-negative, got {self.continuity_s}"
             raise LocalizerError(msg)
 
 
@@ -185,6 +196,39 @@ class MarkerFix:
     marker_ids: tuple[int, ...]
     rms_px: float
     ambiguous: bool  # a single marker whose two IPPE solutions fit about equally well
+    #: for a single-marker fix, the marker's other IPPE solution (the planar flip) as a fix of
+    #: its own; continuity or a filter's prediction chooses between the two
+    alternative: MarkerFix | None = None
+
+    def nearest(self, T_world_cam: F64) -> MarkerFix:
+        """This fix or its :attr:`alternative`, whichever is closer in orientation to ``T_world_cam``."""
+        if self.alternative is None:
+            return self
+        here = _rotation_angle(self.T_world_cam, T_world_cam)
+        there = _rotation_angle(self.alternative.T_world_cam, T_world_cam)
+        return self.alternative if there < here else self
+
+    def covering(self) -> MarkerFix:
+        """This fix with a covariance that also covers the flipped solution.
+
+        An ambiguous fix is one of two poses that fit the corners about equally well. A single
+        Gaussian cannot describe that, so the covariance becomes ``S0 + d d^T + J S1 J^T``: ``d``
+        is the pose difference to the other solution and ``J S1 J^T`` that solution's own
+        covariance carried to this pose (``J = diag(I, J_r^-1(d_rot))``, first order). It bounds
+        the second moment of the error about this pose whichever solution is the true one.
+        """
+        if self.alternative is None:
+            return self
+        d = pose_error(self.T_world_cam, self.alternative.T_world_cam)
+        J = np.eye(6)
+        J[3:, 3:] = so3_right_jacobian_inv(d[3:])
+        cov = self.covariance + np.outer(d, d) + J @ self.alternative.covariance @ J.T
+        return dataclasses.replace(self, covariance=0.5 * (cov + cov.T), alternative=None)
+
+
+def _rotation_angle(A: F64, B: F64) -> float:
+    c = (float(np.trace(A[:3, :3].T @ B[:3, :3])) - 1.0) / 2.0
+    return math.acos(max(-1.0, min(1.0, c)))
 
 
 @dataclass(slots=True, eq=False)
@@ -333,12 +377,24 @@ class MarkerPoseSolver:
                     float(np.trace(self._covariance(c)[:3, :3])),
                 ),
             )
+            ambiguous = best.ratio > self.config.ambiguity_ratio and len(best.poses) > 1
+            alternative = None
+            if len(best.poses) > 1:
+                J = projection_jacobian(best.poses[1], best.corners_world, self.intrinsics)
+                alternative = MarkerFix(
+                    best.poses[1],
+                    pose_covariance(J, self._corner_cov([best.detection])),
+                    (best.marker.id,),
+                    best.errors[1],
+                    ambiguous,
+                )
             return MarkerFix(
                 best.poses[0],
                 self._covariance(best),
                 (best.marker.id,),
                 best.errors[0],
-                best.ratio > self.config.ambiguity_ratio,
+                ambiguous,
+                alternative,
             )
         joint = self._joint(cands)
         if joint is None:
@@ -347,6 +403,8 @@ class MarkerPoseSolver:
         pts = np.concatenate([c.corners_world for c in used])
         J = projection_jacobian(T, pts, self.intrinsics)
         rms = float(np.sqrt(np.mean(self._rms(T[None], used) ** 2)))
+        # joint PnP over two or more markers is not ambiguous (it starts from every marker's
+        # IPPE solutions and keeps the best joint fit)
         ambiguous = len(used) == 1 and used[0].ratio > self.config.ambiguity_ratio
         return MarkerFix(
             T,
@@ -372,7 +430,15 @@ def frame_rgb(frame: RGBDFrame, source: str) -> NDArray[np.uint8]:
 
 
 class MarkerLocalizer:
-    """ArUco + IPPE / joint PnP per frame, no filtering: ``TRACKING`` with a covariance, or ``LOST``."""
+    """ArUco + IPPE / joint PnP per frame, no filtering: ``TRACKING`` with a covariance, or ``LOST``.
+
+    The one memory it keeps is the last fix, to resolve a single marker's planar ambiguity
+    (its two IPPE solutions can fit about equally well) by continuity, as ARToolKit's
+    ``arGetTransMatCont`` does: a single-marker fix takes the solution nearest the last
+    trusted fix (an unambiguous one, or one resolved so) within ``continuity_s``. Without one,
+    an ambiguous fix is reported with a covariance that covers both solutions
+    (:meth:`MarkerFix.covering`) and is not trusted.
+    """
 
     name: ClassVar[str] = "marker"
     description: ClassVar[str] = (
@@ -390,9 +456,13 @@ class MarkerLocalizer:
         self.context = context
         self.solver = MarkerPoseSolver(config, context.marker_map, context.intrinsics)
         self.last_detections: list[Detection] = []
+        self._last: tuple[int, F64] | None = None  # stamp and pose of the last fix
 
     def reset(self, initial: PoseEstimate | None = None) -> None:
-        """Nothing to forget: every frame stands alone."""
+        """Forget the last fix (the initial pose, when given, takes its place)."""
+        self._last = None
+        if initial is not None and initial.status is not Status.LOST:
+            self._last = (initial.stamp_ns, initial.T_world_cam)
 
     def update_imu(self, sample: ImuSample) -> None:
         """Not used."""
@@ -402,4 +472,16 @@ class MarkerLocalizer:
         fix = self.solver.solve(self.last_detections) if self.last_detections else None
         if fix is None:
             return PoseEstimate.lost(frame.stamp_ns)
+        trusted = True  # unambiguous, or resolved from a trusted fix
+        last = self._last
+        if fix.alternative is not None:
+            if (
+                last is not None
+                and 0 <= (frame.stamp_ns - last[0]) * 1e-9 <= self.config.continuity_s
+            ):
+                fix = fix.nearest(last[1])
+            elif fix.ambiguous:
+                fix, trusted = fix.covering(), False
+        if trusted:
+            self._last = (frame.stamp_ns, fix.T_world_cam)
         return PoseEstimate(frame.stamp_ns, fix.T_world_cam, fix.covariance, Status.TRACKING)

@@ -235,6 +235,9 @@ class MarkerFilterLocalizer(abc.ABC):
         if self.initialized:
             self._predict(stamp_ns)
         tracked = False
+        if fix is not None and self.initialized and fix.alternative is not None:
+            # a single marker's two IPPE solutions: take the one the prediction supports
+            fix = fix.nearest(self._camera()[0])
         if fix is not None:
             if not self.initialized:
                 tracked = self._try_initialize(fix, stamp_ns, self._pending)
