@@ -10,6 +10,17 @@ quaternion_xyzw: [qx, qy, qz, qw]
 
 ``T_cam_imu`` maps points of the IMU frame into the camera frame.
 
+IMU noise (:func:`load_imu_noise`): Kalibr's ``imu.yaml`` (its Allan-deviation parameters,
+continuous time), or the same four values under vico's names:
+
+```yaml
+gyroscope_noise_density: 1.6968e-04      # [rad/s/sqrt(Hz)]   or gyro_noise_density
+gyroscope_random_walk: 1.9393e-05        # [rad/s^2/sqrt(Hz)] or gyro_random_walk
+accelerometer_noise_density: 2.0000e-3   # [m/s^2/sqrt(Hz)]   or accel_noise_density
+accelerometer_random_walk: 3.0000e-3     # [m/s^3/sqrt(Hz)]   or accel_random_walk
+update_rate: 200.0                       # ignored (the stamps give the rate)
+```
+
 Intrinsics (:func:`load_intrinsics`): a preset name (``freiburg1``, ``freiburg2``,
 ``freiburg3``: the calibrations published with the TUM RGB-D benchmark, for 640x480 images,
 scaled to other image sizes), or a YAML file in either layout:
@@ -35,6 +46,8 @@ distortion: [0.2624, -0.9531, -0.0054, 0.0026, 1.1633]
 
 from __future__ import annotations
 
+import contextlib
+import math
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +61,7 @@ from .geometry import pose_from_pq
 from .types import CameraIntrinsics
 
 __all__ = [
+    "IMU_NOISE_KEYS",
     "INTRINSICS_PRESETS",
     "PRESET_SIZE",
     "ROS_DEFAULT_INTRINSICS",
@@ -55,6 +69,7 @@ __all__ = [
     "fit_intrinsics",
     "is_intrinsics_preset",
     "load_T_cam_imu",
+    "load_imu_noise",
     "load_intrinsics",
     "preset_intrinsics",
     "save_T_cam_imu",
@@ -165,6 +180,54 @@ def load_transform(path: str | Path, key: str) -> NDArray[np.float64]:
 def load_T_cam_imu(path: str | Path) -> NDArray[np.float64]:
     """Read ``T_cam_imu`` from a YAML file; any problem is a :class:`LogError` naming the file."""
     return load_transform(path, "T_cam_imu")
+
+
+#: vico's IMU noise names and Kalibr's ``imu.yaml`` names for the same parameters
+IMU_NOISE_KEYS = {
+    "gyro_noise_density": "gyroscope_noise_density",
+    "gyro_random_walk": "gyroscope_random_walk",
+    "accel_noise_density": "accelerometer_noise_density",
+    "accel_random_walk": "accelerometer_random_walk",
+}
+
+
+def load_imu_noise(path: str | Path) -> dict[str, float]:
+    """The IMU's white-noise densities and bias random walks from a YAML file (Kalibr's
+    ``imu.yaml`` names or vico's, possibly nested one level as in Kalibr's ``imu0:``), keyed by
+    vico's names; any problem is a :class:`LogError` naming the file and the key."""
+    path = Path(path)
+    if not path.is_file():
+        msg = f"{path}: no such file (IMU noise YAML)"
+        raise LogError(msg)
+    data = _read_yaml(path)
+    if isinstance(data, dict) and len(data) == 1:
+        (inner,) = data.values()
+        if isinstance(inner, dict) and any(k in inner for k in IMU_NOISE_KEYS.values()):
+            data = inner
+    if not isinstance(data, dict):
+        msg = f"{path}: an IMU noise file is a mapping of {', '.join(IMU_NOISE_KEYS.values())}"
+        raise LogError(msg)
+    out: dict[str, float] = {}
+    for name, kalibr in IMU_NOISE_KEYS.items():
+        given = [k for k in (kalibr, name) if k in data]
+        if not given:
+            msg = f"{path}: no {kalibr} (or {name})"
+            raise LogError(msg)
+        if len(given) > 1:
+            msg = f"{path}: both {kalibr} and {name} are given; keep one"
+            raise LogError(msg)
+        value = data[given[0]]
+        if isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as text
+            with contextlib.suppress(ValueError):
+                value = float(value)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            msg = f"{path}: {given[0]} must be a number, got {value!r}"
+            raise LogError(msg)
+        if not (math.isfinite(value) and value > 0):
+            msg = f"{path}: {given[0]} must be a positive number, got {value!r}"
+            raise LogError(msg)
+        out[name] = float(value)
+    return out
 
 
 def save_T_cam_imu(path: str | Path, T_cam_imu: Any) -> None:

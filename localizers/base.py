@@ -9,6 +9,7 @@ samples and frames in time order and returns one :class:`PoseEstimate` per frame
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from vico.datasets.calibration import check_rigid, load_T_cam_imu
+from vico.datasets.calibration import IMU_NOISE_KEYS, check_rigid, load_imu_noise, load_T_cam_imu
 from vico.datasets.errors import DataError, LocalizerError
 from vico.datasets.types import CameraIntrinsics, ImuSample, MarkerMap, PoseEstimate, RGBDFrame
 
@@ -87,6 +88,11 @@ class LocalizerContext:
     marker_map: MarkerMap | None = None
     T_cam_imu: NDArray[np.float64] | None = None
     streams: frozenset[str] = frozenset({"rgb", "depth", "imu"})
+    #: the IMU's noise densities and random walks (vico's names, see
+    #: :func:`~vico.datasets.calibration.load_imu_noise`) from ``--imu-noise`` or the log's
+    #: own metadata, and where they came from; ``None``: the filter's defaults
+    imu_noise: dict[str, float] | None = None
+    imu_noise_source: str | None = None
 
     @classmethod
     def from_log(
@@ -95,9 +101,10 @@ class LocalizerContext:
         *,
         marker_map: MarkerMap | str | Path | None = None,
         T_cam_imu: NDArray[np.float64] | str | Path | None = None,
+        imu_noise: dict[str, float] | str | Path | None = None,
     ) -> LocalizerContext:
-        """The context of an open log; a marker map or ``T_cam_imu`` given here (object or
-        YAML file) overrides what the log carries."""
+        """The context of an open log; a marker map, ``T_cam_imu`` or IMU noise given here
+        (object or YAML file) overrides what the log carries."""
         from vico.datasets.logs import StreamKind
 
         streams = log.sensor_streams()
@@ -118,12 +125,22 @@ class LocalizerContext:
             except DataError as exc:
                 raise LocalizerError(f"{log.path}: {exc}") from None
         intrinsics = log.intrinsics() if available & {"rgb", "depth"} else None
+        noise: dict[str, float] | None
+        if isinstance(imu_noise, str | Path):
+            noise, noise_source = load_imu_noise(imu_noise), str(imu_noise)
+        elif imu_noise is not None:
+            noise, noise_source = dict(imu_noise), "given"
+        else:
+            noise = imu_noise_from_log(log)
+            noise_source = "the log's metadata" if noise is not None else None
         return cls(
             source=str(log.path),
             intrinsics=intrinsics,
             marker_map=mm if mm is not None else log.marker_map(),
             T_cam_imu=T if T is not None else log.T_cam_imu(),
             streams=available,
+            imu_noise=noise,
+            imu_noise_source=noise_source,
         )
 
     def check(self, name: str, needs: frozenset[Need]) -> None:
@@ -177,3 +194,24 @@ class Localizer(Protocol):
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         """Take one frame and return the camera pose estimate at its stamp."""
         ...
+
+
+def imu_noise_from_log(log: Log) -> dict[str, float] | None:
+    """The IMU noise a vico synthetic log was generated with (the ``imu`` key of its
+    ``vico.scenario`` metadata record), or ``None`` (other logs, or a noiseless IMU, which no
+    filter can be tuned to)."""
+    import json
+
+    record = log.metadata().get("vico.scenario")
+    text = record.get("imu") if record is not None else None
+    if text is None:
+        return None
+    try:
+        data = json.loads(text)
+        values = {name: float(data[name]) for name in IMU_NOISE_KEYS}
+    except (ValueError, TypeError, KeyError):
+        msg = f"{log.path}: the imu metadata of vico.scenario is not a vico IMU model"
+        raise LocalizerError(msg) from None
+    if not all(math.isfinite(v) and v > 0 for v in values.values()):
+        return None
+    return values

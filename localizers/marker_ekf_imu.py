@@ -14,6 +14,7 @@ the detector is fooled by a camera gliding at constant velocity without turning.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -50,6 +51,17 @@ F64 = NDArray[np.float64]
 ZUPT_DIM = 6
 
 
+#: A cheap consumer MEMS IMU (BMI055 class, as in RealSense D435i / D455): the white-noise
+#: densities of its datasheet (gyroscope 0.014 deg/s/sqrt(Hz), accelerometer 150 ug/sqrt(Hz)) and
+#: typical bias random walks, in vico's (Kalibr's) continuous-time units.
+IMU_NOISE_DEFAULTS: dict[str, float] = {
+    "gyro_noise_density": 2.4e-4,
+    "gyro_random_walk": 2.0e-5,
+    "accel_noise_density": 1.5e-3,
+    "accel_random_walk": 3.0e-4,
+}
+
+
 @dataclass(frozen=True)
 class MarkerEkfImuConfig(FilterConfig):
     """``marker-ekf-imu``: IMU noise (defaults: a cheap BMI055-class MEMS part) and the zero-velocity detector."""
@@ -61,14 +73,24 @@ class MarkerEkfImuConfig(FilterConfig):
         "report LOST once the predicted position standard deviation (largest axis) exceeds this [m]",
         default=0.05,
     )
-    gyro_noise_density: float = doc("gyroscope white noise [rad/s/sqrt(Hz)]", default=2.4e-4)
-    gyro_random_walk: float = doc("gyroscope bias random walk [rad/s^2/sqrt(Hz)]", default=2.0e-5)
+    gyro_noise_density: float | None = doc(
+        "gyroscope white noise [rad/s/sqrt(Hz)] (unset: --imu-noise, else the log's, else 2.4e-4)",
+        default=None,
+    )
+    gyro_random_walk: float | None = doc(
+        "gyroscope bias random walk [rad/s^2/sqrt(Hz)] (unset: --imu-noise, else the log's, else 2.0e-5)",
+        default=None,
+    )
     gyro_bias_sigma_rad_s: float = doc(
         "gyroscope bias uncertainty at start, per axis [rad/s]", default=5.0e-3
     )
-    accel_noise_density: float = doc("accelerometer white noise [m/s^2/sqrt(Hz)]", default=1.5e-3)
-    accel_random_walk: float = doc(
-        "accelerometer bias random walk [m/s^3/sqrt(Hz)]", default=3.0e-4
+    accel_noise_density: float | None = doc(
+        "accelerometer white noise [m/s^2/sqrt(Hz)] (unset: --imu-noise, else the log's, else 1.5e-3)",
+        default=None,
+    )
+    accel_random_walk: float | None = doc(
+        "accelerometer bias random walk [m/s^3/sqrt(Hz)] (unset: --imu-noise, else the log's, else 3.0e-4)",
+        default=None,
     )
     accel_bias_sigma_m_s2: float = doc(
         "accelerometer bias uncertainty at start, per axis [m/s^2]", default=0.05
@@ -105,12 +127,13 @@ class MarkerEkfImuConfig(FilterConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        for name in IMU_NOISE_DEFAULTS:
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                msg = f"{name} must be a positive number, got {value}"
+                raise LocalizerError(msg)
         for name in (
-            "gyro_noise_density",
-            "gyro_random_walk",
             "gyro_bias_sigma_rad_s",
-            "accel_noise_density",
-            "accel_random_walk",
             "accel_bias_sigma_m_s2",
             "gravity_m_s2",
             "zupt_window_s",
@@ -125,14 +148,27 @@ class MarkerEkfImuConfig(FilterConfig):
                 msg = f"{name} must be a positive number, got {value}"
                 raise LocalizerError(msg)
 
+    def resolved(self, given: dict[str, float] | None) -> MarkerEkfImuConfig:
+        """This config with every unset IMU noise value taken from ``given`` (``--imu-noise``
+        or the log's metadata), else from :data:`IMU_NOISE_DEFAULTS`."""
+        values = {
+            name: (
+                getattr(self, name)
+                if getattr(self, name) is not None
+                else (given or {}).get(name, default)
+            )
+            for name, default in IMU_NOISE_DEFAULTS.items()
+        }
+        return dataclasses.replace(self, **values)
+
     @property
     def noise(self) -> ImuNoise:
-        return ImuNoise(
-            self.gyro_noise_density,
-            self.gyro_random_walk,
-            self.accel_noise_density,
-            self.accel_random_walk,
-        )
+        """The four noise values (of a :meth:`resolved` config)."""
+        values = [getattr(self, name) for name in IMU_NOISE_DEFAULTS]
+        if any(v is None for v in values):
+            msg = "the IMU noise is not resolved (MarkerEkfImuConfig.resolved)"
+            raise LocalizerError(msg)
+        return ImuNoise(*values)
 
 
 def zupt_rate_sigma(
@@ -229,6 +265,7 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
         self.T_cam_imu = np.asarray(context.T_cam_imu, dtype=float)
         self.T_imu_cam = invert_pose(self.T_cam_imu)
         self.gravity = np.array([0.0, 0.0, -config.gravity_m_s2])
+        config = config.resolved(context.imu_noise)
         self.noise = config.noise
         self.rest = RestDetector(
             config.zupt_window_s,
@@ -368,7 +405,7 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
         r[:3] = -self.state.v
         r[3:] = self.rest.mean_gyro() - self.state.b_g
         sigma_rate = zupt_rate_sigma(
-            self.config.gyro_noise_density,
+            self.noise.gyro_noise_density,
             self.config.zupt_gyro_std_rad_s,
             self.rest.coverage_s(),
             len(self.rest.samples),

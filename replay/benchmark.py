@@ -131,8 +131,10 @@ def _options_json(options: ReplayOptions) -> str:
     }
     intr = options.log_options.intrinsics
     data["intrinsics"] = intr.to_dict() if intr is not None else None
-    for name in ("markers", "T_cam_imu"):
-        if data[name] is not None:
+    if data["imu_noise"] is None:  # the keys of benchmarks from before the option stay
+        del data["imu_noise"]
+    for name in ("markers", "T_cam_imu", "imu_noise"):
+        if data.get(name) is not None:
             data[name] = _file_digest(Path(data[name]))
     if not data["estimate_T_body_cam"]:  # the keys of benchmarks from before the option stay
         del data["estimate_T_body_cam"]

@@ -44,6 +44,14 @@ TCamImu = Annotated[
     Path | None,
     typer.Option("--T-cam-imu", help="Camera-IMU extrinsics YAML (overrides the log's)."),
 ]
+ImuNoiseFile = Annotated[
+    Path | None,
+    typer.Option(
+        "--imu-noise",
+        help="IMU noise YAML (Kalibr's imu.yaml: noise densities and random walks) for "
+        "marker-ekf-imu; overrides the log's.",
+    ),
+]
 Initial = Annotated[
     str,
     typer.Option(
@@ -114,9 +122,11 @@ def _replay_options(
     estimate_T_body_cam: bool = False,
     latency: str = "0",
     robot_base: str = "auto",
+    imu_noise: Path | None = None,
 ) -> Any:
     from vico.control.config import parse_latency
     from vico.control.placement import parse_robot_base
+    from vico.datasets.calibration import load_imu_noise
     from vico.datasets.config import load_config_file, parse_assignments
     from vico.datasets.errors import LogError
 
@@ -132,6 +142,8 @@ def _replay_options(
         if path is not None and not path.is_file():
             msg = f"{path}: no such file ({what})"
             raise LogError(msg)
+    if imu_noise is not None:
+        load_imu_noise(imu_noise)  # a bad file fails here, before any work
     localizer_config = load_config_file(config) if config is not None else {}
     localizer_config.update(parse_assignments(set_items or []))
     evaluation = {"align": align} if align else {}
@@ -140,6 +152,7 @@ def _replay_options(
         localizer_config=localizer_config,
         markers=str(markers) if markers else None,
         T_cam_imu=str(T_cam_imu) if T_cam_imu else None,
+        imu_noise=str(imu_noise) if imu_noise else None,
         initial=initial,  # type: ignore[arg-type]
         controller=controller,  # type: ignore[arg-type]
         control=parse_assignments(control_set or []),
@@ -229,6 +242,7 @@ def replay_command(
     set_items: SetItems = None,
     markers: Markers = None,
     T_cam_imu: TCamImu = None,
+    imu_noise: ImuNoiseFile = None,
     initial: Initial = "ground-truth",
     controller: Controller = "ta",
     gains: Gains = None,
@@ -301,6 +315,7 @@ def replay_command(
         estimates_T_body_cam(gt_T_body_cam),
         latency,
         robot_base,
+        imu_noise,
     )
     total = None
     with open_log(log, log_options) as opened:
@@ -388,6 +403,7 @@ def benchmark_command(
     ] = None,
     markers: Markers = None,
     T_cam_imu: TCamImu = None,
+    imu_noise: ImuNoiseFile = None,
     initial: Initial = "ground-truth",
     controller: Controller = "ta",
     gains: Gains = None,
@@ -463,6 +479,7 @@ def benchmark_command(
         estimates_T_body_cam(gt_T_body_cam),
         latency,
         robot_base,
+        imu_noise,
     )
     # the config file and --set items are sorted out per localizer
     configs = localizer_configs(names, shared.localizer_config)

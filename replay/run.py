@@ -53,6 +53,7 @@ class ReplayOptions:
     localizer_config: Mapping[str, Any] = field(default_factory=dict)
     markers: str | None = None  # marker map YAML overriding the log's
     T_cam_imu: str | None = None  # camera-IMU extrinsics YAML overriding the log's
+    imu_noise: str | None = None  # IMU noise YAML (Kalibr's imu.yaml) overriding the log's
     initial: InitialPose = "ground-truth"  # start pose of odometry localizers
     controller: Law = "ta"
     control: Mapping[str, Any] = field(default_factory=dict)  # ControlConfig fields
@@ -337,7 +338,9 @@ def replay(
         if opts.estimate_T_body_cam and log.streams().get(StreamKind.GROUND_TRUTH) is None:
             msg = f"{log_path}: cannot estimate T_body_cam: the log has no ground truth"
             raise EvaluationError(msg)
-        context = LocalizerContext.from_log(log, marker_map=opts.markers, T_cam_imu=opts.T_cam_imu)
+        context = LocalizerContext.from_log(
+            log, marker_map=opts.markers, T_cam_imu=opts.T_cam_imu, imu_noise=opts.imu_noise
+        )
         localizer = build_localizer(opts.localizer, dict(opts.localizer_config), context)
         reports_in = ReportFrame(localizer.reports_in)
         start_ns, end_ns = _time_range(log, opts)
@@ -467,6 +470,7 @@ def replay(
         },
         "markers": opts.markers,
         "T_cam_imu": opts.T_cam_imu,
+        "imu_noise": {"file": opts.imu_noise, "source": context.imu_noise_source},
         "start_s": opts.start_s,
         "end_s": opts.end_s,
         "log_options": {

@@ -127,7 +127,7 @@ def test_zupt_noise_from_the_imu_parameters() -> None:
     """The zero-rate sigma: white noise averaged over the window plus the rotation the gyro
     spread threshold hides; the default velocity sigma is the velocity change the accelerometer
     spread threshold hides over one window."""
-    c = MarkerEkfImuConfig()
+    c = MarkerEkfImuConfig().resolved(None)  # the BMI055-class defaults
     T, n = 0.15, 30
     per_sample_g = c.gyro_noise_density * math.sqrt(n / T)
     expected = math.sqrt(c.gyro_noise_density**2 / T + c.zupt_gyro_std_rad_s**2 - per_sample_g**2)
