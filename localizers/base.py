@@ -126,6 +126,7 @@ class LocalizerContext:
                 raise LocalizerError(f"{log.path}: {exc}") from None
         intrinsics = log.intrinsics() if available & {"rgb", "depth"} else None
         noise: dict[str, float] | None
+        noise_source: str | None
         if isinstance(imu_noise, str | Path):
             noise, noise_source = load_imu_noise(imu_noise), str(imu_noise)
         elif imu_noise is not None:

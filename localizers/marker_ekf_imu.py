@@ -151,15 +151,19 @@ class MarkerEkfImuConfig(FilterConfig):
     def resolved(self, given: dict[str, float] | None) -> MarkerEkfImuConfig:
         """This config with every unset IMU noise value taken from ``given`` (``--imu-noise``
         or the log's metadata), else from :data:`IMU_NOISE_DEFAULTS`."""
-        values = {
-            name: (
-                getattr(self, name)
-                if getattr(self, name) is not None
-                else (given or {}).get(name, default)
-            )
-            for name, default in IMU_NOISE_DEFAULTS.items()
-        }
-        return dataclasses.replace(self, **values)
+        given = given or {}
+
+        def value(name: str) -> float:
+            own: float | None = getattr(self, name)
+            return own if own is not None else given.get(name, IMU_NOISE_DEFAULTS[name])
+
+        return dataclasses.replace(
+            self,
+            gyro_noise_density=value("gyro_noise_density"),
+            gyro_random_walk=value("gyro_random_walk"),
+            accel_noise_density=value("accel_noise_density"),
+            accel_random_walk=value("accel_random_walk"),
+        )
 
     @property
     def noise(self) -> ImuNoise:
