@@ -8,6 +8,7 @@ margin; :func:`predicted_regions` builds such regions from a predicted camera po
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -44,6 +45,9 @@ class CornerRefinement(enum.StrEnum):
     SUBPIX = "subpix"
     CONTOUR = "contour"
     APRILTAG = "apriltag"
+    #: vico's: ArUco's sub-pixel corners, then a line fitted to each edge of the border
+    #: (:mod:`vico.localizers.edge_lines`), with each marker's corner covariance from its fits
+    LINES = "lines"
 
     def cv_constant(self) -> int:
         import cv2
@@ -53,17 +57,23 @@ class CornerRefinement(enum.StrEnum):
             CornerRefinement.SUBPIX: "CORNER_REFINE_SUBPIX",
             CornerRefinement.CONTOUR: "CORNER_REFINE_CONTOUR",
             CornerRefinement.APRILTAG: "CORNER_REFINE_APRILTAG",
+            CornerRefinement.LINES: "CORNER_REFINE_SUBPIX",  # the start of the line fits
         }[self]
         return int(getattr(cv2.aruco, name))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Detection:
-    """One detected marker: its dictionary, id and four corners ``(4, 2)`` [px] in detection order."""
+    """One detected marker: its dictionary, id and four corners ``(4, 2)`` [px] in detection order.
+
+    ``covariance`` ``(8, 8)`` [px^2] (rows ``u0, v0, u1, ...``) is the corners' covariance when
+    the refinement measured it (``lines``), else ``None``.
+    """
 
     dictionary: str
     marker_id: int
     corners_px: F64
+    covariance: F64 | None = None
 
     @property
     def side_px(self) -> float:
@@ -99,6 +109,12 @@ class Region:
         )
 
 
+@functools.cache
+def _cells(name: str) -> int:
+    """Cells across a marker of the dictionary ``name``, black border included."""
+    return int(_dictionary(name).markerSize) + 2
+
+
 def _dictionary(name: str) -> Any:
     import cv2
 
@@ -127,7 +143,8 @@ class MarkerDetector:
         import cv2
 
         params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = CornerRefinement(refinement).cv_constant()
+        self.refinement = CornerRefinement(refinement)
+        params.cornerRefinementMethod = self.refinement.cv_constant()
         params.useAruco3Detection = bool(aruco3)
         if aruco3:
             params.minMarkerLengthRatioOriginalImg = float(min_marker_length_ratio)
@@ -156,11 +173,15 @@ class MarkerDetector:
         gray: NDArray[np.uint8],
         offset: tuple[int, int] = (0, 0),
         full_side: int | None = None,
+        *,
+        refine: bool = True,
     ) -> list[Detection]:
         """Markers in a grey image; ``offset`` (x, y) [px] is added to the corners.
 
         ``full_side`` is the larger side of the full image when ``gray`` is a crop of it, so
-        that the detector's perimeter limits mean the same as on the full image.
+        that the detector's perimeter limits mean the same as on the full image. ``refine``:
+        apply the ``lines`` refinement here (:meth:`detect` refines the markers of all its
+        regions at once instead).
         """
         side = max(gray.shape[:2])
         self._set_image_side(side, full_side or side)
@@ -168,13 +189,33 @@ class MarkerDetector:
         shift = np.asarray(offset, dtype=np.float64)
         for name, det in self._detectors:
             corners, ids, _ = det.detectMarkers(gray)
-            if ids is None:
+            if ids is None or len(corners) == 0:
                 continue
-            for c, marker_id in zip(corners, ids.reshape(-1), strict=True):
-                found.append(
-                    Detection(name, int(marker_id), c.reshape(4, 2).astype(np.float64) + shift)
-                )
+            for q, marker_id in zip(corners, ids.reshape(-1), strict=True):
+                found.append(Detection(name, int(marker_id), q.reshape(4, 2).astype(np.float64)))
+        if refine:
+            found = self._refined(gray, found)
+        if offset != (0, 0):
+            found = [
+                Detection(d.dictionary, d.marker_id, d.corners_px + shift, d.covariance)
+                for d in found
+            ]
         return found
+
+    def _refined(self, gray: NDArray[np.uint8], found: list[Detection]) -> list[Detection]:
+        """``found`` (corners in ``gray``'s pixels) with the ``lines`` refinement applied, in
+        one call for all of them (its cost is per call, not per marker)."""
+        if self.refinement is not CornerRefinement.LINES or not found:
+            return found
+        from .edge_lines import refine_corners
+
+        c = np.stack([d.corners_px for d in found])
+        cells = np.array([_cells(d.dictionary) for d in found])
+        refined, covs, ok = refine_corners(gray, c, cells)
+        return [
+            Detection(d.dictionary, d.marker_id, refined[k], covs[k] if ok[k] else None)
+            for k, d in enumerate(found)
+        ]
 
     def detect(
         self, rgb: NDArray[np.uint8], regions: Sequence[Region] | None = None
@@ -195,12 +236,27 @@ class MarkerDetector:
             if crop.shape[0] < 8 or crop.shape[1] < 8:
                 continue
             gray = np.asarray(cv2.cvtColor(crop, cv2.COLOR_RGB2GRAY), np.uint8)
-            for d in self.detect_gray(gray, (r.x0, r.y0), full_side=max(H, W)):
+            for d in self.detect_gray(gray, (r.x0, r.y0), full_side=max(H, W), refine=False):
                 key = (d.dictionary, d.marker_id)
                 if key not in seen:
                     seen.add(key)
                     out.append(d)
-        return out
+        if self.refinement is not CornerRefinement.LINES or not out:
+            return out
+        # one refinement for the markers of every region, on the grey of their bounding box
+        corners = np.concatenate([d.corners_px for d in out])
+        margin = 12
+        x0 = max(0, int(corners[:, 0].min()) - margin)
+        y0 = max(0, int(corners[:, 1].min()) - margin)
+        x1 = min(W, int(corners[:, 0].max()) + margin + 1)
+        y1 = min(H, int(corners[:, 1].max()) + margin + 1)
+        gray = np.asarray(cv2.cvtColor(rgb[y0:y1, x0:x1], cv2.COLOR_RGB2GRAY), np.uint8)
+        shift = np.array([x0, y0], dtype=np.float64)
+        local = [Detection(d.dictionary, d.marker_id, d.corners_px - shift) for d in out]
+        return [
+            Detection(d.dictionary, d.marker_id, d.corners_px + shift, d.covariance)
+            for d in self._refined(gray, local)
+        ]
 
 
 def project_marker_corners(

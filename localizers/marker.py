@@ -55,16 +55,36 @@ class MarkerConfig:
         default="all",
     )
     corner_refinement: CornerRefinement = field(
-        default=CornerRefinement.SUBPIX,
-        metadata={"doc": "ArUco corner refinement: subpix, contour, apriltag, none"},
+        default=CornerRefinement.LINES,
+        metadata={
+            "doc": "corner refinement: lines (edge-line fits with their own covariance), or"
+            " ArUco's subpix, contour, apriltag, none"
+        },
     )
     aruco3: bool = doc("use OpenCV's ArUco3 detection mode (useAruco3Detection)", default=False)
     corner_sigma_px: float = doc(
-        "standard deviation of a detected corner, per image axis [px]", default=0.5
+        "standard deviation of a detected corner, per image axis, where no refinement measured"
+        " it (subpix, contour, apriltag, none; a marker the line fits failed on) [px]",
+        default=0.5,
     )
     corner_shift_sigma_px: float = doc(
-        "standard deviation of a common shift of a marker's corners towards or away from its centre [px]",
+        "with corner_sigma_px: standard deviation of a common shift of a marker's corners"
+        " towards or away from its centre [px]",
         default=0.3,
+    )
+    corner_floor_px: float = doc(
+        "lines: added per image axis to each corner's measured covariance, what the line fits"
+        " cannot see (pixel sampling, texture filtering) [px] (benchmarks/corner_noise.py)",
+        default=0.02,
+    )
+    exposure_s: float = doc(
+        "camera exposure time: the corner noise grows with the image motion over it [s] (0: off)",
+        default=0.012,
+    )
+    blur_sigma_fraction: float = doc(
+        "corner noise added per pixel of image motion over the exposure [px/px]"
+        " (benchmarks/corner_noise.py)",
+        default=0.02,
     )
     ambiguity_ratio: float = doc(
         "a marker's IPPE pose is ambiguous when its reprojection error is above this fraction of the flipped solution's",
@@ -97,6 +117,11 @@ class MarkerConfig:
         if not (math.isfinite(self.max_reprojection_px) and self.max_reprojection_px > 0):
             msg = f"max_reprojection_px must be positive, got {self.max_reprojection_px}"
             raise LocalizerError(msg)
+        for name in ("corner_floor_px", "exposure_s", "blur_sigma_fraction"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                msg = f"{name} must be non-negative, got {value}"
+                raise LocalizerError(msg)
         if not (math.isfinite(self.continuity_s) and self.continuity_s >= 0):
             msg = f"continuity_s must be non-negative, got {self.continuity_s}"
             raise LocalizerError(msg)
@@ -199,6 +224,14 @@ class MarkerFix:
     #: for a single-marker fix, the marker's other IPPE solution (the planar flip) as a fix of
     #: its own; continuity or a filter's prediction chooses between the two
     alternative: MarkerFix | None = None
+    #: the part of ``covariance`` from the corner noise that one view shares between
+    #: consecutive frames (``corner_floor_px``), which averaging fixes does not reduce
+    systematic: F64 | None = None
+
+    @property
+    def white_covariance(self) -> F64:
+        """``covariance`` without :attr:`systematic`: the noise that is new in every frame."""
+        return self.covariance if self.systematic is None else self.covariance - self.systematic
 
     def nearest(self, T_world_cam: F64) -> MarkerFix:
         """This fix or its :attr:`alternative`, whichever is closer in orientation to ``T_world_cam``."""
@@ -279,16 +312,31 @@ class MarkerPoseSolver:
                 pts = cv2.undistortPoints(
                     d.corners_px.reshape(-1, 1, 2), self._K, self._dist, P=self._K
                 ).reshape(4, 2)
-                d = Detection(d.dictionary, d.marker_id, pts.astype(np.float64))
+                d = Detection(
+                    d.dictionary,
+                    d.marker_id,
+                    pts.astype(np.float64),
+                    _undistorted_covariance(d, self._K, self._dist),
+                )
             found.append(d)
         return found
 
     # -- pose
     def _corner_cov(self, detections: list[Detection]) -> F64:
-        sigma = math.hypot(self.config.corner_sigma_px, self.extra_sigma_px)
-        return corner_covariance(
-            [d.corners_px for d in detections], sigma, self.config.corner_shift_sigma_px
-        )
+        """The corners' covariance ``(8N, 8N)`` [px^2]: what the refinement measured (``lines``)
+        plus ``corner_floor_px`` per axis, else the ``corner_sigma_px`` /
+        ``corner_shift_sigma_px`` model; the motion-blur term ``extra_sigma_px`` is added per
+        axis either way."""
+        c = self.config
+        blur2 = self.extra_sigma_px**2
+        if all(d.covariance is not None for d in detections):
+            out = np.zeros((8 * len(detections), 8 * len(detections)))
+            for k, d in enumerate(detections):
+                assert d.covariance is not None
+                out[8 * k : 8 * k + 8, 8 * k : 8 * k + 8] = d.covariance
+            return out + np.eye(len(out)) * (c.corner_floor_px**2 + blur2)
+        sigma = math.sqrt(c.corner_sigma_px**2 + blur2)
+        return corner_covariance([d.corners_px for d in detections], sigma, c.corner_shift_sigma_px)
 
     def _candidate(self, marker: Marker, detection: Detection) -> _Candidate | None:
         import cv2
@@ -315,10 +363,21 @@ class MarkerPoseSolver:
             marker, detection, poses, tuple(errs), float(ratio), marker.corners_world()
         )
 
+    def _pose_cov(self, T: F64, detections: list[Detection], points_world: F64) -> F64:
+        """The pose covariance from the corners' covariance through the PnP Jacobian."""
+        J = projection_jacobian(T, points_world, self.intrinsics)
+        return pose_covariance(J, self._corner_cov(detections))
+
+    def _systematic(self, T: F64, detections: list[Detection], points_world: F64) -> F64 | None:
+        """The pose covariance from ``corner_floor_px`` alone (measured corners only)."""
+        if not all(d.covariance is not None for d in detections):
+            return None
+        J = projection_jacobian(T, points_world, self.intrinsics)
+        return pose_covariance(J, np.eye(len(J)) * self.config.corner_floor_px**2)
+
     def _covariance(self, c: _Candidate) -> F64:
         if c.covariance is None:
-            J = projection_jacobian(c.poses[0], c.corners_world, self.intrinsics)
-            c.covariance = pose_covariance(J, self._corner_cov([c.detection]))
+            c.covariance = self._pose_cov(c.poses[0], [c.detection], c.corners_world)
         return c.covariance
 
     def _rms(self, T: F64, cands: list[_Candidate]) -> F64:
@@ -380,13 +439,15 @@ class MarkerPoseSolver:
             ambiguous = best.ratio > self.config.ambiguity_ratio and len(best.poses) > 1
             alternative = None
             if len(best.poses) > 1:
-                J = projection_jacobian(best.poses[1], best.corners_world, self.intrinsics)
                 alternative = MarkerFix(
                     best.poses[1],
-                    pose_covariance(J, self._corner_cov([best.detection])),
+                    self._pose_cov(best.poses[1], [best.detection], best.corners_world),
                     (best.marker.id,),
                     best.errors[1],
                     ambiguous,
+                    systematic=self._systematic(
+                        best.poses[1], [best.detection], best.corners_world
+                    ),
                 )
             return MarkerFix(
                 best.poses[0],
@@ -395,23 +456,24 @@ class MarkerPoseSolver:
                 best.errors[0],
                 ambiguous,
                 alternative,
+                self._systematic(best.poses[0], [best.detection], best.corners_world),
             )
         joint = self._joint(cands)
         if joint is None:
             return None
         T, used = joint
         pts = np.concatenate([c.corners_world for c in used])
-        J = projection_jacobian(T, pts, self.intrinsics)
         rms = float(np.sqrt(np.mean(self._rms(T[None], used) ** 2)))
         # joint PnP over two or more markers is not ambiguous (it starts from every marker's
         # IPPE solutions and keeps the best joint fit)
         ambiguous = len(used) == 1 and used[0].ratio > self.config.ambiguity_ratio
         return MarkerFix(
             T,
-            pose_covariance(J, self._corner_cov([c.detection for c in used])),
+            self._pose_cov(T, [c.detection for c in used], pts),
             tuple(c.marker.id for c in used),
             rms,
             ambiguous,
+            systematic=self._systematic(T, [c.detection for c in used], pts),
         )
 
     def measure(
@@ -419,6 +481,52 @@ class MarkerPoseSolver:
     ) -> MarkerFix | None:
         """Detect and solve in one call."""
         return self.solve(self.detect(rgb, regions))
+
+
+def corners_at(
+    stamp_ns: int, detections: list[Detection]
+) -> tuple[int, dict[tuple[str, int], F64]]:
+    """A frame's marker corners by (dictionary, id), with its stamp, for :func:`corner_speed`."""
+    return stamp_ns, {(d.dictionary, d.marker_id): d.corners_px for d in detections}
+
+
+def corner_speed(
+    previous: tuple[int, dict[tuple[str, int], F64]] | None,
+    stamp_ns: int,
+    detections: list[Detection],
+    max_gap_s: float = 0.1,
+) -> float:
+    """The fastest mean corner motion [px/s] of a marker seen in this frame and in ``previous``
+    (:func:`corners_at` of an earlier frame at most ``max_gap_s`` before), else 0."""
+    if previous is None or not (0 < (stamp_ns - previous[0]) * 1e-9 <= max_gap_s):
+        return 0.0
+    dt = (stamp_ns - previous[0]) * 1e-9
+    speed = 0.0
+    for d in detections:
+        before = previous[1].get((d.dictionary, d.marker_id))
+        if before is not None:
+            speed = max(speed, float(np.linalg.norm(d.corners_px - before, axis=1).mean()) / dt)
+    return speed
+
+
+def _undistorted_covariance(detection: Detection, K: F64, dist: F64) -> F64 | None:
+    """A detection's corner covariance carried through the undistortion (its local Jacobian,
+    by central differences of half a pixel), or ``None`` when it has none."""
+    import cv2
+
+    if detection.covariance is None:
+        return None
+    J = np.zeros((8, 8))
+    h = 0.5
+    for k, corner in enumerate(detection.corners_px):
+        for axis in range(2):
+            step = np.zeros(2)
+            step[axis] = h
+            pts = np.stack([corner + step, corner - step]).reshape(-1, 1, 2)
+            moved = cv2.undistortPoints(pts, K, dist, P=K).reshape(2, 2)
+            J[2 * k : 2 * k + 2, 2 * k + axis] = (moved[0] - moved[1]) / (2 * h)
+    cov: F64 = J @ detection.covariance @ J.T
+    return cov
 
 
 def frame_rgb(frame: RGBDFrame, source: str) -> NDArray[np.uint8]:
@@ -457,10 +565,12 @@ class MarkerLocalizer:
         self.solver = MarkerPoseSolver(config, context.marker_map, context.intrinsics)
         self.last_detections: list[Detection] = []
         self._last: tuple[int, F64] | None = None  # stamp and pose of the last fix
+        self._previous_corners: tuple[int, dict[tuple[str, int], F64]] | None = None
 
     def reset(self, initial: PoseEstimate | None = None) -> None:
         """Forget the last fix (the initial pose, when given, takes its place)."""
         self._last = None
+        self._previous_corners = None
         if initial is not None and initial.status is not Status.LOST:
             self._last = (initial.stamp_ns, initial.T_world_cam)
 
@@ -469,6 +579,12 @@ class MarkerLocalizer:
 
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         self.last_detections = self.solver.detect(frame_rgb(frame, self.context.source))
+        previous = self._previous_corners
+        self._previous_corners = corners_at(frame.stamp_ns, self.last_detections)
+        c = self.config
+        # motion blur from how fast the corners moved since the previous frame
+        speed = corner_speed(previous, frame.stamp_ns, self.last_detections)
+        self.solver.extra_sigma_px = c.blur_sigma_fraction * c.exposure_s * speed
         fix = self.solver.solve(self.last_detections) if self.last_detections else None
         if fix is None:
             return PoseEstimate.lost(frame.stamp_ns)

@@ -30,7 +30,14 @@ from .ekf import (
     cv_transition,
     pose_residual,
 )
-from .marker import MarkerConfig, MarkerFix, MarkerPoseSolver, frame_rgb
+from .marker import (
+    MarkerConfig,
+    MarkerFix,
+    MarkerPoseSolver,
+    corner_speed,
+    corners_at,
+    frame_rgb,
+)
 
 __all__ = ["FilterConfig", "MarkerEkfConfig", "MarkerEkfLocalizer", "MarkerFilterLocalizer"]
 
@@ -65,13 +72,6 @@ class FilterConfig(MarkerConfig):
     reinit_after_rejections: int = doc(
         "re-initialize on this many consecutive rejected marker poses that agree with each other",
         default=15,
-    )
-    exposure_s: float = doc(
-        "camera exposure time: the corner noise grows with the motion blur the filter predicts over it [s] (0: off)",
-        default=0.012,
-    )
-    blur_sigma_fraction: float = doc(
-        "corner noise added per pixel of predicted motion blur [px/px]", default=0.5
     )
     initial_velocity_sigma_m_s: float = doc(
         "velocity uncertainty at the first marker fix, per axis [m/s]", default=0.5
@@ -110,12 +110,6 @@ class FilterConfig(MarkerConfig):
             raise LocalizerError(msg)
         if not (math.isfinite(self.roi_sigmas) and self.roi_sigmas >= 0):
             msg = f"roi_sigmas must be non-negative, got {self.roi_sigmas}"
-            raise LocalizerError(msg)
-        if not (math.isfinite(self.exposure_s) and self.exposure_s >= 0):
-            msg = f"exposure_s must be non-negative, got {self.exposure_s}"
-            raise LocalizerError(msg)
-        if not (math.isfinite(self.blur_sigma_fraction) and self.blur_sigma_fraction >= 0):
-            msg = f"blur_sigma_fraction must be non-negative, got {self.blur_sigma_fraction}"
             raise LocalizerError(msg)
         if self.full_frame_every < 1:
             msg = f"full_frame_every must be at least 1, got {self.full_frame_every}"
@@ -190,6 +184,7 @@ class MarkerFilterLocalizer(abc.ABC):
         self._rejected: list[tuple[int, MarkerFix]] = []
         self._pending: list[tuple[int, MarkerFix]] = []
         self._frames_since_full = 0
+        self._systematic: F64 | None = None  # of the last fix the filter took
         self._previous_corners: tuple[int, dict[tuple[str, int], F64]] | None = None
         self._forget_inputs()
         self._reset_model()
@@ -258,6 +253,11 @@ class MarkerFilterLocalizer(abc.ABC):
         if not self.initialized:
             return PoseEstimate.lost(stamp_ns)
         T, cov = self._camera()
+        if tracked and fix is not None:
+            self._systematic = fix.systematic
+        if self._systematic is not None:
+            # the fixes' shared error is not averaged away: it stays in what is reported
+            cov = cov + self._systematic
         if not tracked and self._too_uncertain(cov):
             self.initialized = False
             self._reset_model()
@@ -286,16 +286,10 @@ class MarkerFilterLocalizer(abc.ABC):
 
         The image speed [px/s] is the larger of what the filter predicts (``f |omega| + f |v|``
         for markers about 1 m away) and how fast the markers' corners moved since the
-        previous frame.
+        previous frame (:func:`~vico.localizers.marker.corner_speed`).
         """
         c = self.config
-        previous, self._previous_corners = (
-            self._previous_corners,
-            (
-                stamp_ns,
-                {(d.dictionary, d.marker_id): d.corners_px for d in detections},
-            ),
-        )
+        previous, self._previous_corners = self._previous_corners, corners_at(stamp_ns, detections)
         if c.exposure_s <= 0 or c.blur_sigma_fraction <= 0:
             return 0.0
         speed = 0.0
@@ -303,13 +297,7 @@ class MarkerFilterLocalizer(abc.ABC):
             v, omega = self._velocity()
             f = max(self.solver.intrinsics.fx, self.solver.intrinsics.fy)
             speed = f * (float(np.linalg.norm(omega)) + float(np.linalg.norm(v)))
-        if previous is not None and stamp_ns > previous[0]:
-            dt = (stamp_ns - previous[0]) * 1e-9
-            for d in detections:
-                before = previous[1].get((d.dictionary, d.marker_id))
-                if before is not None:
-                    moved = float(np.linalg.norm(d.corners_px - before, axis=1).mean())
-                    speed = max(speed, moved / dt)
+        speed = max(speed, corner_speed(previous, stamp_ns, detections))
         return c.blur_sigma_fraction * c.exposure_s * speed
 
     def _try_initialize(
@@ -438,7 +426,7 @@ class MarkerEkfLocalizer(MarkerFilterLocalizer):
         H = np.zeros((6, 12))
         H[:, :6] = np.eye(6)
         r = pose_residual(self.state.pose(), fix.T_world_cam)
-        result = self.filter.update(r, H, fix.covariance, self.gate_d2)
+        result = self.filter.update(r, H, fix.white_covariance, self.gate_d2)
         if result.accepted:
             self.state = self.state.inject(result.dx)
         return result.accepted

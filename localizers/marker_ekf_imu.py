@@ -383,7 +383,7 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
         assert self.filter is not None
         H = camera_pose_jacobian(self.state.R, self.T_imu_cam)
         r = pose_residual(self.state.pose() @ self.T_imu_cam, fix.T_world_cam)
-        result = self.filter.update(r, H, fix.covariance, self.gate_d2)
+        result = self.filter.update(r, H, fix.white_covariance, self.gate_d2)
         if result.accepted:
             self.state = self.state.inject(result.dx)
         return result.accepted

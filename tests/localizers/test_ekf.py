@@ -395,3 +395,58 @@ def test_error_state_filter_equals_filterpys_kalman_filter() -> None:
     np.testing.assert_allclose(Q[:3, 6:9], block[:3, 3:], rtol=1e-15)
     np.testing.assert_allclose(Q[6:9, 6:9], block[3:, 3:], rtol=1e-15)
     np.testing.assert_allclose(Q[3:6, 3:6], 2 * block[:3, :3], rtol=1e-15)
+
+
+@pytest.mark.parametrize("split", [True, False], ids=["systematic-kept", "all-white"])
+def test_a_shared_fix_error_stays_in_the_reported_covariance(split: bool) -> None:
+    """A still camera: every fix of a run carries the same error drawn from ``R_sys`` plus white
+    noise from ``R_white``. The filter averages the white part away but not the shared one; with
+    the split (what the marker solver gives for the line-fit floor) the reported covariance
+    keeps it and the Monte-Carlo NEES of the last epoch is that of 6 dof; fed as white noise the
+    filter claims far too much."""
+    rng = np.random.default_rng(11)
+    R_white = _measurement_covariance()
+    R_sys = 0.5 * _measurement_covariance()
+    truth, final = [], []
+    for _ in range(150):
+        loc = MarkerEkfLocalizer(
+            MarkerEkfConfig(
+                init_fixes=1,
+                gate_probability=0.999999,
+                roi=False,
+                accel_psd=1e-5,  # a filter that trusts its still model and so averages
+                angular_accel_psd=1e-5,
+                initial_velocity_sigma_m_s=0.01,
+                initial_rate_sigma_rad_s=0.01,
+            ),
+            _context(),
+        )
+        T = np.eye(4)
+        T[:3, 3] = rng.normal(0.0, 0.1, 3)
+        T[:3, :3] = so3_exp(rng.normal(0.0, 0.1, 3))
+        shared = rng.multivariate_normal(np.zeros(6), R_sys)
+        est = None
+        for k in range(30):
+            n = shared + rng.multivariate_normal(np.zeros(6), R_white)
+            meas = T.copy()
+            meas[:3, 3] += n[:3]
+            meas[:3, :3] = T[:3, :3] @ so3_exp(n[3:])
+            fix = MarkerFix(
+                meas,
+                R_white + R_sys,
+                (0,),
+                0.0,
+                False,
+                systematic=R_sys if split else None,
+            )
+            est = loc.update_fix(k * 33_000_000, fix)
+        assert est is not None and est.status is Status.TRACKING
+        truth.append(T)
+        final.append(est)
+    anees, lower, upper = _anees_inside(truth, final)
+    if split:
+        # first order, slightly conservative: the filter's own covariance keeps the process
+        # noise of the last steps on top of the shared error
+        assert 0.85 * lower <= anees <= upper
+    else:
+        assert anees > 2 * upper

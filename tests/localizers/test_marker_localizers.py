@@ -122,14 +122,19 @@ def test_marker_is_lost_without_markers(handheld_log: Path) -> None:
 
 
 def test_marker_ekf_removes_outliers_and_jumps_on_dropouts(dropout_log: Path) -> None:
-    """At half resolution an outlier is an estimate more than 5 cm off."""
+    """At half resolution an outlier is an estimate more than 5 cm off. ArUco's own sub-pixel
+    corners, without continuity, give the raw fixes such outliers (the default edge-line corners
+    and continuity give none here); the filter removes them either way."""
     opts = EvalOptions(outlier_m=0.05)
+    aruco = {"corner_refinement": "subpix", "continuity_s": 0.0}
     with open_log(dropout_log) as log:
         gt = log.ground_truth()
         assert gt is not None
-        raw = evaluate(gt, _run(log, "marker"), opts)
-        ekf = evaluate(gt, _run(log, "marker-ekf"), opts)
+        raw = evaluate(gt, _run(log, "marker", aruco), opts)
+        ekf = evaluate(gt, _run(log, "marker-ekf", aruco), opts)
+        default = evaluate(gt, _run(log, "marker"), opts)
     assert raw.outliers >= 1 and ekf.outliers < raw.outliers
+    assert default.outliers == 0
     assert raw.jumps is not None and ekf.jumps is not None
     assert ekf.jumps.max_m < raw.jumps.max_m
     assert ekf.jumps.max_m < 0.05
