@@ -399,3 +399,28 @@ def test_vico_localizers_lists_the_marker_family(capsys) -> None:  # type: ignor
         "accel_random_walk",
         "gate_probability",
     } <= fields
+
+
+@pytest.mark.parametrize(
+    ("name", "log_fixture"),
+    [
+        ("marker", "dropout_log"),
+        ("marker", "stop_log"),
+        ("marker", "handheld_log"),
+        ("marker-ekf", "dropout_log"),
+        ("marker-ekf", "stop_log"),
+    ],
+)
+def test_pose_anees_is_inside_the_target(
+    name: str, log_fixture: str, request: pytest.FixtureRequest
+) -> None:
+    """The uncertainty target, ANEES in [3, 12], widened by the 95 % chi-square bounds of the
+    epochs scored. (marker-ekf on the 6 s handheld log is underconfident, 2.2; marker-ekf-imu
+    is overconfident while it predicts through marker gaps: both outside this test.)"""
+    with open_log(request.getfixturevalue(log_fixture)) as log:
+        gt = log.ground_truth()
+        assert gt is not None
+        result = evaluate(gt, _run(log, name), EvalOptions(align="none"))
+    assert result.nees is not None
+    pose = result.nees.pose
+    assert 3.0 * pose.lower / 6.0 <= pose.anees <= 12.0 * pose.upper / 6.0, pose.anees
