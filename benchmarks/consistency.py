@@ -5,7 +5,8 @@ For every scenario of the suite (the 320x240 logs of ``--seconds`` seconds, seed
 (default config; odometry localizers start at the true first pose), the estimates are scored
 by ``vico.reports.evaluate`` without alignment. The table gives the pose ANEES (ideal 6; the
 position and orientation ANEES, ideal 3, in the printed lines), its two-sided 95 % chi-square
-bounds for the number of epochs, and the share of epochs inside the per-epoch 95 % band.
+bounds for the number of epochs, and the share of epochs inside the per-epoch 95 % band. Then the
+Monte-Carlo check of the two filters on simulated fixes (``vico.localizers.monte_carlo``).
 Targets (the uncertainty issue): ANEES in [3, 12] for marker, marker-ekf and marker-ekf-imu,
 in [2, 18] for the odometry localizers on slow-static and fast-static.
 
@@ -64,7 +65,9 @@ def _cell(nees: dict[str, Any], name: str, scenario: str) -> str:
     return f"{text} [{pose['lower']:.2g}, {pose['upper']:.2g}] {100 * pose['inside']:.0f} %"
 
 
-def markdown(rows: dict[str, dict[str, dict[str, Any]]], seconds: float) -> str:
+def markdown(
+    rows: dict[str, dict[str, dict[str, Any]]], seconds: float, keep: dict[str, str] | None = None
+) -> str:
     scenarios = list(rows)
     names = sorted({n for r in rows.values() for n in r})
     lines = [
@@ -78,9 +81,59 @@ def markdown(rows: dict[str, dict[str, dict[str, Any]]], seconds: float) -> str:
         "| localizer | " + " | ".join(scenarios) + " |",
         "| --- |" + " ---: |" * len(scenarios),
     ]
-    for name in names:
-        cells = [_cell(rows[s].get(name, {}), name, s) for s in scenarios]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    measured = {name: [_cell(rows[s].get(name, {}), name, s) for s in scenarios] for name in names}
+    kept = {}
+    if keep is not None:  # rows of the last full run for the localizers not run this time
+        kept = {k: v for k, v in keep.items() if k not in measured and k not in ("localizer",)}
+    for name in sorted(set(measured) | set(kept)):
+        if name in measured:
+            lines.append(f"| {name} | " + " | ".join(measured[name]) + " |")
+        else:
+            lines.append(kept[name])
+    if kept:
+        lines += [
+            "",
+            f"Rows of {', '.join(sorted(kept))}: from the last full run (not rerun this time; their code"
+            " did not change).",
+        ]
+    return "\n".join(lines)
+
+
+def _all_localizers() -> list[str]:
+    from vico.localizers import available
+
+    return list(available())
+
+
+def _all_scenarios() -> list[str]:
+    from vico.datasets.scenarios import SCENARIOS
+
+    return list(SCENARIOS)
+
+
+def monte_carlo() -> str:
+    """The filters on simulated fixes whose stated covariance is true (one epoch per trial)."""
+    from vico.localizers.monte_carlo import cv_filter_check, imu_filter_check
+
+    checks = [cv_filter_check(), imu_filter_check(), imu_filter_check(gap_s=1.0)]
+    lines = [
+        "",
+        "### Monte-Carlo check of the filters on simulated fixes (`vico.localizers.monte_carlo`)",
+        "",
+        "Independent trials in which the filter's models are true (the constant-velocity motion with",
+        "its process noise; a hand-held path with its IMU synthesized from the filter's noise model),",
+        "each fix the true pose plus a draw from the covariance it states; the last epoch of each",
+        "trial is scored. Consistent: the ANEES inside its 95 % chi-square bounds.",
+        "",
+        "| check | trials | pose ANEES | 95 % bounds | consistent |",
+        "| --- | ---: | ---: | --- | --- |",
+    ]
+    for c in checks:
+        lines.append(
+            f"| {c.name} | {c.runs} | {c.anees:.2f} | [{c.lower:.2f}, {c.upper:.2f}] |"
+            f" {'yes' if c.consistent else '**no**'} |"
+        )
+        print(lines[-1], flush=True)
     return "\n".join(lines)
 
 
@@ -103,7 +156,11 @@ def main() -> None:
                 f"  ({time.perf_counter() - t0:.0f} s)",
                 flush=True,
             )
-    text = markdown(rows, args.seconds)
+    from results_md import section_rows
+
+    partial = set(names) != set(_all_localizers()) and set(scenarios) == set(_all_scenarios())
+    keep = section_rows("consistency") if partial else None
+    text = markdown(rows, args.seconds, keep) + "\n" + monte_carlo()
     print(text)
     if not args.no_write:
         from results_md import update_section

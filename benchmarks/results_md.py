@@ -37,3 +37,18 @@ def update_section(name: str, body: str, *, path: Path = RESULTS) -> None:
     else:
         text = text.rstrip() + "\n\n" + block + "\n"
     atomic_write_text(path, text)
+
+
+def section_rows(name: str, *, path: Path = RESULTS) -> dict[str, str]:
+    """The table rows of section ``name`` keyed by their first cell (``{}`` when absent): a
+    benchmark run on a subset keeps the rows it did not measure from the last full run."""
+    text = path.read_text(encoding="utf-8") if path.exists() else ""
+    found = re.search(
+        rf"<!-- BEGIN {re.escape(name)} -->(.*?)<!-- END {re.escape(name)} -->", text, re.DOTALL
+    )
+    rows: dict[str, str] = {}
+    for line in (found.group(1) if found else "").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and len(cells) > 1 and not set(cells[0]) <= set("-: "):
+            rows.setdefault(cells[0], line)
+    return rows

@@ -7,8 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vico.datasets.geometry import so3_exp, so3_log
-from vico.datasets.imu import DEFAULT_T_CAM_IMU, ImuModel, synthesize_imu
-from vico.datasets.scenarios import plan_scenario
+from vico.datasets.imu import DEFAULT_T_CAM_IMU
 from vico.datasets.types import CameraIntrinsics, ImuSample, Marker, MarkerMap, Status, Trajectory
 from vico.localizers.base import LocalizerContext
 from vico.localizers.ekf import (
@@ -29,6 +28,7 @@ from vico.localizers.ekf import (
 from vico.localizers.marker import MarkerFix
 from vico.localizers.marker_ekf import MarkerEkfConfig, MarkerEkfLocalizer
 from vico.localizers.marker_ekf_imu import MarkerEkfImuConfig, MarkerEkfImuLocalizer
+from vico.localizers.monte_carlo import cv_filter_check, imu_filter_check
 from vico.reports import nees
 
 EPS = 1e-6
@@ -293,62 +293,19 @@ def _anees_inside(truth: list[np.ndarray], estimates: list) -> tuple[float, floa
 def test_marker_ekf_is_consistent_on_its_own_model() -> None:
     """Monte Carlo NEES (one epoch per independent run): the truth follows the filter's
     constant-velocity model with its process noise, fixes carry their stated covariance."""
-    cfg = MarkerEkfConfig(accel_psd=0.3, angular_accel_psd=1.0, gate_probability=0.999999)
-    dt, steps, runs = 1 / 30, 40, 200
-    R = _measurement_covariance()
-    Q = cv_process_noise(dt, cfg.accel_psd, cfg.angular_accel_psd)
-    truth, final = [], []
-    for run in range(runs):
-        rng = np.random.default_rng(1000 + run)
-        loc = MarkerEkfLocalizer(cfg, _context())
-        x = CvState(
-            rng.normal(size=3),
-            _random_rotation(rng),
-            0.1 * rng.normal(size=3),
-            0.3 * rng.normal(size=3),
-        )
-        est = None
-        for k in range(steps):
-            if k:
-                x = cv_propagate(x, dt).inject(rng.multivariate_normal(np.zeros(12), Q))
-            est = loc.update_fix(round(k * dt * 1e9), _noisy(x.pose(), R, rng))
-        assert est is not None and est.status is Status.TRACKING
-        truth.append(x.pose())
-        final.append(est)
-    anees, lower, upper = _anees_inside(truth, final)
-    assert lower <= anees <= upper, (anees, lower, upper)
+    result = cv_filter_check()
+    assert result.runs == 200
+    assert result.consistent, result
 
 
-def test_marker_ekf_imu_is_consistent_on_a_synthetic_imu() -> None:
+@pytest.mark.parametrize("gap_s", [0.0, 1.0], ids=["fixes-to-the-end", "predicted-through-1s"])
+def test_marker_ekf_imu_is_consistent_on_a_synthetic_imu(gap_s: float) -> None:
     """The same with the IMU filter: a hand-held path, its IMU synthesized with the filter's
     noise model (white noise, turn-on bias and bias random walk), fixes at 30 Hz; the
-    zero-velocity update on (its gate keeps it out while the camera moves)."""
-    cfg = MarkerEkfImuConfig(zupt=True, gate_probability=0.999999)
-    model = ImuModel()
-    R = _measurement_covariance()
-    path = plan_scenario("handheld", 3.0, 5).path
-    frame_t = np.arange(0.0, 3.0, 1 / 30)
-    cam = path.sample(frame_t).poses()
-    truth, final = [], []
-    for run in range(60):
-        rng = np.random.default_rng(2000 + run)
-        imu = synthesize_imu(path, model, rng, DEFAULT_T_CAM_IMU)
-        loc = MarkerEkfImuLocalizer(cfg, _context())
-        j = 0
-        est = None
-        for k, t in enumerate(frame_t):
-            stamp = round(t * 1e9)
-            while j < len(imu) and imu.stamps_ns[j] <= stamp:
-                loc.update_imu(
-                    ImuSample(int(imu.stamps_ns[j]), imu.gyro_rad_s[j], imu.accel_m_s2[j])
-                )
-                j += 1
-            est = loc.update_fix(stamp, _noisy(cam[k], R, rng))
-        assert est is not None and est.status is Status.TRACKING
-        truth.append(cam[-1])
-        final.append(est)
-    anees, lower, upper = _anees_inside(truth, final)
-    assert lower <= anees <= upper, (anees, lower, upper)
+    zero-velocity update on (its gate keeps it out while the camera moves). Through a second
+    without fixes the IMU's prediction is as honest as the tracking."""
+    result = imu_filter_check(gap_s=gap_s)
+    assert result.consistent, result
 
 
 def test_error_state_filter_equals_filterpys_kalman_filter() -> None:
