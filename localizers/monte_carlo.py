@@ -16,7 +16,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vico.datasets.geometry import quat_to_rotmat, so3_exp
-from vico.datasets.types import CameraIntrinsics, ImuSample, Marker, MarkerMap, Status
+from vico.datasets.types import (
+    CameraIntrinsics,
+    ImuSample,
+    Marker,
+    MarkerMap,
+    PoseEstimate,
+    Status,
+)
 
 from .base import LocalizerContext
 from .marker import MarkerFix
@@ -75,14 +82,14 @@ def noisy_fix(T: F64, R: F64, rng: np.random.Generator) -> MarkerFix:
     return MarkerFix(out, R, (0,), 0.0, False)
 
 
-def _result(name: str, truth: list[F64], estimates: list[object]) -> MonteCarloResult:
+def _result(name: str, truth: list[F64], estimates: list[PoseEstimate]) -> MonteCarloResult:
     from vico.datasets.types import Trajectory
     from vico.reports import nees
 
     stamps = np.arange(len(truth), dtype=np.int64)
     ref = Trajectory.from_poses(stamps, np.stack(truth))
-    est = Trajectory.from_poses(stamps, np.stack([e.T_world_cam for e in estimates]))  # type: ignore[attr-defined]
-    covs = np.stack([e.covariance for e in estimates])  # type: ignore[attr-defined]
+    est = Trajectory.from_poses(stamps, np.stack([e.T_world_cam for e in estimates]))
+    covs = np.stack([np.asarray(e.covariance, dtype=np.float64) for e in estimates])
     result = nees(ref, est, covs, 0.95)
     assert result is not None
     return MonteCarloResult(
