@@ -6,7 +6,9 @@ For every scenario of the suite (the 320x240 logs of ``--seconds`` seconds, seed
 by ``vico.reports.evaluate`` without alignment. The table gives the pose ANEES (ideal 6; the
 position and orientation ANEES, ideal 3, in the printed lines), its two-sided 95 % chi-square
 bounds for the number of epochs, and the share of epochs inside the per-epoch 95 % band. Then the
-Monte-Carlo check of the two filters on simulated fixes (``vico.localizers.monte_carlo``).
+Monte-Carlo check of the two filters on simulated fixes (``vico.localizers.monte_carlo``), and
+the odometry localizers on the real TUM RGB-D subsets in ``../shared/data/tum`` when present
+(``--real-only``: print those two parts alone).
 Targets (the uncertainty issue): ANEES in [3, 12] for marker, marker-ekf and marker-ekf-imu,
 in [2, 18] for the odometry localizers on slow-static and fast-static.
 
@@ -99,6 +101,42 @@ def markdown(
     return "\n".join(lines)
 
 
+#: The real Kinect v1 subsets (TUM RGB-D, CC BY 4.0) beside the repository, read in place.
+TUM = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum"
+ODOMETRY = ("kiss-icp", "orb-vo", "p2plane", "rgbd-odometry")
+
+
+def real_tum(names: list[str]) -> str:
+    """Pose ANEES of the odometry localizers on the real TUM subsets (from the true first pose,
+    no alignment); an empty string when the data is not there."""
+    folders = sorted(p for p in TUM.glob("*") if (p / "rgb.txt").is_file()) if TUM.is_dir() else []
+    odometry = [n for n in names if n in ODOMETRY]
+    if not folders or not odometry:
+        return ""
+    lines = [
+        "",
+        "### Real recordings: the TUM RGB-D fr1 subsets (Kinect v1)",
+        "",
+        "Every frame of each subset, the odometry localizers from the true first pose, scored"
+        " against the motion-capture ground truth without alignment. Cells as above.",
+        "",
+        "| localizer | " + " | ".join(f.name for f in folders) + " |",
+        "| --- |" + " ---: |" * len(folders),
+    ]
+    for name in odometry:
+        cells = []
+        for folder in folders:
+            t0 = time.perf_counter()
+            nees = run_cell(folder, name)
+            cells.append(_cell(nees, name, ""))
+            print(
+                f"{folder.name:40s} {name:15s} {cells[-1]}  ({time.perf_counter() - t0:.0f} s)",
+                flush=True,
+            )
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _all_localizers() -> list[str]:
     from vico.localizers import available
 
@@ -138,7 +176,19 @@ def monte_carlo() -> str:
 
 
 def main() -> None:
+    real_only = "--real-only" in sys.argv  # only the real subsets (and the Monte-Carlo check)
+    if real_only:
+        sys.argv.remove("--real-only")
     args, names, scenarios = suite_arguments(__doc__.splitlines()[0])
+    if real_only:
+        from results_md import section_body, update_section
+
+        extra = real_tum(names) + "\n" + monte_carlo()
+        print(extra)
+        if not args.no_write:  # the suite's table of the last run stays, the rest is new
+            suite = section_body("consistency").split("\n### ")[0].rstrip()
+            update_section("consistency", suite + "\n" + extra)
+        return
     rows: dict[str, dict[str, dict[str, Any]]] = {}
     for scenario in scenarios:
         path = ensure_log(scenario, args.seconds)
@@ -160,7 +210,7 @@ def main() -> None:
 
     partial = set(names) != set(_all_localizers()) and set(scenarios) == set(_all_scenarios())
     keep = section_rows("consistency") if partial else None
-    text = markdown(rows, args.seconds, keep) + "\n" + monte_carlo()
+    text = markdown(rows, args.seconds, keep) + "\n" + real_tum(names) + "\n" + monte_carlo()
     print(text)
     if not args.no_write:
         from results_md import update_section

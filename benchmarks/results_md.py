@@ -52,3 +52,14 @@ def section_rows(name: str, *, path: Path = RESULTS) -> dict[str, str]:
         if line.startswith("| ") and len(cells) > 1 and not set(cells[0]) <= set("-: "):
             rows.setdefault(cells[0], line)
     return rows
+
+
+def section_body(name: str, *, path: Path = RESULTS) -> str:
+    """The body of section ``name`` without its date stamp (``""`` when absent)."""
+    text = path.read_text(encoding="utf-8") if path.exists() else ""
+    found = re.search(
+        rf"<!-- BEGIN {re.escape(name)} -->\n(?:_[^\n]*_\n\n)?(.*?)<!-- END {re.escape(name)} -->",
+        text,
+        re.DOTALL,
+    )
+    return found.group(1).rstrip() if found else ""
