@@ -272,7 +272,7 @@ class _Candidate:
     errors: tuple[float, ...]  # their RMS reprojection errors [px]
     ratio: float  # errors[0] / errors[1]: near 1 is ambiguous
     corners_world: F64
-    covariance: F64 | None = None  # of poses[0], computed when needed
+    covariances: tuple[F64, F64 | None] | None = None  # of poses[0] (_pose_covs), when needed
 
 
 class MarkerPoseSolver:
@@ -363,22 +363,38 @@ class MarkerPoseSolver:
             marker, detection, poses, tuple(errs), float(ratio), marker.corners_world()
         )
 
-    def _pose_cov(self, T: F64, detections: list[Detection], points_world: F64) -> F64:
-        """The pose covariance from the corners' covariance through the PnP Jacobian."""
+    def _pose_covs(
+        self, T: F64, detections: list[Detection], points_world: F64
+    ) -> tuple[F64, F64 | None]:
+        """The pose covariance from the corners' covariance through the PnP Jacobian, and its
+        part from ``corner_floor_px`` alone (measured corners only, else ``None``)."""
         J = projection_jacobian(T, points_world, self.intrinsics)
-        return pose_covariance(J, self._corner_cov(detections))
-
-    def _systematic(self, T: F64, detections: list[Detection], points_world: F64) -> F64 | None:
-        """The pose covariance from ``corner_floor_px`` alone (measured corners only)."""
+        cov = pose_covariance(J, self._corner_cov(detections))
         if not all(d.covariance is not None for d in detections):
-            return None
-        J = projection_jacobian(T, points_world, self.intrinsics)
-        return pose_covariance(J, np.eye(len(J)) * self.config.corner_floor_px**2)
+            return cov, None
+        return cov, pose_covariance(J, np.eye(len(J)) * self.config.corner_floor_px**2)
 
-    def _covariance(self, c: _Candidate) -> F64:
-        if c.covariance is None:
-            c.covariance = self._pose_cov(c.poses[0], [c.detection], c.corners_world)
-        return c.covariance
+    def _fix(
+        self,
+        T: F64,
+        cands: list[_Candidate],
+        rms_px: float,
+        ambiguous: bool,
+        alternative: MarkerFix | None = None,
+    ) -> MarkerFix:
+        """The fix of pose ``T`` from the markers of ``cands``, with its covariances."""
+        if len(cands) == 1 and T is cands[0].poses[0]:
+            cov, systematic = self._covariances(cands[0])
+        else:
+            pts = np.concatenate([c.corners_world for c in cands])
+            cov, systematic = self._pose_covs(T, [c.detection for c in cands], pts)
+        ids = tuple(c.marker.id for c in cands)
+        return MarkerFix(T, cov, ids, rms_px, ambiguous, alternative, systematic)
+
+    def _covariances(self, c: _Candidate) -> tuple[F64, F64 | None]:
+        if c.covariances is None:
+            c.covariances = self._pose_covs(c.poses[0], [c.detection], c.corners_world)
+        return c.covariances
 
     def _rms(self, T: F64, cands: list[_Candidate]) -> F64:
         """RMS reprojection errors [px] ``(S, M)`` of each candidate's corners under poses ``T`` ``(S, 4, 4)``."""
@@ -433,48 +449,25 @@ class MarkerPoseSolver:
                 cands,
                 key=lambda c: (
                     c.ratio > self.config.ambiguity_ratio,
-                    float(np.trace(self._covariance(c)[:3, :3])),
+                    float(np.trace(self._covariances(c)[0][:3, :3])),
                 ),
             )
             ambiguous = best.ratio > self.config.ambiguity_ratio and len(best.poses) > 1
-            alternative = None
-            if len(best.poses) > 1:
-                alternative = MarkerFix(
-                    best.poses[1],
-                    self._pose_cov(best.poses[1], [best.detection], best.corners_world),
-                    (best.marker.id,),
-                    best.errors[1],
-                    ambiguous,
-                    systematic=self._systematic(
-                        best.poses[1], [best.detection], best.corners_world
-                    ),
-                )
-            return MarkerFix(
-                best.poses[0],
-                self._covariance(best),
-                (best.marker.id,),
-                best.errors[0],
-                ambiguous,
-                alternative,
-                self._systematic(best.poses[0], [best.detection], best.corners_world),
+            alternative = (
+                self._fix(best.poses[1], [best], best.errors[1], ambiguous)
+                if len(best.poses) > 1
+                else None
             )
+            return self._fix(best.poses[0], [best], best.errors[0], ambiguous, alternative)
         joint = self._joint(cands)
         if joint is None:
             return None
         T, used = joint
-        pts = np.concatenate([c.corners_world for c in used])
         rms = float(np.sqrt(np.mean(self._rms(T[None], used) ** 2)))
         # joint PnP over two or more markers is not ambiguous (it starts from every marker's
         # IPPE solutions and keeps the best joint fit)
         ambiguous = len(used) == 1 and used[0].ratio > self.config.ambiguity_ratio
-        return MarkerFix(
-            T,
-            self._pose_cov(T, [c.detection for c in used], pts),
-            tuple(c.marker.id for c in used),
-            rms,
-            ambiguous,
-            systematic=self._systematic(T, [c.detection for c in used], pts),
-        )
+        return self._fix(T, used, rms, ambiguous)
 
     def measure(
         self, rgb: NDArray[np.uint8], regions: list[Region] | None = None

@@ -11,6 +11,7 @@ ANEES must fall inside its two-sided 95 % chi-square bounds. The tests assert th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,11 +29,20 @@ from vico.datasets.types import (
 from .base import LocalizerContext
 from .marker import MarkerFix
 
+if TYPE_CHECKING:
+    from vico.datasets.imu import ImuSeries
+
+    from .marker_ekf_imu import MarkerEkfImuLocalizer
+
 __all__ = [
     "MonteCarloResult",
+    "context",
     "cv_filter_check",
     "imu_filter_check",
     "measurement_covariance",
+    "noisy_fix",
+    "run_with_imu",
+    "score",
 ]
 
 F64 = NDArray[np.float64]
@@ -82,7 +92,8 @@ def noisy_fix(T: F64, R: F64, rng: np.random.Generator) -> MarkerFix:
     return MarkerFix(out, R, (0,), 0.0, False)
 
 
-def _result(name: str, truth: list[F64], estimates: list[PoseEstimate]) -> MonteCarloResult:
+def score(name: str, truth: list[F64], estimates: list[PoseEstimate]) -> MonteCarloResult:
+    """The pose ANEES of one estimate per trial against its true pose, with its bounds."""
     from vico.datasets.types import Trajectory
     from vico.reports import nees
 
@@ -95,6 +106,23 @@ def _result(name: str, truth: list[F64], estimates: list[PoseEstimate]) -> Monte
     return MonteCarloResult(
         name, len(truth), result.pose.anees, result.pose.lower, result.pose.upper
     )
+
+
+def run_with_imu(
+    loc: MarkerEkfImuLocalizer, imu: ImuSeries, frame_t: F64, fixes: list[MarkerFix | None]
+) -> PoseEstimate:
+    """Feed ``loc`` every IMU sample up to each frame time ``frame_t`` [s], then that frame's
+    fix (or ``None``: no marker); the last frame's estimate."""
+    j = 0
+    est = None
+    for t, fix in zip(frame_t, fixes, strict=True):
+        stamp = round(float(t) * 1e9)
+        while j < len(imu) and imu.stamps_ns[j] <= stamp:
+            loc.update_imu(ImuSample(int(imu.stamps_ns[j]), imu.gyro_rad_s[j], imu.accel_m_s2[j]))
+            j += 1
+        est = loc.update_fix(stamp, fix)
+    assert est is not None
+    return est
 
 
 def cv_filter_check(runs: int = 200, steps: int = 40, seed: int = 1000) -> MonteCarloResult:
@@ -126,7 +154,7 @@ def cv_filter_check(runs: int = 200, steps: int = 40, seed: int = 1000) -> Monte
         assert est.status is Status.TRACKING
         truth.append(x.pose())
         final.append(est)
-    return _result("marker-ekf, constant-velocity truth", truth, final)
+    return score("marker-ekf, constant-velocity truth", truth, final)
 
 
 def imu_filter_check(
@@ -156,22 +184,15 @@ def imu_filter_check(
         rng = np.random.default_rng(seed + run)
         imu = synthesize_imu(path, model, rng, DEFAULT_T_CAM_IMU)
         loc = MarkerEkfImuLocalizer(cfg, context())
-        j = 0
-        est = None
-        for k, t in enumerate(frame_t):
-            stamp = round(t * 1e9)
-            while j < len(imu) and imu.stamps_ns[j] <= stamp:
-                loc.update_imu(
-                    ImuSample(int(imu.stamps_ns[j]), imu.gyro_rad_s[j], imu.accel_m_s2[j])
-                )
-                j += 1
-            fix = noisy_fix(cam[k], R, rng) if t < seconds - gap_s else None
-            est = loc.update_fix(stamp, fix)
-        assert est is not None
+        fixes = [
+            noisy_fix(cam[k], R, rng) if t < seconds - gap_s else None
+            for k, t in enumerate(frame_t)
+        ]
+        est = run_with_imu(loc, imu, frame_t, fixes)
         assert est.status is not Status.LOST
         truth.append(cam[-1])
         final.append(est)
     what = f"marker-ekf-imu, {scenario} path, synthesized IMU"
     if gap_s:
         what += f", predicted through the last {gap_s:g} s"
-    return _result(what, truth, final)
+    return score(what, truth, final)

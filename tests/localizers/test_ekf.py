@@ -8,8 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from vico.datasets.geometry import so3_exp, so3_log
 from vico.datasets.imu import DEFAULT_T_CAM_IMU
-from vico.datasets.types import CameraIntrinsics, ImuSample, Marker, MarkerMap, Status, Trajectory
-from vico.localizers.base import LocalizerContext
+from vico.datasets.types import ImuSample, Status
 from vico.localizers.ekf import (
     CvState,
     ErrorStateFilter,
@@ -28,8 +27,13 @@ from vico.localizers.ekf import (
 from vico.localizers.marker import MarkerFix
 from vico.localizers.marker_ekf import MarkerEkfConfig, MarkerEkfLocalizer
 from vico.localizers.marker_ekf_imu import MarkerEkfImuConfig, MarkerEkfImuLocalizer
-from vico.localizers.monte_carlo import cv_filter_check, imu_filter_check
-from vico.reports import nees
+from vico.localizers.monte_carlo import (
+    context,
+    cv_filter_check,
+    imu_filter_check,
+    measurement_covariance,
+    score,
+)
 
 EPS = 1e-6
 
@@ -127,7 +131,7 @@ def test_imu_filter_prediction_is_the_jacobian_of_its_propagation() -> None:
     Fs: list[np.ndarray] = []
 
     def run(d: np.ndarray, record: bool = False) -> InertialState:
-        loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(init_fixes=1, zupt=False), _context())
+        loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(init_fixes=1, zupt=False), context())
         loc.update_imu(samples[0])
         loc.update_fix(0, MarkerFix(np.eye(4), np.eye(6) * 1e-4, (0,), 0.0, False))
         assert loc.filter is not None
@@ -159,7 +163,7 @@ def test_imu_filter_prediction_is_the_jacobian_of_its_propagation() -> None:
 def test_imu_integration_is_second_order() -> None:
     """A rate ramping linearly: integrated between consecutive samples (their mean over each
     step) the turn is exact; a held sample would lag it by half a sampling interval."""
-    loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(init_fixes=1), _context())
+    loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(init_fixes=1), context())
     R0 = DEFAULT_T_CAM_IMU[:3, :3]  # camera at identity: R_world_imu = R_cam_imu
     f = R0.T @ np.array([0.0, 0.0, 9.81])
 
@@ -256,40 +260,6 @@ def test_gated_update_rejects_and_restores() -> None:
 # ----------------------------------------------------------------------------- consistency
 
 
-def _context() -> LocalizerContext:
-    marker = Marker(0, 0.1, np.eye(4))
-    return LocalizerContext(
-        intrinsics=CameraIntrinsics(320, 240, 262.5, 262.5, 159.5, 119.5),
-        marker_map=MarkerMap((marker,)),
-        T_cam_imu=np.asarray(DEFAULT_T_CAM_IMU),
-    )
-
-
-def _noisy(T: np.ndarray, R: np.ndarray, rng: np.random.Generator) -> MarkerFix:
-    n = rng.multivariate_normal(np.zeros(6), R)
-    out = T.copy()
-    out[:3, 3] += n[:3]
-    out[:3, :3] = T[:3, :3] @ so3_exp(n[3:])
-    return MarkerFix(out, R, (0,), 0.0, False)
-
-
-def _measurement_covariance() -> np.ndarray:
-    A = np.diag([0.003, 0.003, 0.006, 0.004, 0.004, 0.002])
-    C = np.eye(6)
-    C[0, 4] = C[4, 0] = 0.6  # the translation-rotation coupling of a PnP pose
-    C[1, 3] = C[3, 1] = -0.6
-    return A @ C @ A
-
-
-def _anees_inside(truth: list[np.ndarray], estimates: list) -> tuple[float, float, float]:  # type: ignore[type-arg]
-    stamps = np.arange(len(truth), dtype=np.int64)
-    ref = Trajectory.from_poses(stamps, np.stack(truth))
-    est = Trajectory.from_poses(stamps, np.stack([e.T_world_cam for e in estimates]))
-    result = nees(ref, est, np.stack([e.covariance for e in estimates]), 0.95)
-    assert result is not None
-    return result.pose.anees, result.pose.lower, result.pose.upper
-
-
 def test_marker_ekf_is_consistent_on_its_own_model() -> None:
     """Monte Carlo NEES (one epoch per independent run): the truth follows the filter's
     constant-velocity model with its process noise, fixes carry their stated covariance."""
@@ -362,8 +332,8 @@ def test_a_shared_fix_error_stays_in_the_reported_covariance(split: bool) -> Non
     keeps it and the Monte-Carlo NEES of the last epoch is that of 6 dof; fed as white noise the
     filter claims far too much."""
     rng = np.random.default_rng(11)
-    R_white = _measurement_covariance()
-    R_sys = 0.5 * _measurement_covariance()
+    R_white = measurement_covariance()
+    R_sys = 0.5 * measurement_covariance()
     truth, final = [], []
     for _ in range(150):
         loc = MarkerEkfLocalizer(
@@ -376,7 +346,7 @@ def test_a_shared_fix_error_stays_in_the_reported_covariance(split: bool) -> Non
                 initial_velocity_sigma_m_s=0.01,
                 initial_rate_sigma_rad_s=0.01,
             ),
-            _context(),
+            context(),
         )
         T = np.eye(4)
         T[:3, 3] = rng.normal(0.0, 0.1, 3)
@@ -400,7 +370,8 @@ def test_a_shared_fix_error_stays_in_the_reported_covariance(split: bool) -> Non
         assert est is not None and est.status is Status.TRACKING
         truth.append(T)
         final.append(est)
-    anees, lower, upper = _anees_inside(truth, final)
+    result = score("shared error", truth, final)
+    anees, lower, upper = result.anees, result.lower, result.upper
     if split:
         # first order, slightly conservative: the filter's own covariance keeps the process
         # noise of the last steps on top of the shared error

@@ -8,39 +8,24 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from vico.datasets.geometry import so3_exp
 from vico.datasets.imu import DEFAULT_T_CAM_IMU, GRAVITY_M_S2, ImuModel, synthesize_imu
 from vico.datasets.scenarios import plan_scenario
 from vico.datasets.types import (
-    CameraIntrinsics,
     ImuSample,
-    Marker,
-    MarkerMap,
     PoseEstimate,
     Status,
-    Trajectory,
 )
-from vico.localizers.base import LocalizerContext
-from vico.localizers.marker import MarkerFix
 from vico.localizers.marker_ekf_imu import (
     MarkerEkfImuConfig,
     MarkerEkfImuLocalizer,
     RestDetector,
     zupt_rate_sigma,
 )
-from vico.reports import nees
+from vico.localizers.monte_carlo import context, noisy_fix, run_with_imu, score
 
 RATE_HZ = 200.0
 FRAME_HZ = 30.0
 FIX_COV = np.diag([0.003, 0.003, 0.004, 0.004, 0.004, 0.003]) ** 2
-
-
-def _context() -> LocalizerContext:
-    return LocalizerContext(
-        intrinsics=CameraIntrinsics(320, 240, 262.5, 262.5, 159.5, 119.5),
-        marker_map=MarkerMap((Marker(0, 0.1, np.eye(4)),)),
-        T_cam_imu=np.asarray(DEFAULT_T_CAM_IMU),
-    )
 
 
 def _camera_pose(p: np.ndarray) -> np.ndarray:
@@ -72,14 +57,6 @@ def _level_imu(duration_s: float, rng: np.random.Generator) -> list[ImuSample]:
     ]
 
 
-def _noisy(T: np.ndarray, rng: np.random.Generator) -> MarkerFix:
-    e = rng.multivariate_normal(np.zeros(6), FIX_COV)
-    out = T.copy()
-    out[:3, 3] += e[:3]
-    out[:3, :3] = T[:3, :3] @ so3_exp(e[3:])
-    return MarkerFix(out, FIX_COV, (0,), 0.0, False)
-
-
 def _run_level(
     loc: MarkerEkfImuLocalizer,
     velocity: np.ndarray,
@@ -98,7 +75,7 @@ def _run_level(
             loc.update_imu(imu[j])
             j += 1
         T = _camera_pose(p0 + velocity * t)
-        est = loc.update_fix(stamp, _noisy(T, rng) if t < fixes_until_s else None)
+        est = loc.update_fix(stamp, noisy_fix(T, FIX_COV, rng) if t < fixes_until_s else None)
         if on_frame is not None:
             on_frame(t, est)
 
@@ -146,7 +123,7 @@ def test_one_imu_window_feeds_at_most_one_zupt() -> None:
     samples at most (frames at 30 Hz: every fifth frame), and the estimate holds without markers."""
     rng = np.random.default_rng(4)
     cfg = MarkerEkfImuConfig()
-    loc = MarkerEkfImuLocalizer(cfg, _context())
+    loc = MarkerEkfImuLocalizer(cfg, context())
     statuses: list[Status] = []
     tried: list[float] = []
 
@@ -174,7 +151,7 @@ def test_gate_rejects_the_zupt_of_a_camera_gliding_at_constant_velocity() -> Non
     pseudo-measurement and the velocity estimate stays right."""
     v = np.array([0.0, 0.25, 0.0])
     rng = np.random.default_rng(7)
-    loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(), _context())
+    loc = MarkerEkfImuLocalizer(MarkerEkfImuConfig(), context())
     late: list[tuple[bool, float]] = []
     seen = [0]
 
@@ -193,7 +170,7 @@ def test_gate_rejects_the_zupt_of_a_camera_gliding_at_constant_velocity() -> Non
     assert loc.state is not None
     np.testing.assert_allclose(loc.state.v, v, atol=0.02)
     # the same IMU with the camera still: the updates pass the gate
-    still = MarkerEkfImuLocalizer(MarkerEkfImuConfig(), _context())
+    still = MarkerEkfImuLocalizer(MarkerEkfImuConfig(), context())
     _run_level(still, np.zeros(3), 3.0, 3.1, np.random.default_rng(7))
     assert still.zupt_rejected == 0 and still.zupt_accepted >= 15
 
@@ -215,31 +192,19 @@ def test_marker_ekf_imu_is_consistent_through_a_stop_without_markers() -> None:
     for run in range(40):
         rng = np.random.default_rng(3000 + run)
         imu = synthesize_imu(plan.path, ImuModel(), rng, DEFAULT_T_CAM_IMU)
-        loc = MarkerEkfImuLocalizer(cfg, _context())
-        j = 0
-        est = None
-        for k, t in enumerate(frame_t):
-            stamp = round(t * 1e9)
-            while j < len(imu) and imu.stamps_ns[j] <= stamp:
-                loc.update_imu(
-                    ImuSample(int(imu.stamps_ns[j]), imu.gyro_rad_s[j], imu.accel_m_s2[j])
-                )
-                j += 1
-            fix = _noisy(cam[k], rng) if t < turn.start_s else None
-            est = loc.update_fix(stamp, fix)
+        loc = MarkerEkfImuLocalizer(cfg, context())
+        fixes = [
+            noisy_fix(cam[k], FIX_COV, rng) if t < turn.start_s else None
+            for k, t in enumerate(frame_t)
+        ]
+        est = run_with_imu(loc, imu, frame_t, fixes)
         assert est is not None and est.status is Status.PREDICTED
         zupts.append(loc.zupt_accepted)
         truth.append(cam[-1])
         final.append(est)
     assert min(zupts) >= 5  # the stop was held by zero-velocity updates
-    stamps = np.arange(len(truth), dtype=np.int64)
-    ref = Trajectory.from_poses(stamps, np.stack(truth))
-    est_traj = Trajectory.from_poses(stamps, np.stack([e.T_world_cam for e in final]))
-    covariances = [e.covariance for e in final if e.covariance is not None]
-    assert len(covariances) == len(final)
-    result = nees(ref, est_traj, np.stack(covariances), 0.95)
-    assert result is not None
+    result = score("stop without markers", truth, final)
     # The truth stands exactly still, while each pseudo-measurement also allows the motion the
     # rest detector cannot tell from rest: never overconfident, conservative within a factor 2.
-    assert result.pose.anees <= result.pose.upper, result.pose
-    assert result.pose.anees >= 0.5 * result.pose.lower, result.pose
+    assert result.anees <= result.upper, result
+    assert result.anees >= 0.5 * result.lower, result
