@@ -86,7 +86,8 @@ def markdown(
     measured = {name: [_cell(rows[s].get(name, {}), name, s) for s in scenarios] for name in names}
     kept = {}
     if keep is not None:  # rows of the last full run for the localizers not run this time
-        kept = {k: v for k, v in keep.items() if k not in measured and k not in ("localizer",)}
+        # (the section's other tables have rows too: only localizers' suite rows are kept)
+        kept = {k: v for k, v in keep.items() if k not in measured and k in _all_localizers()}
     for name in sorted(set(measured) | set(kept)):
         if name in measured:
             lines.append(f"| {name} | " + " | ".join(measured[name]) + " |")

@@ -9,8 +9,9 @@ and halves each stage down to it (a hand-held camera turning at 1 rad/s moves a 
 away by 7 cm between two 30 Hz frames, more when frames are dropped). The fraction of frame
 points with a match, the point-to-plane residuals against the depth noise of the sensor and
 the conditioning of their point-to-plane information decide the frame (the shared gates of
-:mod:`.odometry`); the covariance is the inverse of that information matrix (residual
-variance included). The map lives in the odometry frame (the first camera frame);
+:mod:`.odometry`, which judge the white-noise inverse of that information); the reported
+covariance is its cluster-robust counterpart (:func:`point_to_plane_covariance`: neighbouring
+residuals are not independent). The map lives in the odometry frame (the first camera frame);
 :class:`~vico.localizers.clouds.OdometryFrame` reports in the world.
 """
 
@@ -38,12 +39,15 @@ from .clouds import (
 )
 from .depth_noise import DepthNoise, noise_ratio
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
+from .uncertainty import cluster_robust_covariance, image_tiles
 
 __all__ = [
     "P2PlaneConfig",
     "P2PlaneLocalizer",
+    "point_to_plane_covariance",
     "point_to_plane_fit",
     "point_to_plane_information",
+    "point_to_plane_jacobian",
     "point_to_plane_residuals",
 ]
 
@@ -160,6 +164,33 @@ def point_to_plane_information(
     return (J.T @ J) / sigma2, math.sqrt(sigma2)
 
 
+def point_to_plane_jacobian(
+    source_cam: F64, target_world: F64, normals_world: F64, T_world_cam: F64
+) -> tuple[F64, F64]:
+    """The Jacobian ``J`` (N, 6) over vico's ``[position, body rotation]`` and the residuals
+    ``r`` (N,) [m] of point-to-plane matches (see :func:`point_to_plane_information`)."""
+    R = T_world_cam[:3, :3]
+    t = T_world_cam[:3, 3]
+    r = np.einsum("ij,ij->i", normals_world, source_cam @ R.T + t - target_world)
+    J = np.hstack([normals_world, np.cross(source_cam, normals_world @ R)])
+    return J, r
+
+
+def point_to_plane_covariance(
+    source_cam: F64, target_world: F64, normals_world: F64, T_world_cam: F64
+) -> F64 | None:
+    """Covariance of a point-to-plane registration over vico's ``[position, body rotation]``:
+    the cluster-robust sandwich of its residuals over 8 x 8 tiles of the frame points' image
+    (:func:`~vico.localizers.uncertainty.cluster_robust_covariance`), ``None`` when singular."""
+    J, r = point_to_plane_jacobian(source_cam, target_world, normals_world, T_world_cam)
+    return _tiled_covariance(source_cam, J, r)
+
+
+def _tiled_covariance(source_cam: F64, J: F64, r: F64) -> F64 | None:
+    z = source_cam[:, 2]  # valid depths: z > 0
+    return cluster_robust_covariance(J, r, image_tiles(source_cam[:, 0] / z, source_cam[:, 1] / z))
+
+
 def point_to_plane_residuals(
     source_cam: F64, target_world: F64, normals_world: F64, T_world_cam: F64
 ) -> F64:
@@ -180,22 +211,23 @@ def point_to_plane_fit(
 ) -> Fit:
     """The :class:`Fit` of a point-to-plane registration from its correspondences.
 
-    The covariance is the inverse of :func:`point_to_plane_information`; the residuals are
-    judged against the depth noise at the frame points' depth (both points of a pair are taken
-    at that depth: the same surface, seen from nearby viewpoints).
+    ``covariance`` is the white-noise inverse of :func:`point_to_plane_information` (the
+    geometry the gates judge), ``error`` the reported :func:`point_to_plane_covariance`; the
+    residuals are judged against the depth noise at the frame points' depth (both points of a
+    pair are taken at that depth: the same surface, seen from nearby viewpoints).
     """
-    information, sigma = point_to_plane_information(
-        source_cam, target_world, normals_world, T_world_cam
-    )
-    r = point_to_plane_residuals(source_cam, target_world, normals_world, T_world_cam)
+    J, r = point_to_plane_jacobian(source_cam, target_world, normals_world, T_world_cam)
+    sigma2 = max(float(r @ r) / max(1, r.shape[0] - 6), 1e-12)
     z = source_cam[:, 2]
     ratio = noise_ratio(r, z, z, noise)
+    white = covariance_from_information((J.T @ J) / sigma2)
     return Fit(
         T_world_cam,
-        covariance_from_information(information),
+        white,
         fitness,
         ratio,
-        {**details, "inlier_rmse_m": sigma, "inliers": int(r.shape[0])},
+        {**details, "inlier_rmse_m": math.sqrt(sigma2), "inliers": int(r.shape[0])},
+        error=None if white is None else _tiled_covariance(source_cam, J, r),
     )
 
 

@@ -7,10 +7,18 @@ vico checks each registration against the last accepted frame's points: the frac
 points within KISS-ICP's own correspondence distance (3 sigma of its adaptive threshold) and
 their point-to-plane residuals against the depth noise decide the frame, and the point-to-plane
 information of those matches (normals from their neighbours) rejects degenerate geometry (a
-plane leaves in-plane motion unobserved, which point-to-point matching would hide). The
-covariance comes from KISS-ICP's own objective (:func:`point_to_point_information`): the
-point-to-point residuals of the registered points to their nearest points of its voxel map,
-within its correspondence distance, scaled by their variance.
+plane leaves in-plane motion unobserved, which point-to-point matching would hide). The same
+point-to-plane matches give the covariance. KISS-ICP minimizes point-to-point distances to the
+sampled surface of its map; the Hessian of that objective, with each nearest point sliding
+along the surface as the pose moves, is the point-to-plane one (Censi, "An accurate
+closed-form estimate of ICP's covariance", ICRA 2007), taken cluster-robust
+(:func:`~vico.localizers.icp.point_to_plane_covariance`). KISS-ICP's points also stick to the
+map's samples, so its pose is not that objective's optimum: the Gauss-Newton step ``d`` from it
+to the point-to-plane optimum is a bias, and the covariance is the mean-squared error
+``Sigma + d d^T``. Pose ANEES on the synthetic slow-static / fast-static logs: point-to-point
+``J^T J`` of fixed pairs (an identity block per point, as if every point fixed all three
+translations) 2,243 / 8,430; point-to-plane white noise 128 / -; cluster-robust 20 / 70; with
+the bias 5.6 / 16.
 
 KISS-ICP's pipeline is run in two halves around the shared gates of :mod:`.odometry`: its
 preprocessing, voxel filters and registration to its local map, then (accepted frames only)
@@ -35,9 +43,9 @@ from vico.datasets.errors import LocalizerError
 from vico.datasets.types import RGBDFrame
 
 from .base import LocalizerContext, Need, check_config
-from .clouds import ProjectorCache, covariance_from_information, rigid
+from .clouds import ProjectorCache, rigid
 from .depth_noise import noise_ratio
-from .icp import point_to_plane_fit, point_to_plane_residuals
+from .icp import point_to_plane_fit, point_to_plane_jacobian
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 
 __all__ = [
@@ -48,7 +56,6 @@ __all__ = [
     "kiss_to_optical",
     "knn_normals",
     "optical_to_kiss",
-    "point_to_point_information",
     "smallest_eigenvectors",
 ]
 
@@ -209,33 +216,6 @@ def knn_normals(points: F64, tree: Any, k: int = 8) -> F64:
     return smallest_eigenvectors(np.matmul(centred.transpose(0, 2, 1), centred))
 
 
-def point_to_point_information(source_cam: F64, target_world: F64, T_world_cam: F64) -> F64:
-    """Gauss-Newton information of point-to-point residuals over vico's ``[position, body rotation]``.
-
-    Residual ``r_i = R p_i + t - q_i`` (3-vector [m]) of frame points ``p_i`` (camera frame)
-    matched to map points ``q_i`` (world frame). With ``t' = t + dp`` and ``R' = R exp(dtheta)``,
-    ``dr/ddp = I`` and ``dr/ddtheta = -R [p_i]x``. Returns ``J^T J / sigma^2`` with
-    ``sigma^2 = sum |r_i|^2 / (3 N - 6)`` the residual variance per axis.
-    """
-    R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
-    r = source_cam @ R.T + t - target_world
-    n = source_cam.shape[0]
-    # sum_i J_i^T J_i with J_i = [I, -R [p_i]x]: [[N I, -R S], [S^T R^T, sum [p_i]x^T [p_i]x]]
-    # where S = sum [p_i]x; [p]x^T [p]x = |p|^2 I - p p^T
-    p = source_cam
-    S = np.zeros((3, 3))
-    ps = p.sum(axis=0)
-    S[0, 1], S[0, 2], S[1, 2] = -ps[2], ps[1], -ps[0]
-    S[1, 0], S[2, 0], S[2, 1] = ps[2], -ps[1], ps[0]
-    H = np.zeros((6, 6))
-    H[:3, :3] = n * np.eye(3)
-    H[:3, 3:] = -R @ S
-    H[3:, :3] = H[:3, 3:].T
-    H[3:, 3:] = float((p * p).sum()) * np.eye(3) - p.T @ p
-    sigma2 = max(float((r * r).sum()) / max(1, 3 * n - 6), 1e-12)
-    return H / sigma2
-
-
 @dataclass(slots=True)
 class _Reference:
     """The last accepted frame's points (odometry frame, KISS-ICP's 0.5-voxel filter), their
@@ -290,15 +270,6 @@ class KissIcpLocalizer(OdometryLocalizer[_Frame]):
 
         self.kiss = KissICP(self._kiss_config)
         self._reference: _Reference | None = None
-        self._map_points: F64 = np.zeros((0, 3))  # KISS-ICP's voxel map, odometry optical frame
-        self._map_tree: Any = None
-
-    def _set_map(self) -> None:
-        """KISS-ICP's voxel map (after an update) in the odometry optical frame, with its k-d tree."""
-        from scipy.spatial import cKDTree
-
-        self._map_points = np.asarray(self.kiss.local_map.point_cloud()) @ R_OPTICAL_KISS.T
-        self._map_tree = cKDTree(self._map_points)
 
     def points(self, frame: RGBDFrame) -> F64:
         """The frame's optical-frame cloud [m] as given to KISS-ICP (before its frame change)."""
@@ -334,7 +305,6 @@ class KissIcpLocalizer(OdometryLocalizer[_Frame]):
         self.kiss.last_pose = np.eye(4)
         self.kiss.last_delta = np.eye(4)
         self._set_reference(prepared, np.eye(4))
-        self._set_map()
 
     def register(self, prepared: _Frame, guess: F64, widen: float, variant: int = 0) -> Fit | Miss:
         kiss = self.kiss
@@ -373,21 +343,21 @@ class KissIcpLocalizer(OdometryLocalizer[_Frame]):
             self.noise,
             **details,
         )
-        r = point_to_plane_residuals(
+        J, r = point_to_plane_jacobian(
             source[inlier], reference.points[matched], reference.normals[matched], T
         )
         ratio = noise_ratio(r, source[inlier][:, 2], reference.depth_m[matched], self.noise)
-        if fit.covariance is None or self.degenerate(fit.covariance):
-            # point-to-plane sees what point-to-point hides: motion along a plane
-            return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details)
-        # the covariance of KISS-ICP's own objective: its registered points against its map
-        d_map, i_map = self._map_tree.query(world, distance_upper_bound=3.0 * sigma)
-        near = np.isfinite(d_map)
-        if int(near.sum()) < 6:
-            return Miss(f"{int(near.sum())} points near KISS-ICP's map", details)
-        information = point_to_point_information(source[near], self._map_points[i_map[near]], T)
-        covariance = covariance_from_information(information)
-        return Fit(fit.T_odom_cam, covariance, fit.fitness, ratio, fit.details)
+        if fit.covariance is None:  # singular: the gate rejects it
+            return Fit(fit.T_odom_cam, None, fit.fitness, ratio, fit.details)
+        # point-to-plane sees what point-to-point hides (motion along a plane), and its
+        # covariance is that of KISS-ICP's point-to-point objective on a sampled surface; but
+        # KISS-ICP's pose is not the point-to-plane optimum of these matches (its points stick to
+        # the map's samples): the Gauss-Newton step d to that optimum is a bias of the reported
+        # pose, whose error covariance is then its mean-squared error, covariance + d d^T
+        d = np.linalg.solve(J.T @ J, -(J.T @ r))
+        assert fit.error is not None
+        error = fit.error + np.outer(d, d)
+        return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details, error)
 
     def commit(self, prepared: _Frame, fit: Fit) -> bool:
         # the second half of KissICP.register_frame, for accepted frames only
@@ -400,5 +370,4 @@ class KissIcpLocalizer(OdometryLocalizer[_Frame]):
         kiss.last_delta = np.linalg.inv(kiss.last_pose) @ pose_kiss
         kiss.last_pose = pose_kiss
         self._set_reference(prepared, fit.T_odom_cam)
-        self._set_map()
         return True

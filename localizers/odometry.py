@@ -131,9 +131,14 @@ class Fit:
 
     ``covariance`` is over vico's ``[position in the odometry frame, body rotation]`` of
     ``T_odom_cam`` with the reference (keyframe, map) held exact, m^2 and rad^2 (``None``:
-    singular, a degenerate scene): the template composes it onto the reference's own; ``fitness`` the fraction of the frame matched;
+    singular, a degenerate scene); ``fitness`` the fraction of the frame matched;
     ``noise_ratio`` the robust residual spread over the depth noise (NaN when the family's
     residuals are not depths, e.g. reprojection errors, which it judges itself).
+
+    ``covariance`` is the white-noise one of the registration's objective (``sigma^2 (J^T J)^-1``):
+    it describes the geometry, and the degeneracy gate judges it. ``error`` (default:
+    ``covariance``) is the covariance of the pose's error that is reported and composed: the
+    cluster-robust one, with any known bias of the pose added (its mean-squared error).
     """
 
     T_odom_cam: F64
@@ -141,6 +146,12 @@ class Fit:
     fitness: float
     noise_ratio: float = math.nan
     details: Mapping[str, Any] = field(default_factory=dict)
+    error: F64 | None = None
+
+    @property
+    def error_covariance(self) -> F64 | None:
+        """The reported covariance: ``error``, else ``covariance``."""
+        return self.covariance if self.error is None else self.error
 
 
 @dataclass(frozen=True, slots=True)
@@ -292,9 +303,10 @@ class OdometryLocalizer(ABC, Generic[P]):
             return self._miss(stamp, result, attempts)
 
         T = result.T_odom_cam
-        assert result.covariance is not None  # the gate rejects a singular registration
+        registration = result.error_covariance
+        assert registration is not None  # the gate rejects a singular registration
         covariance = compose_covariance(
-            self._reference_pose, self._reference_covariance, T, result.covariance
+            self._reference_pose, self._reference_covariance, T, registration
         )
         self._motion.accept(T, stamp)
         new_kf = self.commit(prepared, result)

@@ -34,8 +34,15 @@ from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
 from .base import LocalizerContext, Need, check_config
 from .clouds import covariance_from_information, normalized_rays, rigid
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
+from .uncertainty import cluster_robust_covariance, image_tiles
 
-__all__ = ["OrbVoConfig", "OrbVoLocalizer", "reprojection_information"]
+__all__ = [
+    "OrbVoConfig",
+    "OrbVoLocalizer",
+    "reprojection_covariance",
+    "reprojection_information",
+    "reprojection_jacobian",
+]
 
 F64 = NDArray[np.float64]
 U8 = NDArray[np.uint8]
@@ -136,15 +143,12 @@ class _Features:
     points_cam: F64  # (N, 3), NaN without valid depth
 
 
-def reprojection_information(
-    points_world: F64, T_world_cam: F64, K: CameraIntrinsics, residuals_px: F64
-) -> tuple[F64, float]:
-    """Gauss-Newton information of pinhole reprojection residuals over vico's ``[position, body rotation]``.
+def reprojection_jacobian(points_world: F64, T_world_cam: F64, K: CameraIntrinsics) -> F64:
+    """Pinhole reprojection Jacobian ``(N, 2, 6)`` [px per m, px per rad] of map points over
+    vico's ``[position, body rotation]`` of ``T_world_cam``.
 
     With ``X_c = R^T (X_w - t)``, ``t' = t + dp`` and ``R' = R exp(dtheta)``:
     ``dX_c/ddp = -R^T`` and ``dX_c/ddtheta = [X_c]x``, chained with the projection Jacobian.
-    ``residuals_px`` ``(N, 2)`` give the variance ``sigma^2`` per image axis [px^2]; returns
-    ``J^T J / sigma^2`` and ``sigma`` [px].
     """
     R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
     Xc = (points_world - t) @ R
@@ -161,7 +165,32 @@ def reprojection_information(
     D[:, 0, 4], D[:, 0, 5] = -z, y
     D[:, 1, 3], D[:, 1, 5] = z, -x
     D[:, 2, 3], D[:, 2, 4] = -y, x
-    J = np.einsum("nij,njk->nik", P, D).reshape(2 * n, 6)
+    return np.einsum("nij,njk->nik", P, D)
+
+
+def reprojection_covariance(
+    points_world: F64, T_world_cam: F64, K: CameraIntrinsics, pixels: F64, residuals_px: F64
+) -> F64 | None:
+    """Covariance of a PnP pose over vico's ``[position, body rotation]``: the cluster-robust
+    sandwich of its reprojection residuals over 8 x 8 tiles of the image (``pixels``: where
+    the features were seen), ``None`` when singular. Features of one image region share their
+    map points' keyframe depth errors and their descriptors' blur, so they are not independent."""
+    J = reprojection_jacobian(points_world, T_world_cam, K)
+    tiles = np.repeat(image_tiles(pixels[:, 0], pixels[:, 1]), 2)
+    return cluster_robust_covariance(J.reshape(-1, 6), residuals_px.reshape(-1), tiles)
+
+
+def reprojection_information(
+    points_world: F64, T_world_cam: F64, K: CameraIntrinsics, residuals_px: F64
+) -> tuple[F64, float]:
+    """Gauss-Newton information of pinhole reprojection residuals over vico's ``[position, body rotation]``
+    (Jacobian: :func:`reprojection_jacobian`).
+
+    ``residuals_px`` ``(N, 2)`` give the variance ``sigma^2`` per image axis [px^2]; returns
+    ``J^T J / sigma^2`` and ``sigma`` [px].
+    """
+    n = points_world.shape[0]
+    J = reprojection_jacobian(points_world, T_world_cam, K).reshape(2 * n, 6)
     sigma2 = max(float((residuals_px**2).sum()) / max(1, 2 * n - 6), 1e-6)
     return (J.T @ J) / sigma2, math.sqrt(sigma2)
 
@@ -318,8 +347,14 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
             return Miss("PnP pose puts the map behind the camera", details)
         information, sigma = reprojection_information(X[idx][depth_ok], T, K, residuals[depth_ok])
         details["rmse_px"] = sigma
+        white = covariance_from_information(information)
+        error = None
+        if white is not None:
+            error = reprojection_covariance(
+                X[idx][depth_ok], T, K, uv[idx][depth_ok], residuals[depth_ok]
+            )
         # reprojection residuals are not depths: the RANSAC threshold judged them
-        return Fit(T, covariance_from_information(information), idx.size / n, math.nan, details)
+        return Fit(T, white, idx.size / n, math.nan, details, error)
 
     def _relocalize(
         self, features: _Features, thumb: NDArray[np.float32], K: CameraIntrinsics

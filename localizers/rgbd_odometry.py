@@ -9,7 +9,9 @@ result is the same in every process), the point-to-plane loss by Open3D's
 vertex and normal maps (projective association, as the odometry itself): the fraction of frame
 pixels with a match, their point-to-plane residuals against the depth noise of both
 measurements and the conditioning of the point-to-plane information decide the frame (the
-shared gates), and that information gives the covariance. A frame that moved far enough from
+shared gates, on its white-noise inverse), and the cluster-robust covariance of those
+residuals (:func:`~vico.localizers.icp.point_to_plane_covariance`) is reported: the
+photometric term is not in it. A frame that moved far enough from
 its keyframe, or matched too little of it, becomes the next keyframe.
 
 Frames and recovery follow the shared skeleton (:mod:`.odometry`): a rejected frame is
@@ -630,7 +632,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         # the residuals' second depth is the keyframe's own measurement
         r = point_to_plane_residuals(points[idx], tv @ Rk.T + tk, tn @ Rk.T, T)
         ratio = noise_ratio(r, points[idx][:, 2], tv[:, 2], self.noise)
-        return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details)
+        return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details, fit.error)
 
     def _levels(self, camera: _Camera, prepared: _Frame, widen: float) -> int:
         """How many pyramid levels (finest first) this frame's registration uses.

@@ -27,6 +27,14 @@ so ``e_cam = J_ref e_ref + J_rel e_rel`` with
 A registration against a reference (keyframe, map) held fixed in the world gives
 ``J_rel Sigma_rel J_rel^T`` directly: its covariance over ``[position in the world, body
 rotation]`` of ``T_world_cam`` with the reference exact.
+
+A registration's own covariance (:func:`cluster_robust_covariance`) is the cluster-robust
+sandwich of its least-squares problem over tiles of the image, never below the white-noise
+``sigma^2 (J^T J)^-1`` in any direction: the residuals of neighbouring pixels are not
+independent (a depth camera's block matching, its quantization steps along a slanted plane,
+normals estimated from shared neighbours, a surface slid along itself), so the white-noise
+covariance of thousands of points is much too small (on vico's synthetic logs the registration
+errors of ``p2plane`` against its keyframe were 2.7 times its white-noise standard deviation).
 """
 
 from __future__ import annotations
@@ -37,8 +45,12 @@ from numpy.typing import NDArray
 from vico.datasets.geometry import skew, so3_exp, so3_log
 
 __all__ = [
+    "CLUSTER_TILES",
+    "at_least",
     "carry_jacobian",
+    "cluster_robust_covariance",
     "compose_covariance",
+    "image_tiles",
     "perturb_pose",
     "pose_error",
     "relative_jacobian",
@@ -101,3 +113,74 @@ def compose_covariance(
     J = carry_jacobian(T_world_ref, T_world_cam)
     out = J @ covariance_ref @ J.T + covariance_registration
     return 0.5 * (out + out.T)
+
+
+#: Clusters per image side of :func:`image_tiles`: 8 x 8 = 64 clusters, enough for a stable
+#: 6 x 6 cluster-robust estimate (it needs some tens of clusters) and coarse enough that a
+#: tile holds the spatially correlated part of a depth or feature error.
+CLUSTER_TILES = 8
+
+
+def image_tiles(x: F64, y: F64, tiles: int = CLUSTER_TILES) -> NDArray[np.int64]:
+    """Cluster ids of points at image coordinates ``(x, y)`` (pixels or normalized), on a
+    ``tiles x tiles`` grid over their extent."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    if x.size == 0:
+        return np.zeros(0, np.int64)
+
+    def bins(v: F64) -> NDArray[np.int64]:
+        span = float(v.max() - v.min())
+        if span <= 0.0:
+            return np.zeros(v.shape, np.int64)
+        return np.minimum(((v - v.min()) / span * tiles).astype(np.int64), tiles - 1)
+
+    return bins(x) * tiles + bins(y)
+
+
+def at_least(floor: F64, covariance: F64) -> F64:
+    """The smallest covariance at least ``floor`` and at least ``covariance`` along the
+    generalized eigenvectors of the pair: ``L V max(Lambda, 1) V^T L^T`` with ``floor = L L^T``
+    and ``L^-1 covariance L^-T = V Lambda V^T``."""
+    L = np.linalg.cholesky(floor)
+    Li = np.linalg.inv(L)
+    lam, V = np.linalg.eigh(Li @ covariance @ Li.T)
+    A = L @ V
+    out = (A * np.maximum(lam, 1.0)) @ A.T
+    return 0.5 * (out + out.T)
+
+
+def cluster_robust_covariance(J: F64, r: F64, clusters: NDArray[np.int64]) -> F64 | None:
+    """Covariance of a least-squares estimate from its residuals ``r`` (m,), their Jacobian
+    ``J`` (m, 6) and a cluster id per residual; ``None`` when ``J^T J`` is singular.
+
+    The cluster-robust sandwich ``H^-1 (C/(C-1) sum_c g_c g_c^T) H^-1`` with ``H = J^T J`` and
+    ``g_c = sum_{i in c} J_i^T r_i`` (Liang and Zeger's estimator, with the small-sample factor
+    over ``C`` clusters) holds whatever correlation the residuals have inside a cluster; it is
+    raised to at least the white-noise ``sigma^2 H^-1`` (``sigma^2 = r^T r / (m - 6)``) in
+    every direction (:func:`at_least`), since with some tens of clusters the sandwich is
+    itself a noisy estimate.
+    """
+    J = np.asarray(J, float)
+    r = np.asarray(r, float)
+    m = r.shape[0]
+    H = J.T @ J
+    if not np.isfinite(H).all():
+        return None
+    eigenvalues = np.linalg.eigvalsh(H)
+    if eigenvalues[0] <= 1e-12 * max(float(eigenvalues[-1]), 1e-300):
+        return None
+    Hi = np.linalg.inv(H)
+    Hi = 0.5 * (Hi + Hi.T)
+    sigma2 = max(float(r @ r) / max(1, m - 6), 1e-24)
+    white = sigma2 * Hi
+    clusters = np.asarray(clusters, np.int64)
+    size = int(clusters.max()) + 1 if m else 0
+    used = np.bincount(clusters, minlength=size) > 0
+    n_clusters = int(used.sum())
+    if n_clusters < 2:
+        return white
+    Jr = J * r[:, None]
+    g = np.column_stack([np.bincount(clusters, Jr[:, k], size) for k in range(6)])[used]
+    B = (g.T @ g) * (n_clusters / (n_clusters - 1))
+    return at_least(white, Hi @ B @ Hi)

@@ -285,22 +285,6 @@ def _scene(seed: int, n: int = 200) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return T, p, q
 
 
-def test_point_to_point_information_finite_differences() -> None:
-    from vico.localizers.kiss import point_to_point_information
-
-    T, p, q = _scene(3)
-
-    def residuals(T_: np.ndarray) -> np.ndarray:
-        return (p @ T_[:3, :3].T + T_[:3, 3] - q).ravel()
-
-    J = _numeric_jacobian(residuals, T)
-    r = residuals(T)
-    sigma2 = float(r @ r) / (r.size - 6)
-    np.testing.assert_allclose(
-        point_to_point_information(p, q, T) * sigma2, J.T @ J, rtol=1e-6, atol=1e-6
-    )
-
-
 def test_point_to_plane_information_finite_differences() -> None:
     from vico.localizers.icp import point_to_plane_information
 

@@ -104,6 +104,12 @@ def test_tracks_slow_static_in_the_world_frame_with_bounded_drift(
     assert metrics["ape"]["trans_part"]["rmse"] < rmse_bound
     assert metrics["ape"]["trans_part"]["max"] < max_bound
     assert metrics["availability"]["tracking"] == pytest.approx(1.0)
+    # the covariances describe the error: pose ANEES (no alignment) in the target [2, 18],
+    # widened by the 95 % chi-square bounds of the epochs scored
+    nees = evaluate(gt, est, EvalOptions(align="none")).nees
+    assert nees is not None
+    pose = nees.pose
+    assert 2.0 * pose.lower / 6.0 <= pose.anees <= 18.0 * pose.upper / 6.0, pose.anees
     # every tracked frame carries a symmetric positive-definite covariance and a velocity
     for e in est[1:]:
         assert e.covariance is not None and e.covariance.shape == (6, 6)
