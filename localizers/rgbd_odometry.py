@@ -11,8 +11,13 @@ pixels with a match, their point-to-plane residuals against the depth noise of b
 measurements and the conditioning of the point-to-plane information decide the frame (the
 shared gates, on its white-noise inverse), and the cluster-robust covariance of those
 residuals (:func:`~vico.localizers.icp.point_to_plane_covariance`) is reported: the
-photometric term is not in it. A frame that moved far enough from
-its keyframe, or matched too little of it, becomes the next keyframe.
+photometric term is not in it. Its Hessian was tried (the photometric residuals of the same
+points, over their MAD spread, stacked with the geometric ones in one cluster-robust
+covariance): pose ANEES 41.7 / 31.8 on the synthetic slow-static / fast-static logs and 587 /
+1,920 on the real TUM fr1_rpy / fr1_xyz subsets, against 5.3 / 3.8 and 58 / 16 for the
+geometric term alone. Image residuals are far from independent and brightness constancy does
+not hold to their noise, so the information they claim is not there. A frame that moved far
+enough from its keyframe, or matched too little of it, becomes the next keyframe.
 
 Frames and recovery follow the shared skeleton (:mod:`.odometry`): a rejected frame is
 ``PREDICTED``, and while recovering the frame is registered with the geometric
