@@ -211,7 +211,17 @@ def main() -> None:
 
     partial = set(names) != set(_all_localizers()) and set(scenarios) == set(_all_scenarios())
     keep = section_rows("consistency") if partial else None
-    text = markdown(rows, args.seconds, keep) + "\n" + real_tum(names) + "\n" + monte_carlo()
+    real = real_tum(names)
+    if partial and not real:  # no odometry localizer this time: the last real table stays
+        from results_md import section_body
+
+        last = section_body("consistency")
+        if "### Real recordings" in last:
+            real = (
+                "\n### Real recordings"
+                + last.split("### Real recordings", 1)[1].split("\n### Monte-Carlo")[0].rstrip()
+            )
+    text = markdown(rows, args.seconds, keep) + "\n" + real + "\n" + monte_carlo()
     print(text)
     if not args.no_write:
         from results_md import update_section

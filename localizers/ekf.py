@@ -239,12 +239,16 @@ def imu_propagate(
 ) -> InertialState:
     """One IMU step of ``dt`` [s] with the rate ``gyro`` [rad/s] and specific force ``accel`` [m/s^2] held over it.
 
-    ``a_w = R (accel - b_a) + g``; ``p + v dt + a_w dt^2 / 2``, ``v + a_w dt``,
-    ``R exp((gyro - b_g) dt)``; the biases are constant. ``exp_phi`` is that ``exp`` when the
-    caller has it already.
+    ``a_w = R exp(phi / 2) (accel - b_a) + g`` with ``phi = (gyro - b_g) dt``: the specific
+    force is rotated by the mid-step attitude (rotated by the attitude at the start of the step,
+    a turn at ``w`` rad/s tilts gravity by ``w dt / 2`` in every step, a velocity error growing
+    by ``w dt g / 2``: 49 mm/s^2 at 2 rad/s and 200 Hz); ``p + v dt + a_w dt^2 / 2``,
+    ``v + a_w dt``, ``R exp(phi)``; the biases are constant. ``exp_phi`` is ``exp(phi)`` when
+    the caller has it already.
     """
-    a_w = state.R @ (accel - state.b_a) + gravity
-    E = so3_exp((gyro - state.b_g) * dt) if exp_phi is None else exp_phi
+    phi = (gyro - state.b_g) * dt
+    a_w = state.R @ (so3_exp(0.5 * phi) @ (accel - state.b_a)) + gravity
+    E = so3_exp(phi) if exp_phi is None else exp_phi
     return InertialState(
         state.p + state.v * dt + 0.5 * dt * dt * a_w,
         state.R @ E,
@@ -257,18 +261,28 @@ def imu_propagate(
 def imu_transition(
     state: InertialState, gyro: F64, accel: F64, dt: float, exp_phi: F64 | None = None
 ) -> F64:
-    """Error-state transition (15x15) of :func:`imu_propagate`, its exact Jacobian at the nominal state."""
+    """Error-state transition (15x15) of :func:`imu_propagate`, its exact Jacobian at the nominal state.
+
+    With ``f = accel - b_a``, ``E_h = exp(phi / 2)``: ``d a_w / d dtheta = -R [E_h f]x``,
+    ``d a_w / d b_a = -R E_h`` and ``d a_w / d b_g = R E_h [f]x J_r(phi / 2) dt / 2``.
+    """
     F = np.eye(15)
     R = state.R
-    RA = R @ skew(accel - state.b_a)
     phi = (gyro - state.b_g) * dt
+    f = accel - state.b_a
+    half = so3_exp(0.5 * phi)
+    RH = R @ half
+    RA = R @ skew(half @ f)
+    RG = RH @ skew(f) @ so3_right_jacobian(0.5 * phi) * (0.5 * dt)
     F[P_, TH] = -0.5 * dt * dt * RA
     F[P_, V_] = np.eye(3) * dt
-    F[P_, BA] = -0.5 * dt * dt * R
+    F[P_, BG] = 0.5 * dt * dt * RG
+    F[P_, BA] = -0.5 * dt * dt * RH
     F[TH, TH] = (so3_exp(phi) if exp_phi is None else exp_phi).T
     F[TH, BG] = -so3_right_jacobian(phi) * dt
     F[V_, TH] = -dt * RA
-    F[V_, BA] = -dt * R
+    F[V_, BG] = dt * RG
+    F[V_, BA] = -dt * RH
     return F
 
 

@@ -198,6 +198,23 @@ def test_imu_propagation_follows_a_known_motion() -> None:
     np.testing.assert_allclose(y.p, [0.5, 0.0, 0.0], atol=1e-12)
 
 
+def test_imu_propagation_tilting_in_place_keeps_zero_velocity() -> None:
+    """A turn about a horizontal axis at 2 rad/s, in place, for 1.5 s: with the specific force of
+    each step's middle rotated by the mid-step attitude, gravity cancels exactly. (Rotated by
+    the attitude at the start of each step, the velocity error grew by w dt g / 2 = 49 mm/s^2,
+    to 74 mm/s here.)"""
+    g = np.array([0.0, 0.0, -9.81])
+    w = np.array([2.0, 0.0, 0.0])
+    dt = 0.005
+    y = InertialState(np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.zeros(3))
+    for k in range(300):
+        R_mid = so3_exp(w * (k + 0.5) * dt)
+        y = imu_propagate(y, w, R_mid.T @ (-g), dt, g)
+    np.testing.assert_allclose(y.v, 0.0, atol=1e-9)
+    np.testing.assert_allclose(y.p, 0.0, atol=1e-9)
+    np.testing.assert_allclose(y.R, so3_exp(w * 1.5), atol=1e-12)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_camera_pose_jacobian_by_finite_differences(seed: int) -> None:
     rng = np.random.default_rng(seed)

@@ -409,14 +409,16 @@ def test_vico_localizers_lists_the_marker_family(capsys) -> None:  # type: ignor
         ("marker", "handheld_log"),
         ("marker-ekf", "dropout_log"),
         ("marker-ekf", "stop_log"),
+        ("marker-ekf-imu", "stop_log"),
     ],
 )
 def test_pose_anees_is_inside_the_target(
     name: str, log_fixture: str, request: pytest.FixtureRequest
 ) -> None:
     """The uncertainty target, ANEES in [3, 12], widened by the 95 % chi-square bounds of the
-    epochs scored. (marker-ekf on the 6 s handheld log is underconfident, 2.2; marker-ekf-imu
-    is overconfident while it predicts through marker gaps: both outside this test.)"""
+    epochs scored. (Outside this test: marker-ekf on the 6 s handheld log, underconfident at
+    2.2, and marker-ekf-imu on the 14 s dropout log, overconfident at 13.3 against a bound of
+    12.7; 11.1 on the benchmark's 10 s log.)"""
     with open_log(request.getfixturevalue(log_fixture)) as log:
         gt = log.ground_truth()
         assert gt is not None
