@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from vico.datasets.config import doc
 from vico.datasets.errors import LocalizerError
-from vico.datasets.geometry import invert_pose, so3_right_jacobian_inv
+from vico.datasets.geometry import invert_pose, so3_log, so3_right_jacobian_inv
 from vico.datasets.types import (
     CameraIntrinsics,
     ImuSample,
@@ -483,6 +483,16 @@ def corners_at(
     return stamp_ns, {(d.dictionary, d.marker_id): d.corners_px for d in detections}
 
 
+def image_speed(T_before: F64, T_after: F64, dt_s: float, intrinsics: CameraIntrinsics) -> float:
+    """The image speed [px/s] of a camera moving from ``T_before`` to ``T_after`` (world poses)
+    in ``dt_s``: ``f (|omega| + |v| / 1 m)``, the motion of a point about 1 m away (as the
+    filters predict it)."""
+    f = max(intrinsics.fx, intrinsics.fy)
+    angle = float(np.linalg.norm(so3_log(T_before[:3, :3].T @ T_after[:3, :3])))
+    shift = float(np.linalg.norm(T_after[:3, 3] - T_before[:3, 3]))
+    return f * (angle + shift) / dt_s
+
+
 def corner_speed(
     previous: tuple[int, dict[tuple[str, int], F64]] | None,
     stamp_ns: int,
@@ -559,11 +569,13 @@ class MarkerLocalizer:
         self.last_detections: list[Detection] = []
         self._last: tuple[int, F64] | None = None  # stamp and pose of the last fix
         self._previous_corners: tuple[int, dict[tuple[str, int], F64]] | None = None
+        self._image_speed: tuple[int, float] | None = None  # stamp, px/s (image_speed)
 
     def reset(self, initial: PoseEstimate | None = None) -> None:
         """Forget the last fix (the initial pose, when given, takes its place)."""
         self._last = None
         self._previous_corners = None
+        self._image_speed = None
         if initial is not None and initial.status is not Status.LOST:
             self._last = (initial.stamp_ns, initial.T_world_cam)
 
@@ -575,8 +587,17 @@ class MarkerLocalizer:
         previous = self._previous_corners
         self._previous_corners = corners_at(frame.stamp_ns, self.last_detections)
         c = self.config
-        # motion blur from how fast the corners moved since the previous frame
+        # motion blur from how fast the corners moved since the previous frame; a marker that
+        # was not in it (entering the view) is blurred by the camera's motion all the same:
+        # then the image speed of the last two trusted fixes (within continuity_s)
         speed = corner_speed(previous, frame.stamp_ns, self.last_detections)
+        motion = self._image_speed
+        if (
+            speed == 0.0
+            and motion is not None
+            and 0 <= (frame.stamp_ns - motion[0]) * 1e-9 <= c.continuity_s
+        ):
+            speed = motion[1]
         self.solver.extra_sigma_px = c.blur_sigma_fraction * c.exposure_s * speed
         fix = self.solver.solve(self.last_detections) if self.last_detections else None
         if fix is None:
@@ -592,5 +613,15 @@ class MarkerLocalizer:
             elif fix.ambiguous:
                 fix, trusted = fix.covering(), False
         if trusted:
+            if last is not None and 0 < (frame.stamp_ns - last[0]) * 1e-9 <= c.continuity_s:
+                self._image_speed = (
+                    frame.stamp_ns,
+                    image_speed(
+                        last[1],
+                        fix.T_world_cam,
+                        (frame.stamp_ns - last[0]) * 1e-9,
+                        self.solver.intrinsics,
+                    ),
+                )
             self._last = (frame.stamp_ns, fix.T_world_cam)
         return PoseEstimate(frame.stamp_ns, fix.T_world_cam, fix.covariance, Status.TRACKING)

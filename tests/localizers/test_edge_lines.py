@@ -160,3 +160,21 @@ def test_corner_speed_is_the_mean_corner_motion() -> None:
     assert corner_speed(None, 50_000_000, [b]) == 0.0
     other = Detection("DICT_4X4_50", 4, SMALL + 9.0)
     assert corner_speed(before, 50_000_000, [other]) == 0.0
+
+
+def test_image_speed_of_a_camera_motion() -> None:
+    """A marker entering the view has no earlier corners: its blur comes from the camera's
+    motion between the last two fixes, ``f (|omega| + |v| / 1 m)``."""
+    from vico.datasets.geometry import so3_exp
+    from vico.datasets.types import CameraIntrinsics
+    from vico.localizers.marker import image_speed
+
+    K = CameraIntrinsics(width=320, height=240, fx=250.0, fy=260.0, cx=160.0, cy=120.0)
+    before = np.eye(4)
+    turned = np.eye(4)
+    turned[:3, :3] = so3_exp(np.array([0.0, 0.06, 0.08]))  # 0.1 rad
+    assert image_speed(before, turned, 0.1, K) == pytest.approx(260.0)
+    moved = turned.copy()
+    moved[:3, 3] = [0.03, 0.0, -0.04]  # 5 cm
+    assert image_speed(before, moved, 0.1, K) == pytest.approx(260.0 * 1.5)
+    assert image_speed(before, before, 0.1, K) == 0.0
