@@ -229,6 +229,9 @@ class ImuNoise:
     accel_random_walk: float  # [m/s^3/sqrt(Hz)]
 
 
+_I3 = np.eye(3)
+
+
 def imu_propagate(
     state: InertialState,
     gyro: F64,
@@ -236,6 +239,7 @@ def imu_propagate(
     dt: float,
     gravity: F64,
     exp_phi: F64 | None = None,
+    exp_half: F64 | None = None,
 ) -> InertialState:
     """One IMU step of ``dt`` [s] with the rate ``gyro`` [rad/s] and specific force ``accel`` [m/s^2] held over it.
 
@@ -243,12 +247,13 @@ def imu_propagate(
     force is rotated by the mid-step attitude (rotated by the attitude at the start of the step,
     a turn at ``w`` rad/s tilts gravity by ``w dt / 2`` in every step, a velocity error growing
     by ``w dt g / 2``: 49 mm/s^2 at 2 rad/s and 200 Hz); ``p + v dt + a_w dt^2 / 2``,
-    ``v + a_w dt``, ``R exp(phi)``; the biases are constant. ``exp_phi`` is ``exp(phi)`` when
-    the caller has it already.
+    ``v + a_w dt``, ``R exp(phi)``; the biases are constant. ``exp_phi`` and ``exp_half`` are
+    ``exp(phi)`` and ``exp(phi / 2)`` when the caller has them already.
     """
     phi = (gyro - state.b_g) * dt
-    a_w = state.R @ (so3_exp(0.5 * phi) @ (accel - state.b_a)) + gravity
-    E = so3_exp(phi) if exp_phi is None else exp_phi
+    half = so3_exp(0.5 * phi) if exp_half is None else exp_half
+    a_w = state.R @ (half @ (accel - state.b_a)) + gravity
+    E = half @ half if exp_phi is None else exp_phi
     return InertialState(
         state.p + state.v * dt + 0.5 * dt * dt * a_w,
         state.R @ E,
@@ -259,7 +264,12 @@ def imu_propagate(
 
 
 def imu_transition(
-    state: InertialState, gyro: F64, accel: F64, dt: float, exp_phi: F64 | None = None
+    state: InertialState,
+    gyro: F64,
+    accel: F64,
+    dt: float,
+    exp_phi: F64 | None = None,
+    exp_half: F64 | None = None,
 ) -> F64:
     """Error-state transition (15x15) of :func:`imu_propagate`, its exact Jacobian at the nominal state.
 
@@ -270,16 +280,24 @@ def imu_transition(
     R = state.R
     phi = (gyro - state.b_g) * dt
     f = accel - state.b_a
-    half = so3_exp(0.5 * phi)
+    half = so3_exp(0.5 * phi) if exp_half is None else exp_half
+    K = skew(phi)
+    if float(phi @ phi) < 2.5e-3:  # |phi| < 0.05 rad (10 rad/s at 200 Hz): the series of both
+        # Jacobians, to |phi|^3 / 24 < 6e-6 of them (the filter itself is first order)
+        K2 = K @ K
+        J_full = _I3 - 0.5 * K + K2 / 6.0
+        J_half = _I3 - 0.25 * K + K2 / 24.0
+    else:
+        J_full, J_half = so3_right_jacobian(phi), so3_right_jacobian(0.5 * phi)
     RH = R @ half
     RA = R @ skew(half @ f)
-    RG = RH @ skew(f) @ so3_right_jacobian(0.5 * phi) * (0.5 * dt)
+    RG = RH @ skew(f) @ J_half * (0.5 * dt)
     F[P_, TH] = -0.5 * dt * dt * RA
-    F[P_, V_] = np.eye(3) * dt
+    F[P_, V_] = _I3 * dt
     F[P_, BG] = 0.5 * dt * dt * RG
     F[P_, BA] = -0.5 * dt * dt * RH
-    F[TH, TH] = (so3_exp(phi) if exp_phi is None else exp_phi).T
-    F[TH, BG] = -so3_right_jacobian(phi) * dt
+    F[TH, TH] = (half @ half if exp_phi is None else exp_phi).T
+    F[TH, BG] = -J_full * dt
     F[V_, TH] = -dt * RA
     F[V_, BG] = dt * RG
     F[V_, BA] = -dt * RH

@@ -355,10 +355,11 @@ class MarkerEkfImuLocalizer(MarkerFilterLocalizer):
             w = (mid_ns - imu.stamp_ns) / (following.stamp_ns - imu.stamp_ns)
             gyro = gyro + w * (following.gyro_rad_s - gyro)
             accel = accel + w * (following.accel_m_s2 - accel)
-        E = so3_exp((gyro - self.state.b_g) * dt)
-        F = imu_transition(self.state, gyro, accel, dt, E)
+        half = so3_exp(0.5 * (gyro - self.state.b_g) * dt)
+        E = half @ half
+        F = imu_transition(self.state, gyro, accel, dt, E, half)
         self.filter.predict(F, self._process_noise(dt))
-        self.state = imu_propagate(self.state, gyro, accel, dt, self.gravity, E)
+        self.state = imu_propagate(self.state, gyro, accel, dt, self.gravity, E, half)
         self.state_ns = stamp_ns
 
     def update_imu(self, sample: ImuSample) -> None:

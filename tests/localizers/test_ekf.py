@@ -83,8 +83,10 @@ def test_cv_transition_is_the_jacobian_of_the_propagation(seed: int) -> None:
     np.testing.assert_allclose(cv_transition(x, dt), J, atol=1e-6)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_imu_transition_is_the_jacobian_of_the_propagation(seed: int) -> None:
+@pytest.mark.parametrize(("seed", "rate"), [(0, 1.0), (1, 1.0), (2, 1.0), (3, 30.0)])
+def test_imu_transition_is_the_jacobian_of_the_propagation(seed: int, rate: float) -> None:
+    """Finite differences of the propagation; ``rate`` [rad/s] scales the turn (30 rad/s: a step
+    of 0.15 rad, past the series the Jacobians use for small steps)."""
     rng = np.random.default_rng(seed)
     x = InertialState(
         rng.normal(size=3),
@@ -93,7 +95,7 @@ def test_imu_transition_is_the_jacobian_of_the_propagation(seed: int) -> None:
         0.01 * rng.normal(size=3),
         0.1 * rng.normal(size=3),
     )
-    gyro, accel = rng.normal(size=3), np.array([0.0, 0.0, 9.81]) + rng.normal(size=3)
+    gyro, accel = rate * rng.normal(size=3), np.array([0.0, 0.0, 9.81]) + rng.normal(size=3)
     g = np.array([0.0, 0.0, -9.81])
     dt = 0.005
     nominal = imu_propagate(x, gyro, accel, dt, g)
