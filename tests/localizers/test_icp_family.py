@@ -125,6 +125,29 @@ def test_tracks_slow_static_in_the_world_frame_with_bounded_drift(
     assert speed == pytest.approx(true_speed, rel=0.2)
 
 
+@pytest.fixture(scope="module")
+def fast_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return synthetic_log(tmp_path_factory, "fast-static", 4.0, (320, 240))
+
+
+@pytest.mark.parametrize("name", ["p2plane", "rgbd-odometry", "kiss-icp"])
+def test_pose_anees_on_fast_static_is_inside_the_target(name: str, fast_log: Path) -> None:
+    """The uncertainty target on the faster log, ANEES in [2, 18] widened by the 95 %
+    chi-square bounds of the epochs scored. (orb-vo is outside it on this 4 s log, 21.1; 15 on
+    the benchmark's 10 s log.)"""
+    with open_log(fast_log) as log:
+        gt = log.ground_truth()
+        assert gt is not None
+        loc = build_localizer(name, {}, LocalizerContext.from_log(log))
+        start = first_frame_stamp(log)
+        assert start is not None
+        run = run_localizer(log, loc, initial=pose_at(gt, start))
+    nees = evaluate(gt, run.estimates, EvalOptions(align="none")).nees
+    assert nees is not None
+    pose = nees.pose
+    assert 2.0 * pose.lower / 6.0 <= pose.anees <= 18.0 * pose.upper / 6.0, pose.anees
+
+
 @pytest.mark.parametrize("name", NAMES)
 def test_odometry_frame_is_the_first_frame_and_composes_with_the_initial_pose(
     name: str, slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
