@@ -33,13 +33,12 @@ from .base import Need, check_config
 from .clouds import (
     ProjectorCache,
     cloud_with_normals,
-    covariance_from_information,
     open3d_threads,
     rigid,
 )
 from .depth_noise import DepthNoise, noise_ratio
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
-from .uncertainty import cluster_robust_covariance, image_tiles
+from .uncertainty import image_tiles, registration_covariances
 
 __all__ = [
     "P2PlaneConfig",
@@ -181,14 +180,17 @@ def point_to_plane_covariance(
 ) -> F64 | None:
     """Covariance of a point-to-plane registration over vico's ``[position, body rotation]``:
     the cluster-robust sandwich of its residuals over 8 x 8 tiles of the frame points' image
-    (:func:`~vico.localizers.uncertainty.cluster_robust_covariance`), ``None`` when singular."""
+    (:func:`~vico.localizers.uncertainty.registration_covariances`), ``None`` when singular."""
     J, r = point_to_plane_jacobian(source_cam, target_world, normals_world, T_world_cam)
-    return _tiled_covariance(source_cam, J, r)
+    both = _covariances(source_cam, J, r)
+    return None if both is None else both[1]
 
 
-def _tiled_covariance(source_cam: F64, J: F64, r: F64) -> F64 | None:
+def _covariances(source_cam: F64, J: F64, r: F64) -> tuple[F64, F64] | None:
+    """White and robust covariance, the frame points clustered in image tiles."""
     z = source_cam[:, 2]  # valid depths: z > 0
-    return cluster_robust_covariance(J, r, image_tiles(source_cam[:, 0] / z, source_cam[:, 1] / z))
+    tiles = image_tiles(source_cam[:, 0] / z, source_cam[:, 1] / z)
+    return registration_covariances(J, r, tiles, min_variance=1e-12)
 
 
 def point_to_plane_residuals(
@@ -207,28 +209,34 @@ def point_to_plane_fit(
     T_world_cam: F64,
     fitness: float,
     noise: DepthNoise,
+    *,
+    target_depth_m: F64 | None = None,
+    bias: bool = False,
     **details: Any,
 ) -> Fit:
     """The :class:`Fit` of a point-to-plane registration from its correspondences.
 
     ``covariance`` is the white-noise inverse of :func:`point_to_plane_information` (the
-    geometry the gates judge), ``error`` the reported :func:`point_to_plane_covariance`; the
-    residuals are judged against the depth noise at the frame points' depth (both points of a
-    pair are taken at that depth: the same surface, seen from nearby viewpoints).
+    geometry the gates judge), ``error`` the reported :func:`point_to_plane_covariance`. The
+    residuals are judged against the depth noise of the frame points' depth and
+    ``target_depth_m`` (default: the frame points' depth again, the same surface seen from
+    nearby viewpoints). With ``bias`` the pose is another objective's answer, not this one's
+    optimum: the Gauss-Newton step ``d`` to that optimum is a bias, and ``error`` is the
+    mean-squared error ``covariance + d d^T``.
     """
     J, r = point_to_plane_jacobian(source_cam, target_world, normals_world, T_world_cam)
-    sigma2 = max(float(r @ r) / max(1, r.shape[0] - 6), 1e-12)
     z = source_cam[:, 2]
-    ratio = noise_ratio(r, z, z, noise)
-    white = covariance_from_information((J.T @ J) / sigma2)
-    return Fit(
-        T_world_cam,
-        white,
-        fitness,
-        ratio,
-        {**details, "inlier_rmse_m": math.sqrt(sigma2), "inliers": int(r.shape[0])},
-        error=None if white is None else _tiled_covariance(source_cam, J, r),
-    )
+    ratio = noise_ratio(r, z, z if target_depth_m is None else target_depth_m, noise)
+    sigma = math.sqrt(max(float(r @ r) / max(1, r.shape[0] - 6), 1e-12))
+    details = {**details, "inlier_rmse_m": sigma, "inliers": int(r.shape[0])}
+    both = _covariances(source_cam, J, r)
+    if both is None:
+        return Fit(T_world_cam, None, fitness, ratio, details)
+    white, error = both
+    if bias:
+        d = np.linalg.solve(J.T @ J, -(J.T @ r))
+        error = error + np.outer(d, d)
+    return Fit(T_world_cam, white, fitness, ratio, details, error)
 
 
 @dataclass(slots=True)

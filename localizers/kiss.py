@@ -44,8 +44,7 @@ from vico.datasets.types import RGBDFrame
 
 from .base import LocalizerContext, Need, check_config
 from .clouds import ProjectorCache, rigid
-from .depth_noise import noise_ratio
-from .icp import point_to_plane_fit, point_to_plane_jacobian
+from .icp import point_to_plane_fit
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 
 __all__ = [
@@ -334,30 +333,21 @@ class KissIcpLocalizer(OdometryLocalizer[_Frame]):
         if n_in < 6:
             return Miss(f"{n_in} points near the last accepted frame", details)
         matched = index[inlier]
-        fit = point_to_plane_fit(
+        # point-to-plane sees what point-to-point hides (motion along a plane), and its
+        # covariance is that of KISS-ICP's point-to-point objective on a sampled surface; but
+        # KISS-ICP's pose is not the point-to-plane optimum of these matches (its points stick to
+        # the map's samples): the step to that optimum is a bias of the reported pose (``bias``)
+        return point_to_plane_fit(
             source[inlier],
             reference.points[matched],
             reference.normals[matched],
             T,
             n_in / max(1, world.shape[0]),
             self.noise,
+            target_depth_m=reference.depth_m[matched],
+            bias=True,
             **details,
         )
-        J, r = point_to_plane_jacobian(
-            source[inlier], reference.points[matched], reference.normals[matched], T
-        )
-        ratio = noise_ratio(r, source[inlier][:, 2], reference.depth_m[matched], self.noise)
-        if fit.covariance is None:  # singular: the gate rejects it
-            return Fit(fit.T_odom_cam, None, fit.fitness, ratio, fit.details)
-        # point-to-plane sees what point-to-point hides (motion along a plane), and its
-        # covariance is that of KISS-ICP's point-to-point objective on a sampled surface; but
-        # KISS-ICP's pose is not the point-to-plane optimum of these matches (its points stick to
-        # the map's samples): the Gauss-Newton step d to that optimum is a bias of the reported
-        # pose, whose error covariance is then its mean-squared error, covariance + d d^T
-        d = np.linalg.solve(J.T @ J, -(J.T @ r))
-        assert fit.error is not None
-        error = fit.error + np.outer(d, d)
-        return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details, error)
 
     def commit(self, prepared: _Frame, fit: Fit) -> bool:
         # the second half of KissICP.register_frame, for accepted frames only

@@ -32,14 +32,14 @@ from vico.datasets.geometry import invert_pose, so3_log
 from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, check_config
-from .clouds import covariance_from_information, normalized_rays, rigid
+from .clouds import normalized_rays, rigid
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
-from .uncertainty import cluster_robust_covariance, image_tiles
+from .uncertainty import image_tiles, registration_covariances
 
 __all__ = [
     "OrbVoConfig",
     "OrbVoLocalizer",
-    "reprojection_covariance",
+    "reprojection_covariances",
     "reprojection_information",
     "reprojection_jacobian",
 ]
@@ -168,16 +168,19 @@ def reprojection_jacobian(points_world: F64, T_world_cam: F64, K: CameraIntrinsi
     return np.einsum("nij,njk->nik", P, D)
 
 
-def reprojection_covariance(
+def reprojection_covariances(
     points_world: F64, T_world_cam: F64, K: CameraIntrinsics, pixels: F64, residuals_px: F64
-) -> F64 | None:
-    """Covariance of a PnP pose over vico's ``[position, body rotation]``: the cluster-robust
-    sandwich of its reprojection residuals over 8 x 8 tiles of the image (``pixels``: where
-    the features were seen), ``None`` when singular. Features of one image region share their
-    map points' keyframe depth errors and their descriptors' blur, so they are not independent."""
+) -> tuple[F64, F64] | None:
+    """White-noise and cluster-robust covariance of a PnP pose over vico's ``[position, body
+    rotation]`` (:func:`~vico.localizers.uncertainty.registration_covariances`, the residuals
+    clustered in 8 x 8 tiles of the image where the features were seen, ``pixels``), ``None``
+    when singular. Features of one image region share their map points' keyframe depth errors
+    and their descriptors' blur, so they are not independent."""
     J = reprojection_jacobian(points_world, T_world_cam, K)
     tiles = np.repeat(image_tiles(pixels[:, 0], pixels[:, 1]), 2)
-    return cluster_robust_covariance(J.reshape(-1, 6), residuals_px.reshape(-1), tiles)
+    return registration_covariances(
+        J.reshape(-1, 6), residuals_px.reshape(-1), tiles, min_variance=1e-6
+    )
 
 
 def reprojection_information(
@@ -345,14 +348,12 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         depth_ok = ((X[idx] - T[:3, 3]) @ T[:3, :3])[:, 2] > 0
         if int(depth_ok.sum()) < cfg.min_inliers:
             return Miss("PnP pose puts the map behind the camera", details)
-        information, sigma = reprojection_information(X[idx][depth_ok], T, K, residuals[depth_ok])
-        details["rmse_px"] = sigma
-        white = covariance_from_information(information)
-        error = None
-        if white is not None:
-            error = reprojection_covariance(
-                X[idx][depth_ok], T, K, uv[idx][depth_ok], residuals[depth_ok]
-            )
+        ok_residuals = residuals[depth_ok]
+        details["rmse_px"] = math.sqrt(
+            max(float((ok_residuals**2).sum()) / max(1, 2 * ok_residuals.shape[0] - 6), 1e-6)
+        )
+        both = reprojection_covariances(X[idx][depth_ok], T, K, uv[idx][depth_ok], ok_residuals)
+        white, error = (None, None) if both is None else both
         # reprojection residuals are not depths: the RANSAC threshold judged them
         return Fit(T, white, idx.size / n, math.nan, details, error)
 

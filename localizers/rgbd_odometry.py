@@ -49,8 +49,7 @@ from vico.datasets.types import CameraIntrinsics, RGBDFrame
 
 from .base import LocalizerContext, Need, check_config
 from .clouds import open3d_threads, rigid, stride_for_width
-from .depth_noise import noise_ratio
-from .icp import point_to_plane_fit, point_to_plane_residuals
+from .icp import point_to_plane_fit
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 
 __all__ = [
@@ -631,13 +630,17 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             return Miss(f"{idx.size} matches", details)
         # the check in the keyframe frame, moved to the world: q_world = T_world_kf q
         Rk, tk = kf.T_world_cam[:3, :3], kf.T_world_cam[:3, 3]
-        fit = point_to_plane_fit(
-            points[idx], tv @ Rk.T + tk, tn @ Rk.T, T, fitness, self.noise, **details
-        )
         # the residuals' second depth is the keyframe's own measurement
-        r = point_to_plane_residuals(points[idx], tv @ Rk.T + tk, tn @ Rk.T, T)
-        ratio = noise_ratio(r, points[idx][:, 2], tv[:, 2], self.noise)
-        return Fit(fit.T_odom_cam, fit.covariance, fit.fitness, ratio, fit.details, fit.error)
+        return point_to_plane_fit(
+            points[idx],
+            tv @ Rk.T + tk,
+            tn @ Rk.T,
+            T,
+            fitness,
+            self.noise,
+            target_depth_m=tv[:, 2],
+            **details,
+        )
 
     def _levels(self, camera: _Camera, prepared: _Frame, widen: float) -> int:
         """How many pyramid levels (finest first) this frame's registration uses.

@@ -44,6 +44,8 @@ from numpy.typing import NDArray
 
 from vico.datasets.geometry import skew, so3_exp, so3_log
 
+from .clouds import covariance_from_information
+
 __all__ = [
     "CLUSTER_TILES",
     "at_least",
@@ -53,6 +55,7 @@ __all__ = [
     "image_tiles",
     "perturb_pose",
     "pose_error",
+    "registration_covariances",
     "relative_jacobian",
 ]
 
@@ -150,37 +153,41 @@ def at_least(floor: F64, covariance: F64) -> F64:
     return 0.5 * (out + out.T)
 
 
-def cluster_robust_covariance(J: F64, r: F64, clusters: NDArray[np.int64]) -> F64 | None:
-    """Covariance of a least-squares estimate from its residuals ``r`` (m,), their Jacobian
-    ``J`` (m, 6) and a cluster id per residual; ``None`` when ``J^T J`` is singular.
+def registration_covariances(
+    J: F64, r: F64, clusters: NDArray[np.int64], min_variance: float = 1e-24
+) -> tuple[F64, F64] | None:
+    """The white-noise and the cluster-robust covariance of a least-squares estimate from its
+    residuals ``r`` (m,), their Jacobian ``J`` (m, 6) and a cluster id per residual; ``None``
+    when ``J^T J`` is singular (:func:`~vico.localizers.clouds.covariance_from_information`).
 
-    The cluster-robust sandwich ``H^-1 (C/(C-1) sum_c g_c g_c^T) H^-1`` with ``H = J^T J`` and
-    ``g_c = sum_{i in c} J_i^T r_i`` (Liang and Zeger's estimator, with the small-sample factor
-    over ``C`` clusters) holds whatever correlation the residuals have inside a cluster; it is
-    raised to at least the white-noise ``sigma^2 H^-1`` (``sigma^2 = r^T r / (m - 6)``) in
-    every direction (:func:`at_least`), since with some tens of clusters the sandwich is
-    itself a noisy estimate.
+    White noise: ``sigma^2 H^-1`` with ``H = J^T J`` and ``sigma^2 = r^T r / (m - 6)`` (at
+    least ``min_variance``). Cluster-robust: the sandwich ``H^-1 (C/(C-1) sum_c g_c g_c^T)
+    H^-1`` with ``g_c = sum_{i in c} J_i^T r_i`` (Liang and Zeger's estimator, with the
+    small-sample factor over ``C`` clusters), which holds whatever correlation the residuals
+    have inside a cluster, raised to at least the white-noise one in every direction
+    (:func:`at_least`), since with some tens of clusters the sandwich is itself a noisy
+    estimate.
     """
     J = np.asarray(J, float)
     r = np.asarray(r, float)
     m = r.shape[0]
-    H = J.T @ J
-    if not np.isfinite(H).all():
+    Hi = covariance_from_information(J.T @ J)
+    if Hi is None:
         return None
-    eigenvalues = np.linalg.eigvalsh(H)
-    if eigenvalues[0] <= 1e-12 * max(float(eigenvalues[-1]), 1e-300):
-        return None
-    Hi = np.linalg.inv(H)
-    Hi = 0.5 * (Hi + Hi.T)
-    sigma2 = max(float(r @ r) / max(1, m - 6), 1e-24)
-    white = sigma2 * Hi
+    white = max(float(r @ r) / max(1, m - 6), min_variance) * Hi
     clusters = np.asarray(clusters, np.int64)
     size = int(clusters.max()) + 1 if m else 0
     used = np.bincount(clusters, minlength=size) > 0
     n_clusters = int(used.sum())
     if n_clusters < 2:
-        return white
+        return white, white
     Jr = J * r[:, None]
     g = np.column_stack([np.bincount(clusters, Jr[:, k], size) for k in range(6)])[used]
     B = (g.T @ g) * (n_clusters / (n_clusters - 1))
-    return at_least(white, Hi @ B @ Hi)
+    return white, at_least(white, Hi @ B @ Hi)
+
+
+def cluster_robust_covariance(J: F64, r: F64, clusters: NDArray[np.int64]) -> F64 | None:
+    """The cluster-robust covariance of :func:`registration_covariances` (``None``: singular)."""
+    both = registration_covariances(J, r, clusters)
+    return None if both is None else both[1]

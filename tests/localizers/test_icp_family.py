@@ -16,7 +16,7 @@ import pytest
 
 from vico.datasets.errors import LocalizerError
 from vico.datasets.logs import open_log
-from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame, Status
+from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame, Status, Trajectory
 from vico.localizers import LocalizerContext, build_localizer, describe
 from vico.localizers.base import Localizer, ReportFrame
 from vico.replay.pipeline import first_frame_stamp, pose_at, run_localizer
@@ -81,11 +81,11 @@ def _run(
     return [loc.update_frame(f) for f in frames]
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_tracks_slow_static_in_the_world_frame_with_bounded_drift(
-    name: str, slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
-) -> None:
-    with open_log(slow_log) as log:
+def _run_from_the_true_start(
+    name: str, log_path: Path
+) -> tuple[Trajectory, Localizer, PoseEstimate, list[PoseEstimate]]:
+    """Ground truth, the localizer, its true initial pose and its estimates over the log."""
+    with open_log(log_path) as log:
         gt = log.ground_truth()
         assert gt is not None
         loc = build_localizer(name, {}, LocalizerContext.from_log(log))
@@ -93,7 +93,23 @@ def test_tracks_slow_static_in_the_world_frame_with_bounded_drift(
         assert start is not None
         initial = pose_at(gt, start)
         run = run_localizer(log, loc, initial=initial)
-    est = run.estimates
+    return gt, loc, initial, run.estimates
+
+
+def _assert_pose_anees_in_target(gt: Trajectory, est: list[PoseEstimate]) -> None:
+    """Pose ANEES (no alignment) in the target [2, 18], widened by the 95 % chi-square bounds
+    of the epochs scored."""
+    nees = evaluate(gt, est, EvalOptions(align="none")).nees
+    assert nees is not None
+    pose = nees.pose
+    assert 2.0 * pose.lower / 6.0 <= pose.anees <= 18.0 * pose.upper / 6.0, pose.anees
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_tracks_slow_static_in_the_world_frame_with_bounded_drift(
+    name: str, slow_log: Path, frames: list[RGBDFrame], truth: list[PoseEstimate]
+) -> None:
+    gt, loc, initial, est = _run_from_the_true_start(name, slow_log)
     assert len(est) == len(frames) == 121
     assert all(e.status is Status.TRACKING for e in est)
     assert loc.reports_in is ReportFrame.ODOMETRY
@@ -104,12 +120,8 @@ def test_tracks_slow_static_in_the_world_frame_with_bounded_drift(
     assert metrics["ape"]["trans_part"]["rmse"] < rmse_bound
     assert metrics["ape"]["trans_part"]["max"] < max_bound
     assert metrics["availability"]["tracking"] == pytest.approx(1.0)
-    # the covariances describe the error: pose ANEES (no alignment) in the target [2, 18],
-    # widened by the 95 % chi-square bounds of the epochs scored
-    nees = evaluate(gt, est, EvalOptions(align="none")).nees
-    assert nees is not None
-    pose = nees.pose
-    assert 2.0 * pose.lower / 6.0 <= pose.anees <= 18.0 * pose.upper / 6.0, pose.anees
+    # the covariances describe the error
+    _assert_pose_anees_in_target(gt, est)
     # every tracked frame carries a symmetric positive-definite covariance and a velocity
     for e in est[1:]:
         assert e.covariance is not None and e.covariance.shape == (6, 6)
@@ -135,17 +147,8 @@ def test_pose_anees_on_fast_static_is_inside_the_target(name: str, fast_log: Pat
     """The uncertainty target on the faster log, ANEES in [2, 18] widened by the 95 %
     chi-square bounds of the epochs scored. (orb-vo is outside it on this 4 s log, 21.1; 15 on
     the benchmark's 10 s log.)"""
-    with open_log(fast_log) as log:
-        gt = log.ground_truth()
-        assert gt is not None
-        loc = build_localizer(name, {}, LocalizerContext.from_log(log))
-        start = first_frame_stamp(log)
-        assert start is not None
-        run = run_localizer(log, loc, initial=pose_at(gt, start))
-    nees = evaluate(gt, run.estimates, EvalOptions(align="none")).nees
-    assert nees is not None
-    pose = nees.pose
-    assert 2.0 * pose.lower / 6.0 <= pose.anees <= 18.0 * pose.upper / 6.0, pose.anees
+    gt, _, _, est = _run_from_the_true_start(name, fast_log)
+    _assert_pose_anees_in_target(gt, est)
 
 
 @pytest.mark.parametrize("name", NAMES)
