@@ -29,7 +29,8 @@ A registration against a reference (keyframe, map) held fixed in the world gives
 rotation]`` of ``T_world_cam`` with the reference exact.
 
 A registration's own covariance (:func:`cluster_robust_covariance`) is the cluster-robust
-sandwich of its least-squares problem over tiles of the image, never below the white-noise
+sandwich of its least-squares problem over tiles of the image (with the jackknife correction of
+each tile's score for the leverage it has over the fit), never below the white-noise
 ``sigma^2 (J^T J)^-1`` in any direction: the residuals of neighbouring pixels are not
 independent (a depth camera's block matching, its quantization steps along a slanted plane,
 normals estimated from shared neighbours, a surface slid along itself), so the white-noise
@@ -48,6 +49,7 @@ from .clouds import covariance_from_information
 
 __all__ = [
     "CLUSTER_TILES",
+    "MAX_LEVERAGE",
     "at_least",
     "carry_jacobian",
     "cluster_robust_covariance",
@@ -123,6 +125,10 @@ def compose_covariance(
 #: tile holds the spatially correlated part of a depth or feature error.
 CLUSTER_TILES = 8
 
+#: The largest leverage a cluster may have over a direction of the pose in the jackknife
+#: correction of :func:`registration_covariances` (its score is scaled by at most 1 / (1 - it)).
+MAX_LEVERAGE = 0.9
+
 
 def image_tiles(x: F64, y: F64, tiles: int = CLUSTER_TILES) -> NDArray[np.int64]:
     """Cluster ids of points at image coordinates ``(x, y)`` (pixels or normalized), on a
@@ -161,17 +167,24 @@ def registration_covariances(
     when ``J^T J`` is singular (:func:`~vico.localizers.clouds.covariance_from_information`).
 
     White noise: ``sigma^2 H^-1`` with ``H = J^T J`` and ``sigma^2 = r^T r / (m - 6)`` (at
-    least ``min_variance``). Cluster-robust: the sandwich ``H^-1 (C/(C-1) sum_c g_c g_c^T)
-    H^-1`` with ``g_c = sum_{i in c} J_i^T r_i`` (Liang and Zeger's estimator, with the
-    small-sample factor over ``C`` clusters), which holds whatever correlation the residuals
-    have inside a cluster, raised to at least the white-noise one in every direction
-    (:func:`at_least`), since with some tens of clusters the sandwich is itself a noisy
-    estimate.
+    least ``min_variance``). Cluster-robust: the sandwich ``H^-1 (sum_c u_c u_c^T) H^-1`` over
+    the ``C`` clusters, with each cluster's score ``u_c = J_c^T (I - J_c H^-1 J_c^T)^-1 r_c``
+    (Bell and McAffrey's CR3, the jackknife form of Liang and Zeger's estimator), which holds
+    whatever correlation the residuals have inside a cluster. The plain scores ``J_c^T r_c``
+    are those of residuals the fit has already pulled toward its own errors, most where a
+    cluster has leverage over the pose (a few tiles of features hold the rotation), so they
+    under-state the variance; the correction undoes that, and costs a 6 x 6 solve per cluster
+    by the push-through identity ``J_c^T (I - J_c H^-1 J_c^T)^-1 = (I - A_c H^-1)^-1 J_c^T``
+    with ``A_c = J_c^T J_c``. A cluster's leverage is capped at ``MAX_LEVERAGE`` (a cluster that
+    alone fixes a direction has no jackknife). The result is raised to at least the white-noise
+    one in every direction (:func:`at_least`), since with some tens of clusters the sandwich is
+    itself a noisy estimate.
     """
     J = np.asarray(J, float)
     r = np.asarray(r, float)
     m = r.shape[0]
-    Hi = covariance_from_information(J.T @ J)
+    H = J.T @ J
+    Hi = covariance_from_information(H)
     if Hi is None:
         return None
     white = max(float(r @ r) / max(1, m - 6), min_variance) * Hi
@@ -183,7 +196,25 @@ def registration_covariances(
         return white, white
     Jr = J * r[:, None]
     g = np.column_stack([np.bincount(clusters, Jr[:, k], size) for k in range(6)])[used]
-    B = (g.T @ g) * (n_clusters / (n_clusters - 1))
+    iu = np.triu_indices(6)
+    A = np.zeros((n_clusters, 6, 6))
+    A[:, iu[0], iu[1]] = np.column_stack(
+        [np.bincount(clusters, J[:, a] * J[:, b], size)[used] for a, b in zip(*iu, strict=True)]
+    )
+    A = A + np.triu(A, 1).transpose(0, 2, 1)
+    # (I - A_c H^-1)^-1 = L (I - P_c)^-1 L^-1 with H = L L^T and P_c = L^-1 A_c L^-T, whose
+    # eigenvalues (the cluster's leverages) lie in [0, 1]
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return white, white
+    Li = np.linalg.inv(L)
+    lev, V = np.linalg.eigh(Li @ A @ Li.T)
+    shrink = 1.0 / (1.0 - np.clip(lev, 0.0, MAX_LEVERAGE))
+    # u_c = L V diag(shrink) V^T L^-1 g_c
+    w = np.einsum("cji,cj->ci", V, g @ Li.T) * shrink
+    u = np.einsum("cij,cj->ci", V, w) @ L.T
+    B = u.T @ u
     return white, at_least(white, Hi @ B @ Hi)
 
 

@@ -13,6 +13,7 @@ from vico.localizers.uncertainty import (
     at_least,
     cluster_robust_covariance,
     image_tiles,
+    registration_covariances,
 )
 
 
@@ -61,10 +62,11 @@ def test_tile_correlated_noise_is_covered_where_white_noise_is_not() -> None:
     estimates, robust, white = _trials(correlated=True)
     sample = np.cov(estimates.T)
     # the white-noise covariance is many times too small; the robust one matches the samples
-    # (its NEES sits above 6: an estimate from 64 clusters is noisy, and the inverse of a noisy
-    # covariance inflates the NEES, by 63/57 for Hotelling's T^2 alone; the white one is ~40)
+    # (its NEES sits a little above 6: an estimate from 64 clusters is noisy, and the inverse of
+    # a noisy covariance inflates the NEES, by 63/57 for Hotelling's T^2 alone; the white one is
+    # ~66, and without the jackknife correction of the scores the robust one was 8.4)
     assert _nees(estimates, white) > 30.0
-    assert 4.5 < _nees(estimates, robust) < 9.5
+    assert 4.5 < _nees(estimates, robust) < 7.8
     ratio = np.trace(np.mean(robust, axis=0)) / np.trace(sample)
     assert 0.75 < ratio < 1.35, ratio
 
@@ -77,6 +79,30 @@ def test_independent_noise_keeps_the_white_covariance() -> None:
     assert np.linalg.eigvalsh(np.mean(robust, axis=0) - mean_white)[0] > -1e-15
     assert np.trace(mean_robust) / np.trace(mean_white) < 1.6
     assert 4.0 < _nees(estimates, robust) < 6.7
+
+
+def test_jackknife_scores_match_the_direct_formula() -> None:
+    """CR3's scores ``J_c^T (I - J_c H^-1 J_c^T)^-1 r_c``, formed with the m_c x m_c inverse,
+    against the 6 x 6 push-through form of ``registration_covariances``; clusters of unequal
+    size and leverage (some rows weigh 5x)."""
+    rng = np.random.default_rng(1)
+    J = rng.normal(size=(300, 6))
+    J[:40] *= 5.0
+    r = rng.normal(size=300)
+    clusters = rng.integers(0, 20, 300)
+    both = registration_covariances(J, r, clusters)
+    assert both is not None
+    white, robust = both
+    Hi = np.linalg.inv(J.T @ J)
+    B = np.zeros((6, 6))
+    for c in np.unique(clusters):
+        Jc, rc = J[clusters == c], r[clusters == c]
+        u = Jc.T @ np.linalg.solve(np.eye(rc.size) - Jc @ Hi @ Jc.T, rc)
+        B += np.outer(u, u)
+    np.testing.assert_allclose(robust, at_least(white, Hi @ B @ Hi), rtol=1e-10, atol=1e-18)
+    # the plain scores J_c^T r_c give a smaller sandwich
+    g = np.array([J[clusters == c].T @ r[clusters == c] for c in np.unique(clusters)])
+    assert np.trace(Hi @ B @ Hi) > 1.05 * np.trace(Hi @ g.T @ g @ Hi)
 
 
 def test_at_least_is_the_smallest_cover_of_both() -> None:

@@ -142,11 +142,10 @@ def fast_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return synthetic_log(tmp_path_factory, "fast-static", 4.0, (320, 240))
 
 
-@pytest.mark.parametrize("name", ["p2plane", "rgbd-odometry", "kiss-icp"])
+@pytest.mark.parametrize("name", NAMES)
 def test_pose_anees_on_fast_static_is_inside_the_target(name: str, fast_log: Path) -> None:
     """The uncertainty target on the faster log, ANEES in [2, 18] widened by the 95 %
-    chi-square bounds of the epochs scored. (orb-vo is outside it on this 4 s log, 21.1; 15 on
-    the benchmark's 10 s log.)"""
+    chi-square bounds of the epochs scored."""
     gt, _, _, est = _run_from_the_true_start(name, fast_log)
     _assert_pose_anees_in_target(gt, est)
 
