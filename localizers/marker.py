@@ -93,6 +93,13 @@ class MarkerConfig:
     max_reprojection_px: float = doc(
         "markers whose RMS reprojection error exceeds this are not used [px]", default=2.5
     )
+    variance_test: float = doc(
+        "significance level of the test of each fix's reprojection residuals against the corner"
+        " noise model; when it rejects, the fix's covariance is scaled by chi^2 / dof (the a"
+        " posteriori variance factor). 0: off, the filters' default (their gate tests each fix"
+        " against the prediction, with 6 dof where a single marker's residuals have 2)",
+        default=0.001,
+    )
     continuity_s: float = doc(
         "marker: a single-marker fix takes the IPPE solution nearest in orientation to the last"
         " trusted fix when that is at most this old [s]; without one an ambiguous fix's"
@@ -122,6 +129,9 @@ class MarkerConfig:
             if not (math.isfinite(value) and value >= 0):
                 msg = f"{name} must be non-negative, got {value}"
                 raise LocalizerError(msg)
+        if not (math.isfinite(self.variance_test) and 0 <= self.variance_test < 1):
+            msg = f"variance_test must be in [0, 1), got {self.variance_test}"
+            raise LocalizerError(msg)
         if not (math.isfinite(self.continuity_s) and self.continuity_s >= 0):
             msg = f"continuity_s must be non-negative, got {self.continuity_s}"
             raise LocalizerError(msg)
@@ -191,6 +201,35 @@ def pose_covariance(J: F64, corner_cov: F64) -> F64:
     A = np.linalg.solve(J.T @ J, J.T)
     cov = A @ corner_cov @ A.T
     return 0.5 * (cov + cov.T)
+
+
+def variance_factor(
+    J: F64, corner_cov: F64, residuals: F64, significance: float, gate: dict[int, float]
+) -> float:
+    """The a posteriori variance factor of a PnP fit: ``chi^2 / dof`` of its reprojection
+    residuals when their global test rejects the corner noise model at ``significance``, else 1.
+
+    ``chi^2 = r^T (P Sigma P^T)^+ r`` with ``P = I - J (J^T J)^-1 J^T``: the residuals of the
+    unweighted fit (``J``: :func:`projection_jacobian`) and their covariance under the corners'
+    ``Sigma``, ``dof = 2 n - 6`` for ``n`` corners. ``gate`` caches the chi-square quantile per
+    ``dof``. The geodesists' global test of a least-squares adjustment (Baarda's
+    ``alpha = 0.001``, the default of ``variance_test``): when the corners are noisier than their
+    model says (small, blurred markers: the edge profiles of a blur wider than the window the
+    line fits sample are pinned to the window's centre), the residuals show it.
+    """
+    dof = len(residuals) - 6
+    if dof <= 0:
+        return 1.0
+    P = np.eye(len(residuals)) - J @ np.linalg.solve(J.T @ J, J.T)
+    Cr = P @ corner_cov @ P.T
+    chi2 = float(
+        residuals @ np.linalg.pinv(0.5 * (Cr + Cr.T), rcond=1e-9, hermitian=True) @ residuals
+    )
+    if dof not in gate:
+        from vico.datasets.chi2 import chi2_ppf
+
+        gate[dof] = chi2_ppf(1.0 - significance, dof)
+    return chi2 / dof if chi2 > gate[dof] else 1.0
 
 
 def _rt_to_T(rvec: F64, tvec: F64) -> F64:
@@ -294,6 +333,7 @@ class MarkerPoseSolver:
         self._dist = intrinsics.distortion_coefficients
         self._distorted = bool(np.any(self._dist))
         self._zero = np.zeros(5)
+        self._variance_gate: dict[int, float] = {}
         #: added (in quadrature) to the corner noise of the next solve, e.g. for motion blur [px]
         self.extra_sigma_px = 0.0
 
@@ -367,12 +407,23 @@ class MarkerPoseSolver:
         self, T: F64, detections: list[Detection], points_world: F64
     ) -> tuple[F64, F64 | None]:
         """The pose covariance from the corners' covariance through the PnP Jacobian, and its
-        part from ``corner_floor_px`` alone (measured corners only, else ``None``)."""
+        part from ``corner_floor_px`` alone (measured corners only, else ``None``), both times
+        the fit's :func:`variance_factor` when ``variance_test`` is on."""
         J = projection_jacobian(T, points_world, self.intrinsics)
-        cov = pose_covariance(J, self._corner_cov(detections))
+        corner_cov = self._corner_cov(detections)
+        cov = pose_covariance(J, corner_cov)
+        factor = 1.0
+        if self.config.variance_test > 0:
+            pixels = np.concatenate([d.corners_px for d in detections])
+            r = reprojection_residuals(T, points_world, pixels, self.intrinsics)
+            factor = variance_factor(
+                J, corner_cov, r, self.config.variance_test, self._variance_gate
+            )
         if not all(d.covariance is not None for d in detections):
-            return cov, None
-        return cov, pose_covariance(J, np.eye(len(J)) * self.config.corner_floor_px**2)
+            return factor * cov, None
+        return factor * cov, factor * pose_covariance(
+            J, np.eye(len(J)) * self.config.corner_floor_px**2
+        )
 
     def _fix(
         self,

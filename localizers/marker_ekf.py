@@ -54,6 +54,14 @@ def _positive(name: str, value: float) -> None:
 class FilterConfig(MarkerConfig):
     """Gating, timeout and detection-region settings shared by the two EKF localizers."""
 
+    variance_test: float = doc(
+        "significance level of the test of each fix's reprojection residuals against the corner"
+        " noise model (scales the fix's covariance by chi^2 / dof when it rejects); 0: off (the"
+        " gate tests each fix against the prediction instead: with the test on, pose ANEES fell"
+        " to 2.3 to 2.5 on fast-static and handheld)",
+        default=0.0,
+    )
+
     gate_probability: float = doc(
         "marker poses beyond this chi-square quantile (6 dof) of the Mahalanobis distance are rejected",
         default=0.999,

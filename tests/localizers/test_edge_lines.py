@@ -136,10 +136,17 @@ def test_marker_fixes_split_their_covariance_into_white_and_systematic() -> None
     assert fix is not None and fix.systematic is not None
     np.testing.assert_allclose(fix.white_covariance + fix.systematic, fix.covariance)
     assert np.linalg.eigvalsh(fix.white_covariance).min() > 0
-    # the systematic part is the floor alone: it scales with corner_floor_px squared
-    double = MarkerPoseSolver(MarkerConfig(corner_floor_px=0.04), markers, K).solve([detection])
+    # the systematic part is the floor alone: it scales with corner_floor_px squared (without
+    # the residual test, whose variance factor depends on the whole corner model)
+    single, double = (
+        MarkerPoseSolver(MarkerConfig(corner_floor_px=f, variance_test=0.0), markers, K).solve(
+            [detection]
+        )
+        for f in (0.02, 0.04)
+    )
+    assert single is not None and single.systematic is not None
     assert double is not None and double.systematic is not None
-    np.testing.assert_allclose(double.systematic, 4 * fix.systematic, rtol=1e-6)
+    np.testing.assert_allclose(double.systematic, 4 * single.systematic, rtol=1e-6)
     # ArUco's corners carry no measured covariance: the corner_sigma_px model, nothing systematic
     aruco = MarkerPoseSolver(MarkerConfig(corner_refinement="subpix"), markers, K)
     (plain,) = aruco.detect(np.repeat(marker_image(OBLIQUE)[..., None], 3, axis=2))

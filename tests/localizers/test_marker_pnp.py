@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -245,3 +247,54 @@ def test_bad_marker_config_is_one_line_naming_the_field() -> None:
             {"zupt_window_s": -1.0},
             ctx.__class__(intrinsics=K, marker_map=_table_map(), T_cam_imu=np.eye(4)),
         )
+
+
+@pytest.mark.parametrize("markers", [1, 3])
+def test_variance_test_covers_corners_noisier_than_their_model(markers: int) -> None:
+    """Corners three times noisier than the model: the plain covariance is 9x too small (NEES
+    ~54). With three markers (18 dof) the residuals' global test rejects every fix and their
+    variance factor brings the NEES back near 6; a single marker's residuals have 2 dof, and
+    at Baarda's level (0.001) the test rejects only about half of those fixes (9 chi^2_2 >
+    13.8), which still halves the NEES. Corners as noisy as the model: the test rejects about
+    ``variance_test`` of the fixes and changes nothing else."""
+    rng = np.random.default_rng(5)
+    mm = MarkerMap(tuple(_table_map(0.12))[:markers])
+    T = _pose(R_DOWN @ so3_exp([0.35, -0.25, 0.4]), np.array([0.1, -0.05, 0.7]))
+    exact = _detections(mm, T, rng)
+    model = MarkerConfig(corner_sigma_px=0.3, corner_shift_sigma_px=0.0, corner_refinement="none")
+    assert model.variance_test == 0.001
+    tested = MarkerPoseSolver(model, mm, K)
+    plain = MarkerPoseSolver(dataclasses.replace(model, variance_test=0.0), mm, K)
+    trials = 300
+    for scale in (3.0, 1.0):
+        nees_tested, nees_plain, fired = [], [], 0
+        for _ in range(trials):
+            noisy = [
+                Detection(
+                    d.dictionary,
+                    d.marker_id,
+                    d.corners_px + scale * 0.3 * rng.standard_normal((4, 2)),
+                )
+                for d in exact
+            ]
+            a, b = tested.solve(noisy), plain.solve(noisy)
+            assert a is not None and b is not None
+            # a single marker: the IPPE solution nearest the truth (the localizer's continuity)
+            a, b = a.nearest(T), b.nearest(T)
+            e = _errors(T, a.T_world_cam)
+            nees_tested.append(e @ np.linalg.solve(a.covariance, e))
+            nees_plain.append(e @ np.linalg.solve(b.covariance, e))
+            fired += not np.allclose(a.covariance, b.covariance)
+        tested_mean, plain_mean = float(np.mean(nees_tested)), float(np.mean(nees_plain))
+        if scale == 1.0:
+            assert fired <= 6, fired
+            assert 4.5 < tested_mean < 7.5, tested_mean
+            assert tested_mean == pytest.approx(plain_mean, rel=0.1)
+        elif markers == 3:
+            assert fired == trials
+            assert plain_mean > 30.0
+            assert 4.5 < tested_mean < 8.5, tested_mean
+        else:
+            assert 0.3 * trials < fired < 0.7 * trials, fired
+            assert plain_mean > 30.0
+            assert tested_mean < 0.65 * plain_mean, (tested_mean, plain_mean)
