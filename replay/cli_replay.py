@@ -267,6 +267,9 @@ def replay_command(
     robot_base: RobotBase = "auto",
 ) -> int:
     """Replay LOG through a localizer, score it, drive the controller, write the results and report."""
+    from .opencv_pool import sleep_when_idle
+
+    sleep_when_idle()  # before cv2 is imported: the reader's worker needs the pool's idle time
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -432,6 +435,9 @@ def benchmark_command(
     Takes what ``vico replay`` takes (topics, ground truth, intrinsics, controller), every log
     opened with the same options.
     """
+    from .opencv_pool import sleep_when_idle
+
+    sleep_when_idle()  # before cv2 is imported, in the workers too (they inherit it)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.text import Text
 
@@ -547,6 +553,9 @@ def demo(
 ) -> int:
     """Generate the handheld and stop-no-marker scenarios, benchmark every localizer on them,
     replay the best with the TA controller, and print where the reports are."""
+    from .opencv_pool import sleep_when_idle
+
+    sleep_when_idle()
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
     from rich.text import Text
