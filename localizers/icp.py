@@ -152,15 +152,14 @@ def point_to_plane_information(
     ``R' = R exp(dtheta)``, ``dr/ddp = n_i`` and ``dr/ddtheta = p_i x (R^T n_i)``. Returns
     ``J^T J / sigma^2`` with ``sigma^2`` the residual variance, and ``sigma`` [m].
     """
-    R = T_world_cam[:3, :3]
-    t = T_world_cam[:3, 3]
-    r = np.einsum("ij,ij->i", normals_world, source_cam @ R.T + t - target_world)
-    m = normals_world @ R  # rows: R^T n_i
-    J = np.hstack([normals_world, np.cross(source_cam, m)])
-    dof = max(1, r.shape[0] - 6)
-    sigma2 = float(r @ r) / dof
-    sigma2 = max(sigma2, 1e-12)
-    return (J.T @ J) / sigma2, math.sqrt(sigma2)
+    J, r = point_to_plane_jacobian(source_cam, target_world, normals_world, T_world_cam)
+    sigma = _residual_sigma(r)
+    return (J.T @ J) / (sigma * sigma), sigma
+
+
+def _residual_sigma(r: F64) -> float:
+    """The residuals' standard deviation [m] over ``N - 6`` degrees of freedom (at least 1e-6)."""
+    return math.sqrt(max(float(r @ r) / max(1, r.shape[0] - 6), 1e-12))
 
 
 def point_to_plane_jacobian(
@@ -168,10 +167,9 @@ def point_to_plane_jacobian(
 ) -> tuple[F64, F64]:
     """The Jacobian ``J`` (N, 6) over vico's ``[position, body rotation]`` and the residuals
     ``r`` (N,) [m] of point-to-plane matches (see :func:`point_to_plane_information`)."""
-    R = T_world_cam[:3, :3]
-    t = T_world_cam[:3, 3]
-    r = np.einsum("ij,ij->i", normals_world, source_cam @ R.T + t - target_world)
-    J = np.hstack([normals_world, np.cross(source_cam, normals_world @ R)])
+    r = point_to_plane_residuals(source_cam, target_world, normals_world, T_world_cam)
+    # rows: [n_i, p_i x (R^T n_i)]
+    J = np.hstack([normals_world, np.cross(source_cam, normals_world @ T_world_cam[:3, :3])])
     return J, r
 
 
@@ -227,8 +225,7 @@ def point_to_plane_fit(
     J, r = point_to_plane_jacobian(source_cam, target_world, normals_world, T_world_cam)
     z = source_cam[:, 2]
     ratio = noise_ratio(r, z, z if target_depth_m is None else target_depth_m, noise)
-    sigma = math.sqrt(max(float(r @ r) / max(1, r.shape[0] - 6), 1e-12))
-    details = {**details, "inlier_rmse_m": sigma, "inliers": int(r.shape[0])}
+    details = {**details, "inlier_rmse_m": _residual_sigma(r), "inliers": int(r.shape[0])}
     both = _covariances(source_cam, J, r)
     if both is None:
         return Fit(T_world_cam, None, fitness, ratio, details)

@@ -198,20 +198,35 @@ def pose_covariance(J: F64, corner_cov: F64) -> F64:
     ``A Sigma A^T`` with ``A = (J^T J)^-1 J^T`` (the unweighted fit's sensitivity); for
     ``Sigma = sigma^2 I`` this is the Gauss-Newton ``sigma^2 (J^T J)^-1``.
     """
-    A = np.linalg.solve(J.T @ J, J.T)
+    return _sandwich(_sensitivity(J), corner_cov)
+
+
+def _sensitivity(J: F64) -> F64:
+    """``A = (J^T J)^-1 J^T`` (6 x 2N): the unweighted fit's pose change per pixel."""
+    return np.asarray(np.linalg.solve(J.T @ J, J.T), dtype=np.float64)
+
+
+def _sandwich(A: F64, corner_cov: F64) -> F64:
+    """``A Sigma A^T``, symmetrized."""
     cov = A @ corner_cov @ A.T
     return 0.5 * (cov + cov.T)
 
 
 def variance_factor(
-    J: F64, corner_cov: F64, residuals: F64, significance: float, gate: dict[int, float]
+    J: F64,
+    corner_cov: F64,
+    residuals: F64,
+    significance: float,
+    gate: dict[int, float],
+    sensitivity: F64 | None = None,
 ) -> float:
     """The a posteriori variance factor of a PnP fit: ``chi^2 / dof`` of its reprojection
     residuals when their global test rejects the corner noise model at ``significance``, else 1.
 
     ``chi^2 = r^T (P Sigma P^T)^+ r`` with ``P = I - J (J^T J)^-1 J^T``: the residuals of the
     unweighted fit (``J``: :func:`projection_jacobian`) and their covariance under the corners'
-    ``Sigma``, ``dof = 2 n - 6`` for ``n`` corners. ``gate`` caches the chi-square quantile per
+    ``Sigma``, ``dof = 2 n - 6`` for ``n`` corners (``sensitivity``: ``(J^T J)^-1 J^T`` when the
+    caller has it). ``gate`` caches the chi-square quantile per
     ``dof``. The geodesists' global test of a least-squares adjustment (Baarda's
     ``alpha = 0.001``, the default of ``variance_test``): when the corners are noisier than their
     model says (small, blurred markers: the edge profiles of a blur wider than the window the
@@ -220,7 +235,7 @@ def variance_factor(
     dof = len(residuals) - 6
     if dof <= 0:
         return 1.0
-    P = np.eye(len(residuals)) - J @ np.linalg.solve(J.T @ J, J.T)
+    P = np.eye(len(residuals)) - J @ (_sensitivity(J) if sensitivity is None else sensitivity)
     Cr = P @ corner_cov @ P.T
     chi2 = float(
         residuals @ np.linalg.pinv(0.5 * (Cr + Cr.T), rcond=1e-9, hermitian=True) @ residuals
@@ -410,20 +425,20 @@ class MarkerPoseSolver:
         part from ``corner_floor_px`` alone (measured corners only, else ``None``), both times
         the fit's :func:`variance_factor` when ``variance_test`` is on."""
         J = projection_jacobian(T, points_world, self.intrinsics)
+        A = _sensitivity(J)
         corner_cov = self._corner_cov(detections)
-        cov = pose_covariance(J, corner_cov)
         factor = 1.0
         if self.config.variance_test > 0:
             pixels = np.concatenate([d.corners_px for d in detections])
             r = reprojection_residuals(T, points_world, pixels, self.intrinsics)
             factor = variance_factor(
-                J, corner_cov, r, self.config.variance_test, self._variance_gate
+                J, corner_cov, r, self.config.variance_test, self._variance_gate, A
             )
+        cov = factor * _sandwich(A, corner_cov)
         if not all(d.covariance is not None for d in detections):
-            return factor * cov, None
-        return factor * cov, factor * pose_covariance(
-            J, np.eye(len(J)) * self.config.corner_floor_px**2
-        )
+            return cov, None
+        # the floor is white per axis: A (floor^2 I) A^T
+        return cov, (factor * self.config.corner_floor_px**2) * (A @ A.T)
 
     def _fix(
         self,
