@@ -8,6 +8,15 @@ parallax to the last keyframe (travel over the median scene depth, or rotation) 
 when it overlaps little with it (few of its features matched); its features with valid
 depth, back-projected with the estimated pose, become new map points.
 
+Eight recent keyframes, not three: each keyframe's points come from one depth image and one
+pose estimate, and a frame matched to the points of more of them averages those errors down.
+On the real TUM subsets (ATE after an SE(3) alignment, every frame / every 2nd / every 3rd)
+three gave 1.46 / 1.40 / 1.53 cm on fr1_xyz and 5.45 / 3.30 / 3.34 cm on fr1_rpy, eight 1.06 /
+0.97 / 1.02 and 3.65 / 2.86 / 3.25 (five and ten lie between or level), at about 70 % of the
+frame rate. Older keyframes chosen by how many of their points the predicted view sees
+(covisibility) were tried too: as good on fr1_xyz, worse on fr1_rpy (3.8 to 4.2 cm, 97 %
+tracked every 3rd frame), where the older keyframes' poses have drifted from the recent ones.
+
 After a rejected frame (``PREDICTED``, then ``LOST``: the shared skeleton of :mod:`.odometry`)
 the next frames are tried against the recent keyframes from the motion model's guess and, if
 that fails, re-localized: like PTAM, all stored keyframes are ranked by the difference of small
@@ -62,7 +71,11 @@ class OrbVoConfig(RecoveryConfig):
     max_depth_m: float = doc("farthest depth of a map point [m]", default=5.0)
     ratio: float = doc("Lowe's ratio test: best over second-best Hamming distance", default=0.8)
     max_hamming: int = doc("largest Hamming distance of a match (of 256 bits)", default=64)
-    local_keyframes: int = doc("recent keyframes whose map points a frame is matched to", default=3)
+    local_keyframes: int = doc(
+        "recent keyframes whose map points a frame is matched to (8 at the default keyframe angle"
+        " span about 80 degrees, more than a Kinect's 57-degree field of view)",
+        default=8,
+    )
     max_keyframes: int = doc("keyframes stored for re-localization (oldest dropped)", default=300)
     ransac_iterations: int = doc("PnP RANSAC iterations", default=200)
     reprojection_px: float = doc("PnP RANSAC inlier threshold [px]", default=3.0)
