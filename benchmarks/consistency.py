@@ -211,7 +211,9 @@ def main() -> None:
 
     partial = set(names) != set(_all_localizers()) and set(scenarios) == set(_all_scenarios())
     keep = section_rows("consistency") if partial else None
-    real = real_tum(names)
+    # a partial run redoes every odometry row of the real table (the subsets are short), so
+    # the table never loses the rows of the localizers not named this time
+    real = real_tum(sorted(ODOMETRY) if partial and set(names) & set(ODOMETRY) else names)
     if partial and not real:  # no odometry localizer this time: the last real table stays
         from results_md import section_body
 
