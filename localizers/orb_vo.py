@@ -238,7 +238,6 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
             nlevels=config.levels,
             fastThreshold=config.fast_threshold,
         )
-        self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self._tried_relocalization = False
         super().__init__(config, context)
 
@@ -272,24 +271,22 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         return _Features(uv, np.ascontiguousarray(descriptors), points), thumb
 
     def _match(self, query: U8, train: U8) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """Indices ``(query, train)`` of matches passing the ratio test and the distance limit, one per train feature."""
+        """Indices ``(query, train)`` of matches passing the ratio test and the distance limit, one per train feature.
+
+        The two nearest train descriptors of every query come from ``cv2.batchDistance`` as
+        arrays (the same neighbours as ``BFMatcher.knnMatch``, without a Python object per match).
+        """
+        import cv2
+
         if query.shape[0] == 0 or train.shape[0] < 2:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
-        pairs = self._matcher.knnMatch(query, train, k=2)
-        q, t, d = [], [], []
-        for pair in pairs:
-            if len(pair) < 2:
-                continue
-            best, second = pair
-            if best.distance <= self.config.max_hamming and best.distance < (
-                self.config.ratio * second.distance
-            ):
-                q.append(best.queryIdx)
-                t.append(best.trainIdx)
-                d.append(best.distance)
-        if not q:
+        dist, nearest = cv2.batchDistance(query, train, cv2.CV_32S, normType=cv2.NORM_HAMMING, K=2)
+        best, second = dist[:, 0].astype(np.float64), dist[:, 1].astype(np.float64)
+        ok = (best <= self.config.max_hamming) & (best < self.config.ratio * second)
+        qa = np.flatnonzero(ok).astype(np.intp)
+        if qa.size == 0:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
-        qa, ta, da = np.array(q, np.intp), np.array(t, np.intp), np.array(d)
+        ta, da = nearest[ok, 0].astype(np.intp), best[ok]
         # one query per train feature: keep the closest (stable order for determinism)
         order = np.lexsort((qa, da))
         _, first = np.unique(ta[order], return_index=True)
