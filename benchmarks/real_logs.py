@@ -47,6 +47,9 @@ PEER = "stock Open3D (frame to frame)"
 RPE_DELTA_S = 1.0
 #: ATE and RPE of vico and of evo must agree to this [m].
 EVO_TOLERANCE_M = 1e-6
+#: Shifts of the estimates' stamps [ms] at which the every-frame runs' ATE is also given: how
+#: far the camera's clock may sit from the motion capture's.
+SHIFTS_MS = (-30, -20, -10, 0, 10)
 
 
 #: Files of a TUM folder linked into its frame-skipped copies.
@@ -99,6 +102,49 @@ def score(reference: Any, estimates: list[Any]) -> tuple[float, float, int]:
     ate = float(m["ape"]["trans_part"]["rmse"])
     rpe = m.get("rpe", {})
     return ate, float(rpe.get("trans_part", {}).get("rmse", math.nan)), int(rpe.get("n_pairs", 0))
+
+
+def shifted_ates(reference: Any, estimates: list[Any]) -> dict[int, float]:
+    """The ATE [m] (SE(3) alignment) with the estimates' stamps moved by each of ``SHIFTS_MS``
+    (``vico evaluate --t-offset``); NaN where nothing can be scored."""
+    from vico.datasets.errors import VicoError
+    from vico.reports import EvalOptions, evaluate
+
+    out: dict[int, float] = {}
+    for ms in SHIFTS_MS:
+        try:
+            m = evaluate(
+                reference, estimates, EvalOptions(align="se3", t_offset_s=ms / 1000.0)
+            ).to_metrics()
+            out[ms] = float(m["ape"]["trans_part"]["rmse"])
+        except VicoError:
+            out[ms] = math.nan
+    return out
+
+
+def shift_markdown(rows: list[dict[str, Any]]) -> str:
+    """The every-frame runs' ATE [cm] at each stamp shift, and the shift of the least."""
+    lines = [
+        "| sequence | localizer | "
+        + " | ".join(f"{ms:+d} ms" for ms in SHIFTS_MS)
+        + " | least at |",
+        "| --- | --- |" + " ---: |" * (len(SHIFTS_MS) + 1),
+    ]
+    previous = None
+    for row in rows:
+        if row["skip"] != 1:
+            continue
+        first = row["sequence"] != previous
+        previous = row["sequence"]
+        ates = row["ate_shifted"]
+        finite = {ms: v for ms, v in ates.items() if math.isfinite(v)}
+        least = f"{min(finite, key=finite.__getitem__):+d} ms" if finite else "n/a"
+        lines.append(
+            f"| {row['sequence'] if first else ''} | {row['localizer']} | "
+            + " | ".join(_cm(ates[ms]) for ms in SHIFTS_MS)
+            + f" | {least} |"
+        )
+    return "\n".join(lines)
 
 
 def evo_score(gt_file: Path, est_file: Path) -> tuple[float, float]:
@@ -320,6 +366,9 @@ def main() -> int:
                     bar.remove_task(frame_task)
                     ate, rpe, rpe_pairs = score(result["reference"], result["estimates"])
                     tracked, predicted = shares(result["estimates"])
+                    ate_shifted = (
+                        shifted_ates(result["reference"], result["estimates"]) if k == 1 else {}
+                    )
                     slug = re.sub(r"[^A-Za-z0-9.-]+", "_", label).strip("_")
                     est_file = args.out / f"{copy.name}--{slug}.tum"
                     write_estimates(est_file, result["estimates"])
@@ -345,6 +394,7 @@ def main() -> int:
                             "evo_ate": evo_ate,
                             "evo_rpe": evo_rpe,
                             "estimates": est_file.name,
+                            "ate_shifted": ate_shifted,
                         }
                     )
                     print(
@@ -357,6 +407,7 @@ def main() -> int:
     seconds = time.perf_counter() - t_start
 
     table = markdown(rows)
+    shifts = shift_markdown(rows)
     worst_ate = max((_gap(a, b) for _, a, b, _, _ in evo_checks), default=0.0)
     worst_rpe = max((_gap(a, b) for _, _, _, a, b in evo_checks), default=0.0)
     first = next((c for c in evo_checks if math.isfinite(c[1])), evo_checks[0])
@@ -368,6 +419,8 @@ def main() -> int:
         f"RPE {worst_rpe:.2e} m: {'agree' if agree else 'DISAGREE'} (tolerance {EVO_TOLERANCE_M:g} m)",
     ]
     print(table)
+    print()
+    print(shifts)
     print()
     print("\n".join(evo_lines))
     print(f"{len(rows)} runs in {seconds:.0f} s; estimates and rows in {args.out}")
@@ -391,7 +444,15 @@ def main() -> int:
             "loop, reading and decoding included (Open3D and KISS-ICP on 1 thread, vico's and the "
             "peer's alike). "
             "p2plane and kiss-icp read depth only, so they also get the depth images that have no "
-            "colour partner.\n\n" + table + "\n\n" + "\n".join(f"- {line}" for line in evo_lines)
+            "colour partner.\n\n"
+            + table
+            + "\n\n"
+            + "\n".join(f"- {line}" for line in evo_lines)
+            + "\n\nThe every-frame runs' ATE [cm] with the estimates' stamps moved by a few "
+            "milliseconds (`vico evaluate GT EST --align se3 --t-offset S`): where every "
+            "localizer is best at the same shift, the image stamps and the motion capture's "
+            "clock disagree by about that much, an error in the recording that no localizer "
+            "can remove. The table above scores the stamps as recorded.\n\n" + shifts
         )
         update_section("real_logs", body)
     return 0 if agree else 1
