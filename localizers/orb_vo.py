@@ -12,10 +12,12 @@ Eight recent keyframes, not three: each keyframe's points come from one depth im
 pose estimate, and a frame matched to the points of more of them averages those errors down.
 On the real TUM subsets (ATE after an SE(3) alignment, every frame / every 2nd / every 3rd)
 three gave 1.46 / 1.40 / 1.53 cm on fr1_xyz and 5.45 / 3.30 / 3.34 cm on fr1_rpy, eight 1.06 /
-0.97 / 1.02 and 3.65 / 2.86 / 3.25 (five and ten lie between or level), at about 70 % of the
-frame rate. Older keyframes chosen by how many of their points the predicted view sees
-(covisibility) were tried too: as good on fr1_xyz, worse on fr1_rpy (3.8 to 4.2 cm, 97 %
-tracked every 3rd frame), where the older keyframes' poses have drifted from the recent ones.
+0.97 / 1.02 and 3.65 / 2.86 / 3.25 (five and ten lie between or level). Matched with
+``BFMatcher.knnMatch`` the eight ran at about 70 % of the three's frame rate; ``_match`` takes
+the nearest descriptors from ``cv2.batchDistance`` instead, which wins part of it back. Older
+keyframes chosen by how many of their points the predicted view sees (covisibility) were tried
+too: as good on fr1_xyz, worse on fr1_rpy (3.8 to 4.2 cm, 97 % tracked every 3rd frame), where
+the older keyframes' poses have drifted from the recent ones.
 
 After a rejected frame (``PREDICTED``, then ``LOST``: the shared skeleton of :mod:`.odometry`)
 the next frames are tried against the recent keyframes from the motion model's guess and, if
