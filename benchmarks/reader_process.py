@@ -5,7 +5,8 @@ only), then ``run_localizer`` with ``reader="thread"`` (decoding in the localize
 MCAP reader decompresses chunks in a worker thread) and with ``reader="process"`` (decoding in
 a child process, frames handed over through shared memory); wall seconds, best of ``--repeat``
 interleaved runs, and each one's overhead over the localizer alone. ``reader="auto"`` picks
-the process where :meth:`Log.decoding_is_heavy` (PNG / JPEG images, depth registration).
+the process where :meth:`Log.decoding_is_heavy` (PNG / JPEG images, depth registration,
+compressed MCAP chunks).
 
     .venv/bin/python benchmarks/reader_process.py [--repeat 3] [--mcap PATH] [--tum FOLDER]
 """
@@ -153,7 +154,7 @@ def main() -> None:
         "Wall seconds of the localizer alone on events decoded beforehand, and of `run_localizer` "
         "reading the log in the localizer's thread or in a child process that hands frames over "
         f"through shared memory; best of {args.repeat} interleaved runs, 2 cores. `auto` takes the "
-        'process where decoding is heavy (PNG / JPEG, depth registration). "Beside a decoder": the '
+        'process where decoding is heavy (PNG / JPEG, depth registration, compressed MCAP chunks). "Beside a decoder": the '
         "localizer alone on its decoded events while another process decodes the same log flat "
         "out, handing nothing over: what sharing the two cores with decoding costs by itself.",
         "",

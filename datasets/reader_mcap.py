@@ -292,6 +292,17 @@ class McapLog(RosLog):
             return lambda data: store.deserialize_ros1(bytes(split_ros1_image(data)[0]), msgtype)
         return lambda data: store.deserialize_ros1(bytes(data), msgtype)
 
+    def decoding_is_heavy(self) -> bool:
+        """As :meth:`RosLog.decoding_is_heavy`, and also when the chunks are compressed: a
+        640x480 frame of raw images is about 1.5 MB to decompress (2.4 ms with zstd here),
+        half of what a marker localizer takes per frame, and a reader process takes that
+        decompression, the parsing and the pairing off the localizer's core (measured in
+        ``benchmarks/reader_process.py``)."""
+        chunks = self._summary.chunk_indexes
+        if any(c.compression not in ("", "none") for c in chunks):
+            return True
+        return super().decoding_is_heavy()
+
     def _iter_decoded(
         self, topics: list[str], start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[RawMessage]:

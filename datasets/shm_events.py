@@ -10,12 +10,13 @@ How frames travel:
 * the parent allocates one ``multiprocessing.shared_memory`` segment holding a ring of
   ``slots`` frame buffers, each large enough for one colour image (``H x W x 3`` bytes) and one
   depth image (``H x W`` float32) at the log's resolution;
-* the child takes a free slot (a queue of slot numbers), writes the frame's pixels into it and
-  sends a small message (slot, stamp, which images); IMU samples travel in the messages
-  themselves, in batches flushed before every frame, so the order of events is kept;
+* the child takes the next slot of the ring once it is free (a semaphore counts the free ones),
+  writes the frame's pixels into it and sends one small message (slot, stamp, which images,
+  and the IMU samples since the previous frame, packed as arrays), so the order of events is
+  kept and a frame costs the parent one read of the pipe;
 * the parent copies the images out of the slot (one ``memcpy`` each: a localizer may keep a
   frame as its keyframe, so the frame must not alias a buffer that is about to be reused),
-  returns the slot and yields the frame. No image is pickled; memory stays flat in the log's
+  frees the slot and yields the frame. No image is pickled; memory stays flat in the log's
   length (``slots`` frames in flight).
 
 Failures: an error in the child (a corrupt log, a bad message) is sent over and raised in the
@@ -50,7 +51,6 @@ from .types import ImuSample, RGBDFrame
 
 if TYPE_CHECKING:
     from multiprocessing.process import BaseProcess
-    from multiprocessing.queues import Queue
 
     from .logs import EventStats, Log, LogOptions
     from .types import CameraIntrinsics, Trajectory
@@ -58,7 +58,6 @@ if TYPE_CHECKING:
 __all__ = ["ProcessEvents", "available_cores", "process_reader_available"]
 
 _IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame anyway)
-_POLL_S = 0.5  # how often a waiting parent checks that the child is alive
 
 
 def process_reader_available() -> bool:
@@ -88,18 +87,51 @@ def _slot_bytes(K: CameraIntrinsics) -> tuple[int, int]:
     return pixels * 3, pixels * 4
 
 
+def _imu_batch(batch: list[ImuSample]) -> tuple[Any, ...]:
+    """IMU samples packed for the pipe: stamps, rates and forces as arrays (cheap to pickle),
+    the frame ids as one string when they are all the same (the usual case)."""
+    ids = {s.frame_id for s in batch}
+    return (
+        np.array([s.stamp_ns for s in batch], np.int64),
+        np.array([s.gyro_rad_s for s in batch], np.float64).reshape(-1, 3),
+        np.array([s.accel_m_s2 for s in batch], np.float64).reshape(-1, 3),
+        ids.pop() if len(ids) == 1 else [s.frame_id for s in batch],
+    )
+
+
+def _imu_samples(packed: tuple[Any, ...] | None) -> list[ImuSample]:
+    """The samples :func:`_imu_batch` packed; their arrays are rows of copies no one else holds."""
+    if packed is None:
+        return []
+    stamps, gyro, accel, ids = packed
+    if isinstance(ids, str):
+        return [
+            ImuSample(s, g, a, ids)
+            for s, g, a in zip(stamps.tolist(), gyro.copy(), accel.copy(), strict=True)
+        ]
+    return [
+        ImuSample(s, g, a, f)
+        for s, g, a, f in zip(stamps.tolist(), gyro.copy(), accel.copy(), ids, strict=True)
+    ]
+
+
 def _child(
     path: str,
     options: LogOptions,
     window: tuple[int | None, int | None],
     streams: tuple[bool, bool, bool, bool],
     shm_name: str,
+    slots: int,
     slot_size: int,
     rgb_bytes: int,
     conn: Connection,
-    free: Queue[int],
+    free: Any,
 ) -> None:
-    """The reader process: ``log.events(...)`` into the ring, messages to ``conn``."""
+    """The reader process: ``log.events(...)`` into the ring, messages to ``conn``.
+
+    Slots are filled in ring order (``k % slots``) and the parent frees them in the order it
+    receives them, so ``free`` (a semaphore counting free slots) is all the two share.
+    """
     shm: SharedMemory | None = None
     try:
         from .logs import open_log
@@ -111,6 +143,7 @@ def _child(
         assert buf is not None
         rgb, depth, imu, ground_truth = streams
         view = dview = None
+        sent = 0
         with open_log(Path(path), options) as log:
             batch: list[ImuSample] = []
             for event in log.events(
@@ -119,13 +152,12 @@ def _child(
                 if isinstance(event, ImuSample):
                     batch.append(event)
                     if len(batch) >= _IMU_BATCH:
-                        conn.send(("imu", batch))
+                        conn.send(("imu", _imu_batch(batch)))
                         batch = []
                     continue
-                if batch:
-                    conn.send(("imu", batch))
-                    batch = []
-                slot = free.get()
+                free.acquire()
+                slot = sent % slots
+                sent += 1
                 base = slot * slot_size
                 if event.rgb is not None:
                     view = np.frombuffer(buf, np.uint8, event.rgb.size, base)
@@ -141,11 +173,13 @@ def _child(
                         event.rgb is not None,
                         event.depth_m is not None,
                         event.frame_id,
+                        _imu_batch(batch) if batch else None,  # the samples before the frame
                     )
                 )
+                batch = []
                 del event
             if batch:
-                conn.send(("imu", batch))
+                conn.send(("imu", _imu_batch(batch)))
             view = dview = buf = None  # no export of the segment left: close works
             truth = log.pass_ground_truth() if ground_truth else None
             conn.send(("end", log.stats, truth))
@@ -207,11 +241,10 @@ class ProcessEvents:
         self._slot_size = max(1, self._rgb_bytes + depth_bytes)
         self.stats: EventStats | None = None
         self._truth: Trajectory | None = None
-        self._shm = SharedMemory(create=True, size=self._slot_size * max(1, slots))
+        slots = max(1, slots)
+        self._shm = SharedMemory(create=True, size=self._slot_size * slots)
         ctx = _context()
-        self._free: Queue[int] = ctx.Queue()
-        for i in range(max(1, slots)):
-            self._free.put(i)
+        self._free = ctx.Semaphore(slots)
         receive, send = ctx.Pipe(duplex=False)
         self._conn: Connection = receive
         self._proc: BaseProcess = ctx.Process(
@@ -222,6 +255,7 @@ class ProcessEvents:
                 (start_ns, end_ns),
                 (rgb, depth, imu, ground_truth),
                 self._shm.name,
+                slots,
                 self._slot_size,
                 self._rgb_bytes,
                 send,
@@ -248,13 +282,8 @@ class ProcessEvents:
             self.close()
 
     def _receive(self) -> Any:
-        while not self._conn.poll(_POLL_S):
-            if not self._proc.is_alive():
-                # it may have sent its last words just before exiting
-                if self._conn.poll(0):
-                    break
-                code = self._proc.exitcode
-                raise LogError(f"{self.path}: the reader process died (exit code {code})")
+        # A plain blocking read: the child holds the only write end of the pipe (the parent
+        # closed its copy at the start), so a child that dies ends the read with EOFError.
         try:
             return self._conn.recv()
         except EOFError:
@@ -270,9 +299,11 @@ class ProcessEvents:
             msg = self._receive()
             kind = msg[0]
             if kind == "imu":
-                yield from msg[1]
+                yield from _imu_samples(msg[1])
             elif kind == "frame":
-                _, slot, stamp, has_rgb, has_depth, frame_id = msg
+                _, slot, stamp, has_rgb, has_depth, frame_id, imu = msg
+                if imu is not None:
+                    yield from _imu_samples(imu)
                 assert K is not None
                 base = slot * self._slot_size
                 h, w = K.height, K.width
@@ -288,7 +319,7 @@ class ProcessEvents:
                     if has_depth
                     else None
                 )
-                self._free.put(slot)
+                self._free.release()
                 yield RGBDFrame(stamp, rgb, depth, K, frame_id)
             elif kind == "end":
                 self.stats, self._truth = msg[1], msg[2]
@@ -316,9 +347,6 @@ class ProcessEvents:
     def _release(self) -> None:
         with contextlib.suppress(Exception):
             self._conn.close()
-        with contextlib.suppress(Exception):
-            self._free.close()
-            self._free.join_thread()
         shm = getattr(self, "_shm", None)
         if shm is not None:
             with contextlib.suppress(Exception):

@@ -125,12 +125,14 @@ def run_localizer(
     over through shared memory (:class:`~vico.datasets.shm_events.ProcessEvents`), so the
     localizer does not wait for decoding; ``"thread"`` reads in the localizer's thread;
     ``"auto"`` takes the process when there are two cores or more and decoding is heavy
-    (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration). Both give the same
-    events. Measured (``benchmarks/reader_process.py``, TUM fr1_xyz, 2 cores, four runs): the
-    process cuts the reading overhead of rgbd-odometry from about 30 % to 0-2 % and of orb-vo
-    from about 50 % to 11-26 %, and p2plane's (depth PNGs only) from 11-20 % to 5-10 % in three
-    runs of four; on a zstd MCAP of raw images, where the MCAP reader already decompresses in a
-    worker thread, the process is no faster, so ``auto`` reads in the thread there.
+    (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration, compressed MCAP
+    chunks). Both give the same events. Measured (``benchmarks/reader_process.py``, TUM fr1_xyz,
+    2 cores, four runs): the process cuts the reading overhead of rgbd-odometry from about 30 %
+    to 0-2 % and of orb-vo from about 50 % to 11-26 %, and p2plane's (depth PNGs only) from
+    11-20 % to 5-10 % in three runs of four. On a zstd MCAP of raw images the MCAP reader
+    decompresses in a worker thread, but parsing, pairing and the copies stay in the
+    localizer's thread (0.6 ms a frame at 640x480, an eighth of what marker-ekf-imu takes);
+    the process hands a frame over for about half of that.
     """
     from vico.datasets.shm_events import ProcessEvents, process_reader_available
 

@@ -246,17 +246,19 @@ class LogBuilder:
     def add(self, topic: str, msgtype: str, log_time_ns: int, message: Any) -> None:
         self.messages.append((topic, msgtype, log_time_ns, message))
 
-    def write(self, path: Path) -> Path:
+    def write(self, path: Path, *, mcap_compression: str = "zstd") -> Path:
+        """Write the log; ``mcap_compression`` (``zstd``, ``lz4`` or ``none``) is the MCAP
+        containers' chunk compression."""
         store = self.store
         msgs = sorted(self.messages, key=lambda m: m[2])
         topics: dict[str, str] = {}
         for topic, msgtype, _, _ in msgs:
             topics.setdefault(topic, msgtype)
         if self.container in ("mcap-ros2", "mcap-ros1"):
-            from mcap.writer import Writer
+            from mcap.writer import CompressionType, Writer
 
             with path.open("wb") as f:
-                w = Writer(f)
+                w = Writer(f, compression=CompressionType[mcap_compression.upper()])
                 w.start(profile="ros1" if self.ros1 else "ros2", library="test")
                 channels = {}
                 for topic, msgtype in topics.items():

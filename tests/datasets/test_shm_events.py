@@ -4,6 +4,7 @@ nothing left behind (no child process, no shared-memory segment)."""
 from __future__ import annotations
 
 import os
+import pickle
 import re
 import sys
 from pathlib import Path
@@ -76,6 +77,40 @@ def test_same_events_as_the_in_thread_reader(container: str, tmp_path: Path) -> 
         assert_same_events(*both(log, start + 40_000_000, end - 40_000_000))
         assert_same_events(*both(log, depth=False))
         assert_same_events(*both(log, rgb=False, imu=False))
+
+
+@pytest.mark.parametrize(("compression", "heavy"), [("zstd", True), ("lz4", True), ("none", False)])
+def test_compressed_mcap_chunks_make_decoding_heavy(
+    compression: str, heavy: bool, tmp_path: Path
+) -> None:
+    """Decompressing a chunk of raw images costs about as much per frame as a marker
+    localizer: ``auto`` takes the reader process for compressed MCAP chunks, not for plain."""
+    b, _, _ = sensor_log("mcap-ros2", n=4)
+    path = b.write(log_path(tmp_path, "mcap-ros2"), mcap_compression=compression)
+    with open_log(path) as log:
+        assert log.decoding_is_heavy() is heavy
+        assert_same_events(*both(log, ground_truth=True))
+
+
+def test_imu_samples_cross_the_pipe_exactly() -> None:
+    """IMU samples travel as packed arrays: stamps stay exact integers (past 2**53), values
+    bit for bit, and frame ids per sample when they differ."""
+    from vico.datasets.shm_events import _imu_batch, _imu_samples
+
+    rng = np.random.default_rng(3)
+    stamps = [2**62 + 1, 2**62 + 3, 1_305_031_102_175_304_001]
+    for ids in (["imu", "imu", "imu"], ["imu", "imu_link", ""]):
+        batch = [
+            ImuSample(s, rng.normal(size=3), rng.normal(size=3) * 1e-300, f)
+            for s, f in zip(stamps, ids, strict=True)
+        ]
+        back = _imu_samples(pickle.loads(pickle.dumps(_imu_batch(batch))))
+        assert [s.stamp_ns for s in back] == stamps
+        assert all(type(s.stamp_ns) is int for s in back)
+        assert [s.frame_id for s in back] == ids
+        assert_same_events(batch, back)
+        back[0].gyro_rad_s[:] = 0  # each sample's arrays are its own to change
+        assert back[1].gyro_rad_s.tobytes() == batch[1].gyro_rad_s.tobytes()
 
 
 def test_same_registered_depth_as_the_in_thread_reader(tmp_path: Path) -> None:
