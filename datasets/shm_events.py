@@ -57,6 +57,7 @@ if TYPE_CHECKING:
 
 __all__ = ["ProcessEvents", "available_cores", "process_reader_available"]
 
+_NICE = 10  # the reader's niceness over the caller's (see _child)
 _IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame anyway)
 
 
@@ -133,6 +134,13 @@ def _child(
     receives them, so ``free`` (a semaphore counting free slots) is all the two share.
     """
     shm: SharedMemory | None = None
+    with contextlib.suppress(AttributeError, OSError):
+        # Below the localizer's threads: the ring lets the reader work ahead in the time they
+        # leave, instead of taking a core from them when they want both. Its threads inherit
+        # this. Measured (steady-state time per frame over the localizer alone, 2 cores,
+        # medians of 6-12 interleaved runs): marker-ekf-imu +9.1 -> +7.9 %, marker +10.1 ->
+        # +5.8 %, orb-vo on TUM fr1_xyz +7.0 -> +3.0 %, p2plane +0.8 -> +1.3 % (noise).
+        os.nice(_NICE)
     try:
         from .logs import open_log
 

@@ -176,6 +176,24 @@ def test_a_failing_reader_is_one_clear_error_and_leaves_nothing(
     assert segments() <= before
 
 
+def test_the_reader_runs_below_the_callers_priority(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The reader takes the time the localizer's threads leave: its niceness is ten above the
+    parent's (the child says it through the error channel)."""
+    from vico.datasets.reader_ros import RosLog
+
+    def decode(self: RosLog, item: Any) -> Any:
+        raise LogError(f"niceness {os.nice(0)}")
+
+    monkeypatch.setattr(RosLog, "_decode_rgb", decode)
+    b, _, _ = sensor_log("mcap-ros2", n=3)
+    path = b.write(log_path(tmp_path, "mcap-ros2"))
+    with open_log(path) as log, pytest.raises(LogError, match=r"niceness \d+") as caught:
+        list(ProcessEvents(log))
+    assert str(caught.value) == f"niceness {min(os.nice(0) + 10, 19)}"
+
+
 def test_stopping_early_ends_the_reader(tmp_path: Path) -> None:
     b, _, _ = sensor_log("mcap-ros2", n=8)
     path = b.write(log_path(tmp_path, "mcap-ros2"))
