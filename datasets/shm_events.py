@@ -284,8 +284,11 @@ class ProcessEvents:
         return self._truth
 
     def __iter__(self) -> Iterator[RGBDFrame | ImuSample]:
+        from .memory import retained_heap
+
         try:
-            yield from self._events()
+            with retained_heap():  # as Log.events: the frames' buffers are reused, not faulted in
+                yield from self._events()
         finally:
             self.close()
 
