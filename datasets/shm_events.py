@@ -55,7 +55,11 @@ if TYPE_CHECKING:
     from .logs import EventStats, Log, LogOptions
     from .types import CameraIntrinsics, Trajectory
 
-__all__ = ["ProcessEvents", "available_cores", "process_reader_available"]
+__all__ = ["ENABLED", "ProcessEvents", "available_cores", "process_reader_available"]
+
+#: Whether ``reader="auto"`` may start a reader process; ``vico benchmark``'s workers turn it
+#: off when each has one core's share (the reader would only take time from the other worker).
+ENABLED = True
 
 _NICE = 10  # the reader's niceness over the caller's (see _child)
 _IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame anyway)
@@ -63,9 +67,9 @@ _IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame 
 
 def process_reader_available() -> bool:
     """Whether a reader process can run beside the caller on a core of its own: two cores or
-    more, and a caller that may have children (a daemonic process, such as a worker of
+    more, :data:`ENABLED`, and a caller that may have children (a daemonic process, such as a worker of
     ``multiprocessing.Pool`` or of a dask cluster, may not)."""
-    if mp.current_process().daemon:
+    if not ENABLED or mp.current_process().daemon:
         return False
     return available_cores() >= 2
 

@@ -316,14 +316,18 @@ def _share_cores(threads: int) -> None:
     of N worker processes the cells oversubscribe the machine and the grid gains little from
     its workers (measured 1.08x with 2 workers on 2 cores). Open3D and KISS-ICP run on the
     threads their configs give (1 by default). A worker with one core runs a replay's stages
-    one after the other (no forked children, :mod:`vico.replay.forked`).
+    one after the other (no forked children, :mod:`vico.replay.forked`) and reads its logs in
+    its own thread (no reader process, :mod:`vico.datasets.shm_events`).
     """
     import cv2
+
+    from vico.datasets import shm_events
 
     from . import forked
 
     cv2.setNumThreads(threads)
     forked.ENABLED = threads > 1  # a replay's side-by-side stages need a core of their own
+    shm_events.ENABLED = threads > 1  # and so does a reader process
 
 
 def _cached_row(cell: Cell, out_root: Path) -> dict[str, Any] | None:

@@ -252,3 +252,27 @@ def test_a_daemonic_worker_reads_in_its_thread(tmp_path: Path) -> None:
         available, frames, error = pool.apply(_in_daemonic_worker, (str(path),))
     assert not available and frames == 3
     assert "a daemonic process" in error and str(path) in error
+
+
+def test_a_benchmark_worker_with_one_core_reads_in_its_thread(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``vico benchmark``'s workers size themselves to their share of the cores: with one each,
+    no reader process (it would take its time from the other worker), with two, one."""
+    import cv2
+
+    from vico.datasets import shm_events
+    from vico.datasets.shm_events import process_reader_available
+    from vico.replay import benchmark, forked
+
+    monkeypatch.setattr(shm_events, "ENABLED", True)
+    monkeypatch.setattr(forked, "ENABLED", True)
+    monkeypatch.setattr(shm_events, "available_cores", lambda: 2)
+    threads = cv2.getNumThreads()
+    try:
+        benchmark._share_cores(1)
+        assert not process_reader_available() and not forked.ENABLED
+        benchmark._share_cores(2)
+        assert process_reader_available() and forked.ENABLED
+    finally:
+        cv2.setNumThreads(threads)
