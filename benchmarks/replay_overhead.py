@@ -107,14 +107,17 @@ def command(args: list[str], *, check: bool = True) -> tuple[float, float, str]:
     return elapsed, cpu, done.stdout + done.stderr
 
 
-def replay_command(log_path: Path, name: str) -> tuple[float, float, float | None]:
-    """Wall time of ``vico replay`` (fresh process), its CPU seconds, and ``timing.fps``."""
+def replay_command(log_path: Path, name: str) -> tuple[float, float, float | None, float]:
+    """Wall time of ``vico replay`` (fresh process), its CPU seconds, ``timing.fps``, and the
+    wall seconds of its localize loop (``timing.wall_seconds``: reading and the localizer,
+    without the controller, the evaluation and the writing after it)."""
     with tempfile.TemporaryDirectory() as tmp:
         args = [str(VICO), "replay", str(log_path), "--localizer", name]
         args += ["--law", "ta", "--out", tmp, "--quiet"]
         wall, cpu, _ = command(args)
         metrics = json.loads(next(Path(tmp).glob("*/*/metrics.json")).read_text())
-        return wall, cpu, metrics.get("timing", {}).get("fps")
+        timing = metrics.get("timing", {})
+        return wall, cpu, timing.get("fps"), float(timing.get("wall_seconds", float("nan")))
 
 
 #: Third-party packages a replay may import, the heavy ones (vico itself is not counted).
@@ -173,7 +176,7 @@ def grid(logs: list[Path], names: list[str], jobs: int) -> tuple[float, float, s
 
 def paired_figures(
     timed: list[list[tuple[float, int]]],
-    replays: list[list[tuple[float, float, float | None]]],
+    replays: list[list[tuple[float, float, float | None, float]]],
     k: int,
 ) -> dict[str, float]:
     """Repeat ``k``'s per-frame overhead and fixed cost (the excess model: replay minus the
@@ -219,7 +222,7 @@ def main() -> None:
         # the localizer alone and the replay back to back at each length, in every repeat, so a
         # host that slows down over minutes (a shared machine) slows both alike
         timed: list[list[tuple[float, int]]] = [[], []]
-        replays: list[list[tuple[float, float, float | None]]] = [[], []]
+        replays: list[list[tuple[float, float, float | None, float]]] = [[], []]
         for _ in range(args.repeat):
             for k, path in enumerate((short, long)):
                 timed[k].append(localizer_alone(path, name))
@@ -234,6 +237,11 @@ def main() -> None:
         slope_replay = (runs[1][0] - runs[0][0]) / dn
         fixed = runs[0][0] - slope_replay * frames[0]
         overhead = slope_replay / slope_alone - 1.0
+        # the localize loop alone (reading and the localizer): the part that decoding in
+        # another process is for; the rest per frame is the controller's two runs and writing
+        loop = [min(r[3] for r in replays[k]) for k in (0, 1)]
+        slope_loop = (loop[1] - loop[0]) / dn
+        overhead_loop = slope_loop / slope_alone - 1.0
         fps_alone = frames[1] / alone[1]
         fps_replay = runs[1][2]
         # no schedule of the replay's CPU work on `cores` cores ends sooner than CPU / cores
@@ -262,6 +270,8 @@ def main() -> None:
             "slope_alone_ms": 1e3 * slope_alone,
             "slope_replay_ms": 1e3 * slope_replay,
             "overhead": overhead,
+            "slope_loop_ms": 1e3 * slope_loop,
+            "overhead_loop": overhead_loop,
             "fixed": fixed,
             "fps_alone": fps_alone,
             "fps_replay": fps_replay,
@@ -278,7 +288,8 @@ def main() -> None:
         print(
             f"{name:15s} frames {frames[0]}/{frames[1]}  alone {alone[0]:.2f}/{alone[1]:.2f} s"
             f"  replay {runs[0][0]:.2f}/{runs[1][0]:.2f} s  per frame {1e3 * slope_alone:.2f} ->"
-            f" {1e3 * slope_replay:.2f} ms ({overhead * 100:+.1f} %; CPU {1e3 * slope_cpu:.2f} ms, so at"
+            f" {1e3 * slope_replay:.2f} ms ({overhead * 100:+.1f} %; the localize loop"
+            f" {1e3 * slope_loop:.2f} ms, {overhead_loop * 100:+.1f} %; CPU {1e3 * slope_cpu:.2f} ms, so at"
             f" least {floor * 100:+.1f} % on {cores} cores)  fixed {fixed:.2f} s"
             f"  fps alone {fps_alone:.0f}, in the replay {fps_replay or float('nan'):.0f}"
             f"  | from the excess over alone: {overhead_excess * 100:+.1f} % per frame,"
@@ -325,7 +336,9 @@ def main() -> None:
             f"at zero frames. Best of {args.repeat} runs each, {cores} cores. Targets: per-frame overhead <= +15 %, fixed cost",
             "<= 1.5 s, the replay's `timing.fps` within 10 % of the localizer alone. CPU seconds count every thread and",
             f"child; no schedule of the replay's work on {cores} cores ends before its CPU / {cores}, which bounds the overhead",
-            "from below (the column before the fixed cost).",
+            'from below (the column before the fixed cost). "The localize loop": the slope of the replay\'s',
+            "`timing.wall_seconds` (reading and the localizer, from the first event to the last), without the",
+            "controller's two 200 Hz runs, the evaluation and the writing that follow it.",
             "",
             f"`vico --help` {help_s:.2f} s, `vico inspect` (the 20 s log) {inspect_s:.2f} s (target < 0.5 s, best of 5).",
             "",
@@ -340,8 +353,8 @@ def main() -> None:
             "only the third-party packages that replay loads (listed below; Open3D without its viewer, as vico imports it),",
             "a floor under the fixed cost that no replay needing them can go below.",
             "",
-            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` | overhead (excess) | fixed cost (excess) [s] | paired: overhead, median (range) | paired: fixed cost [s] | paired: `timing.fps` vs alone | its imports alone [s] |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| localizer | frames | alone [s] | replay [s] | replay CPU [s] | per frame alone [ms] | per frame replay [ms] | overhead | the localize loop per frame [ms] | its overhead | replay CPU per frame [ms] | least overhead that CPU allows | fixed cost [s] | fps alone | `timing.fps` | overhead (excess) | fixed cost (excess) [s] | paired: overhead, median (range) | paired: fixed cost [s] | paired: `timing.fps` vs alone | its imports alone [s] |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
         for r in rows:
             fps_replay = r["fps_replay"]
@@ -349,6 +362,7 @@ def main() -> None:
                 f"| {r['name']} | {r['frames'][0]} / {r['frames'][1]} | {r['alone'][0]:.2f} / {r['alone'][1]:.2f}"
                 f" | {r['replay'][0]:.2f} / {r['replay'][1]:.2f} | {r['cpu'][0]:.2f} / {r['cpu'][1]:.2f}"
                 f" | {r['slope_alone_ms']:.2f} | {r['slope_replay_ms']:.2f} | {r['overhead'] * 100:+.1f} %"
+                f" | {r['slope_loop_ms']:.2f} | {r['overhead_loop'] * 100:+.1f} %"
                 f" | {r['slope_cpu_ms']:.2f} | {r['floor'] * 100:+.1f} %"
                 f" | {r['fixed']:.2f} | {r['fps_alone']:.0f} | {fps_replay or float('nan'):.0f}"
                 f" | {r['overhead_excess'] * 100:+.1f} % | {r['fixed_excess']:.2f}"
