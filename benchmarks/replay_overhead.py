@@ -107,13 +107,15 @@ def command(args: list[str], *, check: bool = True) -> tuple[float, float, str]:
     return elapsed, cpu, done.stdout + done.stderr
 
 
-def replay_command(log_path: Path, name: str) -> tuple[float, float, float | None, float]:
+def replay_command(
+    log_path: Path, name: str, law: str = "ta"
+) -> tuple[float, float, float | None, float]:
     """Wall time of ``vico replay`` (fresh process), its CPU seconds, ``timing.fps``, and the
     wall seconds of its localize loop (``timing.wall_seconds``: reading and the localizer,
     without the controller, the evaluation and the writing after it)."""
     with tempfile.TemporaryDirectory() as tmp:
         args = [str(VICO), "replay", str(log_path), "--localizer", name]
-        args += ["--law", "ta", "--out", tmp, "--quiet"]
+        args += ["--law", law, "--out", tmp, "--quiet"]
         wall, cpu, _ = command(args)
         metrics = json.loads(next(Path(tmp).glob("*/*/metrics.json")).read_text())
         timing = metrics.get("timing", {})
@@ -206,6 +208,11 @@ def main() -> None:
     )
     parser.add_argument("--no-grid", action="store_true", help="skip the benchmark grid")
     parser.add_argument(
+        "--law-none",
+        action="store_true",
+        help="also time each replay with --law none (no controller) and print its overhead",
+    )
+    parser.add_argument(
         "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
     )
     args = parser.parse_args()
@@ -223,10 +230,13 @@ def main() -> None:
         # host that slows down over minutes (a shared machine) slows both alike
         timed: list[list[tuple[float, int]]] = [[], []]
         replays: list[list[tuple[float, float, float | None, float]]] = [[], []]
+        bare: list[list[float]] = [[], []]  # --law none
         for _ in range(args.repeat):
             for k, path in enumerate((short, long)):
                 timed[k].append(localizer_alone(path, name))
                 replays[k].append(replay_command(path, name))
+                if args.law_none:
+                    bare[k].append(replay_command(path, name, "none")[0])
         libraries = replay_libraries(tiny, name)
         floor_imports = import_floor(libraries)
         alone = [min(t)[0] for t in timed]
@@ -285,6 +295,19 @@ def main() -> None:
             "paired_span": span,
         }
         rows.append(row)
+        if args.law_none:
+            # paired like the main figure: each repeat's own runs, then the median
+            each = [
+                ((bare[1][k] - timed[1][k][0]) - (bare[0][k] - timed[0][k][0]))
+                / dn
+                / (timed[1][k][0] / timed[1][k][1])
+                for k in range(args.repeat)
+            ]
+            print(
+                f"{name:15s} --law none: per frame, paired median {statistics.median(each) * 100:+.1f} %"
+                f" ({', '.join(f'{e * 100:+.1f}' for e in each)})",
+                flush=True,
+            )
         print(
             f"{name:15s} frames {frames[0]}/{frames[1]}  alone {alone[0]:.2f}/{alone[1]:.2f} s"
             f"  replay {runs[0][0]:.2f}/{runs[1][0]:.2f} s  per frame {1e3 * slope_alone:.2f} ->"
