@@ -125,6 +125,11 @@ def main() -> None:
         "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
     )
     args = parser.parse_args()
+    from vico.replay.opencv_pool import sleep_when_idle
+
+    # OpenCV's pool as `vico replay` runs it (sleeping between jobs, set before cv2 is
+    # imported), in every column: the reader, thread or process, gets the pool's idle time
+    sleep_when_idle()
     sys.path.insert(0, str(HERE))
     from replay_overhead import cached_log
 
@@ -153,7 +158,7 @@ def main() -> None:
         "",
         "Wall seconds of the localizer alone on events decoded beforehand, and of `run_localizer` "
         "reading the log in the localizer's thread or in a child process that hands frames over "
-        f"through shared memory; best of {args.repeat} interleaved runs, 2 cores. `auto` takes the "
+        f"through shared memory; best of {args.repeat} interleaved runs, 2 cores, OpenCV's pool sleeping when idle as in `vico replay` (all columns). `auto` takes the "
         'process where decoding is heavy (PNG / JPEG, depth registration, compressed MCAP chunks). "Beside a decoder": the '
         "localizer alone on its decoded events while another process decodes the same log flat "
         "out, handing nothing over: what sharing the two cores with decoding costs by itself.",
