@@ -67,8 +67,8 @@ _IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame 
 
 def process_reader_available() -> bool:
     """Whether a reader process can run beside the caller on a core of its own: two cores or
-    more, :data:`ENABLED`, and a caller that may have children (a daemonic process, such as a worker of
-    ``multiprocessing.Pool`` or of a dask cluster, may not)."""
+    more, :data:`ENABLED`, and a caller that may have children (a daemonic process, such as a
+    worker of ``multiprocessing.Pool`` or of a dask cluster, may not)."""
     if not ENABLED or mp.current_process().daemon:
         return False
     return available_cores() >= 2

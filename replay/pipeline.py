@@ -127,9 +127,9 @@ def run_localizer(
     ``"auto"`` takes the process when there are two cores or more and decoding is heavy
     (:meth:`Log.decoding_is_heavy`: PNG / JPEG images, depth registration, compressed MCAP
     chunks). Both give the same events. Measured (``benchmarks/reader_process.py``, TUM fr1_xyz,
-    2 cores, four runs): the process cuts the reading overhead of rgbd-odometry from about 30 %
-    to 0-2 % and of orb-vo from about 50 % to 11-26 %, and p2plane's (depth PNGs only) from
-    11-20 % to 5-10 % in three runs of four. On a zstd MCAP of raw images the MCAP reader
+    2 cores, best of 3): the process cuts the reading overhead of orb-vo from 31 % to 4 %, of
+    rgbd-odometry from 19 % to 3 % and of p2plane (depth PNGs only) from 13 % to 3 %. On a zstd
+    MCAP of raw images the MCAP reader
     decompresses in a worker thread, but parsing, pairing and the copies stay in the
     localizer's thread (0.6 ms a frame at 640x480, an eighth of what marker-ekf-imu takes);
     the process hands a frame over for about half of that.
