@@ -298,8 +298,7 @@ class McapLog(RosLog):
         half of what a marker localizer takes per frame, and a reader process takes that
         decompression, the parsing and the pairing off the localizer's core (measured in
         ``benchmarks/reader_process.py``)."""
-        chunks = self._summary.chunk_indexes
-        if any(c.compression not in ("", "none") for c in chunks):
+        if any(c.compression for c in self._summary.chunk_indexes):  # "" is uncompressed
             return True
         return super().decoding_is_heavy()
 

@@ -109,14 +109,11 @@ def _imu_samples(packed: tuple[Any, ...] | None) -> list[ImuSample]:
     if packed is None:
         return []
     stamps, gyro, accel, ids = packed
-    if isinstance(ids, str):
-        return [
-            ImuSample(s, g, a, ids)
-            for s, g, a in zip(stamps.tolist(), gyro.copy(), accel.copy(), strict=True)
-        ]
+    stamp_list = stamps.tolist()
+    frame_ids = [ids] * len(stamp_list) if isinstance(ids, str) else ids
     return [
         ImuSample(s, g, a, f)
-        for s, g, a, f in zip(stamps.tolist(), gyro.copy(), accel.copy(), ids, strict=True)
+        for s, g, a, f in zip(stamp_list, gyro.copy(), accel.copy(), frame_ids, strict=True)
     ]
 
 
