@@ -7,6 +7,7 @@ from .robot import JointLimits, Kinematics, KukaLWR4
 from .simulate import (
     CAMERA_PATHS,
     PoseStream,
+    StreamingSimulation,
     TrackingResult,
     camera_path,
     initial_configuration,
@@ -30,6 +31,7 @@ __all__ = [
     "QPLaw",
     "Reference",
     "RelaxedPointingTask",
+    "StreamingSimulation",
     "TaskAugmentation",
     "TaskLimitSphere",
     "TaskLimiter",

@@ -47,6 +47,7 @@ if TYPE_CHECKING:
 __all__ = [
     "CAMERA_PATHS",
     "PoseStream",
+    "StreamingSimulation",
     "TrackingResult",
     "camera_path",
     "control_references",
@@ -141,18 +142,33 @@ def pose_stream(
             msg = f"{what}: stamps are not strictly increasing at estimate {i}"
             raise ControlError(msg)
         T = np.stack([np.asarray(e.T_world_cam, dtype=np.float64) for e in chosen])
-        n = len(chosen)
-        v = np.full((n, 3), np.nan)
-        w = np.full((n, 3), np.nan)
-        has = np.zeros(n, dtype=bool)
-        for i, e in enumerate(chosen):
-            if e.velocity is not None:
-                v[i] = np.asarray(e.velocity[0], dtype=np.float64).reshape(3)
-                w[i] = np.asarray(e.velocity[1], dtype=np.float64).reshape(3)
-                has[i] = bool(np.isfinite(v[i]).all() and np.isfinite(w[i]).all())
+        v, w, has = _velocities(chosen)
         stream = PoseStream(stamps, T, v, w, has)
     _check_poses(stream.T_world_cam, what)
     return stream
+
+
+def _velocities(chosen: Sequence[PoseEstimate]) -> tuple[F64, F64, NDArray[np.bool_]]:
+    """The estimates' ``velocity`` ``(v, omega)`` as ``(N, 3)`` arrays (NaN where there is
+    none) and whether each is there and finite."""
+    n = len(chosen)
+    v = np.full((n, 3), np.nan)
+    w = np.full((n, 3), np.nan)
+    given = [i for i, e in enumerate(chosen) if e.velocity is not None]
+    if given:
+        pairs = [chosen[i].velocity for i in given]
+        try:  # one array each: velocities as localizers make them, (3,) arrays
+            vs = np.array([p[0] for p in pairs], dtype=np.float64)  # type: ignore[index]
+            ws = np.array([p[1] for p in pairs], dtype=np.float64)  # type: ignore[index]
+        except ValueError:
+            vs = ws = np.zeros(0)
+        if vs.shape != (len(given), 3) or ws.shape != (len(given), 3):
+            vs = np.array([np.asarray(p[0], dtype=np.float64).reshape(3) for p in pairs])  # type: ignore[index]
+            ws = np.array([np.asarray(p[1], dtype=np.float64).reshape(3) for p in pairs])  # type: ignore[index]
+        v[given] = vs
+        w[given] = ws
+    has = np.isfinite(v).all(axis=1) & np.isfinite(w).all(axis=1)
+    return v, w, has
 
 
 def _quaternions(R: F64, what: str) -> F64:
@@ -1118,113 +1134,323 @@ def simulate(
     if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
         msg = f"duration must be positive [s], got {duration_s}"
         raise ControlError(msg)
+    T_wb, T_bw = _base_world(T_world_base)
+    plan = _plan(source, config, robot, duration_s, latency, T_bw)
+    loop = _Loop(robot, law, config, plan, q_seed, q0, strict_start)
+    loop.run(plan, len(plan.t), progress)
+    return loop.result(plan, truth, T_wb, T_bw)
+
+
+def _last_usable_ns(source: Trajectory | Sequence[PoseEstimate]) -> int | None:
+    """The stamp of a stream's last usable pose (``None`` without one)."""
+    if isinstance(source, Trajectory):
+        return int(source.stamps_ns[-1]) if len(source) else None
+    for e in reversed(source):
+        if e.status is not Status.LOST:
+            return int(e.stamp_ns)
+    return None
+
+
+class StreamingSimulation:
+    """:func:`simulate` run ahead while its pose stream is still arriving.
+
+    :meth:`advance` takes the stream received so far (a :class:`Trajectory` or a list of
+    :class:`PoseEstimate`, each call a longer prefix of the same stream) and runs the closed
+    loop over the control steps that poses to come cannot change: those before the last
+    usable pose's stamp (every later pose has a later stamp; ``hold``, ``interpolate``,
+    ``predict`` and latencies are all causal up to there). :meth:`finish` takes the whole
+    stream and returns what ``simulate(source, law, config, strict_start=strict_start,
+    truth=truth, latency=latency, T_world_base=T_world_base)`` returns, bit for bit: it
+    plans the whole run, checks that the steps already taken tracked exactly its references
+    (and started from its first one), and takes the remaining steps; should they differ (a
+    prefix whose first usable task differs, say), it runs the loop again from the start. So
+    the result never depends on how the stream was cut; only the time does.
+    """
+
+    def __init__(
+        self,
+        law: str = "ta",
+        config: ControlConfig | None = None,
+        *,
+        robot: KukaLWR4 | None = None,
+        strict_start: bool = True,
+        T_world_base: ArrayLike | None = None,
+    ) -> None:
+        self.law = law
+        self.config = ControlConfig() if config is None else config
+        self.robot = KukaLWR4(tool_offset=self.config.tool_offset) if robot is None else robot
+        self.strict_start = strict_start
+        self._T_wb, self._T_bw = _base_world(T_world_base)
+        self._loop: _Loop | None = None
+        self._plans: list[tuple[_Plan, int, int]] = []  # each plan and the steps it drove
+        #: times :meth:`finish` found the steps taken ahead unusable and started again
+        self.restarts = 0
+
+    @property
+    def steps_ahead(self) -> int:
+        """Control steps taken so far."""
+        return self._loop.k if self._loop is not None else 0
+
+    def advance(
+        self, source: Trajectory | Sequence[PoseEstimate], latency: float | ArrayLike = 0.0
+    ) -> int:
+        """Run the steps the prefix ``source`` (with its latencies, as :func:`simulate`
+        takes them) settles; returns the steps taken so far. A prefix that cannot be planned
+        yet (no usable pose, none inside the task limits) takes none."""
+        last = _last_usable_ns(source)
+        if last is None:
+            return self.steps_ahead
+        try:
+            plan = _plan(source, self.config, self.robot, None, latency, self._T_bw)
+        except ControlError:
+            return self.steps_ahead
+        settled = (last - plan.start_ns) * 1e-9 - 1e-6
+        stop = int(np.searchsorted(plan.t, settled, side="left"))
+        done = self.steps_ahead
+        if stop <= done:
+            return done
+        if self._loop is not None and not self._agrees(plan, done):
+            self._loop, self._plans = None, []
+            done = 0
+        if self._loop is None:
+            try:
+                self._loop = _Loop(
+                    self.robot, self.law, self.config, plan, strict_start=self.strict_start
+                )
+            except ControlError:
+                return 0
+        self._loop.run(plan, stop)
+        self._plans.append((plan, done, stop))
+        return stop
+
+    def _agrees(self, plan: _Plan, done: int) -> bool:
+        """Whether ``plan``'s first ``done`` steps are the references the loop tracked."""
+        for used, lo, hi in self._plans:
+            if used.start_ns != plan.start_ns or len(plan.t) < hi:
+                return False
+            part = slice(lo, hi)
+            for a, b in (
+                (used.t, plan.t),
+                (used.X_d, plan.X_d),
+                (used.Z_d, plan.Z_d),
+                (used.X_d_dot, plan.X_d_dot),
+                (used.Z_d_dot, plan.Z_d_dot),
+                (used.codes, plan.codes),
+            ):
+                if not np.array_equal(a[part], b[part]):
+                    return False
+        return done == (self._plans[-1][2] if self._plans else 0)
+
+    def finish(
+        self,
+        source: PoseSource,
+        *,
+        truth: PoseSource | None = None,
+        latency: float | ArrayLike = 0.0,
+    ) -> TrackingResult:
+        """The whole run on the complete ``source`` (see the class)."""
+        plan = _plan(source, self.config, self.robot, None, latency, self._T_bw)
+        loop = self._loop
+        if loop is not None and (loop.k > len(plan.t) or not self._agrees(plan, loop.k)):
+            self.restarts += 1
+            loop = None
+        if loop is None:
+            loop = _Loop(self.robot, self.law, self.config, plan, strict_start=self.strict_start)
+        self._loop, self._plans = None, []
+        loop.run(plan, len(plan.t))
+        return loop.result(plan, truth, self._T_wb, self._T_bw)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """The references of a run at its control times: what the closed loop tracks."""
+
+    start_ns: int
+    t: F64  # control times [s] from start_ns
+    X_d: F64
+    Z_d: F64
+    X_d_dot: F64
+    Z_d_dot: F64
+    codes: NDArray[np.int8]
+    sphere: TaskLimitSphere
+
+
+def _plan(
+    source: PoseSource,
+    config: ControlConfig,
+    robot: KukaLWR4,
+    duration_s: float | None,
+    latency: float | ArrayLike,
+    T_bw: F64 | None,
+) -> _Plan:
+    """The camera at the control times, in the base frame, through the task limits."""
     lags = _latency_of(latency, source)
     if lags is not None and config.reference != "hold":
         msg = "a latency needs reference='hold' (the controller holds the latest arrived pose), not 'interpolate'"
         raise ControlError(msg)
-    T_wb, T_bw = _base_world(T_world_base)
     try:
         start_ns, t, T_cam, v, w = _camera_at_control_times(source, config, duration_s, lags, T_bw)
     except DataError as exc:
         raise ControlError(str(exc)) from None
     sphere = TaskLimitSphere(tuple(float(c) for c in robot.shoulder), config.sphere_radius)  # type: ignore[arg-type]
     X_d, Z_d, X_d_dot, Z_d_dot, codes = control_references(T_cam, sphere, config, v, w)
-    controller = Controller(robot, law, config)
-    if q0 is None:
-        q = initial_configuration(
-            robot,
-            X_d[0],
-            Z_d[0],
-            config.alpha_d,
-            q_seed,
-            config.epsilon,
-            config.lambda_max,
-            strict=strict_start,
-        )
-    else:
-        q = np.array(q0, dtype=np.float64).reshape(robot.n)
-        if not robot.limits.contains(q):
-            msg = f"initial configuration {np.round(q, 4).tolist()} is outside the joint limits"
-            raise ControlError(msg)
+    return _Plan(start_ns, t, X_d, Z_d, X_d_dot, Z_d_dot, codes, sphere)
 
-    K = len(t)
-    lower, upper = robot.limits.lower, robot.limits.upper
-    bounds = list(zip(lower.tolist(), upper.tolist(), strict=True))
-    ts = config.ts
-    ref = Reference(X_d[0], Z_d[0], X_d_dot[0], Z_d_dot[0], TaskState.FEASIBLE)
-    step = controller.step
-    the_law = controller.law
-    # per-step records kept as Python lists of the fresh arrays each step makes, stacked after
-    qs: list[F64] = []
-    outs: list[StepResult] = []
-    sigmas: list[float] = []
-    clamped: list[int] = []
-    rows = zip(list(X_d), list(Z_d), list(X_d_dot), list(Z_d_dot), strict=True)
-    for k, (x_d, z_d, x_d_dot, z_d_dot) in enumerate(rows):
-        ref.x_d, ref.z_d, ref.x_d_dot, ref.z_d_dot = x_d, z_d, x_d_dot, z_d_dot
-        out = step(q, ref)
-        qs.append(q)
-        outs.append(out)
-        sigmas.append(the_law.sigma_min)
-        q = q + ts * out.q_dot
-        for value, (lo, hi) in zip(q.tolist(), bounds, strict=True):
-            if value < lo or value > hi:  # clamp the integrated configuration to the limits
-                q = np.minimum(np.maximum(q, lower), upper)
-                clamped.append(k)
-                break
-        if progress is not None and (k % 500 == 0 or k == K - 1):
-            progress(k + 1, K)
-    Q = np.array(qs)
-    QD = np.array([o.q_dot for o in outs])
-    EP = np.array([o.e_P for o in outs])
-    ERP = np.array([o.e_rp for o in outs])
-    F = np.array([o.f for o in outs])
-    DEMAND = np.array([o.speed_ratio for o in outs])
-    # the applied command is the demand scaled down to the limits where it exceeded them: its
-    # ratio is 1 there by construction (values up to 1e-12 above are the division's rounding)
-    RATIO = np.max(np.abs(QD) * (1.0 / robot.limits.velocity), axis=1)  # as Controller.step
-    RATIO[(RATIO > 1.0) & (RATIO <= 1.0 + 1e-12)] = 1.0
-    SIGMA = np.array(sigmas)
-    AT = np.zeros(K, dtype=bool)
-    AT[clamped] = True
-    # at_joint_limit: the step ended with a joint at (clamped to) its limit, or started there
-    AT |= ((lower >= Q) | (upper <= Q)).any(axis=1)
-    alpha = np.arccos(np.clip(F, -1.0, 1.0))
-    stamps = start_ns + np.round(t * 1e9).astype(np.int64)
-    EP_true = ERP_true = None
-    if truth is not None:
-        ZE = np.array([o.z_e for o in outs])
-        EP_true, ERP_true = _true_errors(
-            truth, start_ns, t, stamps, T_bw, sphere, config, ZE, X_d, Z_d, EP, ERP
+
+class _Loop:
+    """The closed loop from its initial configuration, run in pieces: :meth:`run` takes the
+    steps up to a given one, :meth:`result` makes the :class:`TrackingResult`. The steps are
+    the same whether they run at once or in pieces."""
+
+    def __init__(
+        self,
+        robot: KukaLWR4,
+        law: str,
+        config: ControlConfig,
+        plan: _Plan,
+        q_seed: ArrayLike | None = None,
+        q0: ArrayLike | None = None,
+        strict_start: bool = True,
+    ) -> None:
+        self.robot = robot
+        self.config = config
+        self.controller = Controller(robot, law, config)
+        if q0 is None:
+            q = initial_configuration(
+                robot,
+                plan.X_d[0],
+                plan.Z_d[0],
+                config.alpha_d,
+                q_seed,
+                config.epsilon,
+                config.lambda_max,
+                strict=strict_start,
+            )
+        else:
+            q = np.array(q0, dtype=np.float64).reshape(robot.n)
+            if not robot.limits.contains(q):
+                msg = f"initial configuration {np.round(q, 4).tolist()} is outside the joint limits"
+                raise ControlError(msg)
+        self.q = q
+        self.k = 0  # steps taken
+        self._ref = Reference(
+            plan.X_d[0], plan.Z_d[0], plan.X_d_dot[0], plan.Z_d_dot[0], TaskState.FEASIBLE
         )
-    if T_bw is not None:  # base frame -> world frame
-        R_wb, p_wb = T_wb[:3, :3], T_wb[:3, 3]
-        X_d = X_d @ R_wb.T + p_wb
-        Z_d = Z_d @ R_wb.T
-        EP = EP @ R_wb.T
-        if EP_true is not None:
-            EP_true = EP_true @ R_wb.T
-    x = X_d - EP
-    return TrackingResult(
-        law=controller.law.name,
-        ts=ts,
-        t=t,
-        stamps_ns=stamps,
-        q=Q,
-        q_dot=QD,
-        x_d=X_d,
-        z_d=Z_d,
-        x=x,
-        e_P=EP,
-        e_rp=ERP,
-        alpha=alpha,
-        state=codes,
-        at_joint_limit=AT,
-        speed_ratio=RATIO,
-        speed_demand_ratio=DEMAND,
-        sigma_min=SIGMA,
-        qp_failures=int(getattr(controller.law, "failures", 0)),
-        e_P_true=EP_true,
-        e_rp_true=ERP_true,
-        T_world_base=T_wb,
-    )
+        # per-step records kept as Python lists of the fresh arrays each step makes, stacked after
+        self.qs: list[F64] = []
+        self.outs: list[StepResult] = []
+        self.sigmas: list[float] = []
+        self.clamped: list[int] = []
+
+    def run(
+        self, plan: _Plan, stop: int, progress: Callable[[int, int], None] | None = None
+    ) -> None:
+        """Steps ``k`` up to ``stop`` (exclusive) on ``plan``'s references."""
+        K = len(plan.t)
+        start = self.k
+        if stop <= start:
+            return
+        lower, upper = self.robot.limits.lower, self.robot.limits.upper
+        bounds = list(zip(lower.tolist(), upper.tolist(), strict=True))
+        ts = self.config.ts
+        ref = self._ref
+        step = self.controller.step
+        the_law = self.controller.law
+        qs, outs, sigmas, clamped = self.qs, self.outs, self.sigmas, self.clamped
+        q = self.q
+        piece = slice(start, stop)
+        rows = zip(
+            list(plan.X_d[piece]),
+            list(plan.Z_d[piece]),
+            list(plan.X_d_dot[piece]),
+            list(plan.Z_d_dot[piece]),
+            strict=True,
+        )
+        for k, (x_d, z_d, x_d_dot, z_d_dot) in enumerate(rows, start):
+            ref.x_d, ref.z_d, ref.x_d_dot, ref.z_d_dot = x_d, z_d, x_d_dot, z_d_dot
+            out = step(q, ref)
+            qs.append(q)
+            outs.append(out)
+            sigmas.append(the_law.sigma_min)
+            q = q + ts * out.q_dot
+            for value, (lo, hi) in zip(q.tolist(), bounds, strict=True):
+                if value < lo or value > hi:  # clamp the integrated configuration to the limits
+                    q = np.minimum(np.maximum(q, lower), upper)
+                    clamped.append(k)
+                    break
+            if progress is not None and (k % 500 == 0 or k == K - 1):
+                progress(k + 1, K)
+        self.q = q
+        self.k = stop
+
+    def result(
+        self,
+        plan: _Plan,
+        truth: PoseSource | None,
+        T_wb: F64,
+        T_bw: F64 | None,
+    ) -> TrackingResult:
+        """The run of every step of ``plan`` (:meth:`run` has taken them all)."""
+        robot = self.robot
+        config = self.config
+        controller = self.controller
+        outs = self.outs
+        K = len(plan.t)
+        assert self.k == K, "the loop has not taken every step"
+        t, start_ns, X_d, Z_d, codes = plan.t, plan.start_ns, plan.X_d, plan.Z_d, plan.codes
+        lower, upper = robot.limits.lower, robot.limits.upper
+        ts = config.ts
+        Q = np.array(self.qs)
+        QD = np.array([o.q_dot for o in outs])
+        EP = np.array([o.e_P for o in outs])
+        ERP = np.array([o.e_rp for o in outs])
+        F = np.array([o.f for o in outs])
+        DEMAND = np.array([o.speed_ratio for o in outs])
+        # the applied command is the demand scaled down to the limits where it exceeded them: its
+        # ratio is 1 there by construction (values up to 1e-12 above are the division's rounding)
+        RATIO = np.max(np.abs(QD) * (1.0 / robot.limits.velocity), axis=1)  # as Controller.step
+        RATIO[(RATIO > 1.0) & (RATIO <= 1.0 + 1e-12)] = 1.0
+        SIGMA = np.array(self.sigmas)
+        AT = np.zeros(K, dtype=bool)
+        AT[self.clamped] = True
+        # at_joint_limit: the step ended with a joint at (clamped to) its limit, or started there
+        AT |= ((lower >= Q) | (upper <= Q)).any(axis=1)
+        alpha = np.arccos(np.clip(F, -1.0, 1.0))
+        stamps = start_ns + np.round(t * 1e9).astype(np.int64)
+        EP_true = ERP_true = None
+        if truth is not None:
+            ZE = np.array([o.z_e for o in outs])
+            EP_true, ERP_true = _true_errors(
+                truth, start_ns, t, stamps, T_bw, plan.sphere, config, ZE, X_d, Z_d, EP, ERP
+            )
+        if T_bw is not None:  # base frame -> world frame
+            R_wb, p_wb = T_wb[:3, :3], T_wb[:3, 3]
+            X_d = X_d @ R_wb.T + p_wb
+            Z_d = Z_d @ R_wb.T
+            EP = EP @ R_wb.T
+            if EP_true is not None:
+                EP_true = EP_true @ R_wb.T
+        x = X_d - EP
+        return TrackingResult(
+            law=controller.law.name,
+            ts=ts,
+            t=t,
+            stamps_ns=stamps,
+            q=Q,
+            q_dot=QD,
+            x_d=X_d,
+            z_d=Z_d,
+            x=x,
+            e_P=EP,
+            e_rp=ERP,
+            alpha=alpha,
+            state=codes,
+            at_joint_limit=AT,
+            speed_ratio=RATIO,
+            speed_demand_ratio=DEMAND,
+            sigma_min=SIGMA,
+            qp_failures=int(getattr(controller.law, "failures", 0)),
+            e_P_true=EP_true,
+            e_rp_true=ERP_true,
+            T_world_base=T_wb,
+        )
