@@ -19,6 +19,10 @@ How frames travel:
   frees the slot and yields the frame. No image is pickled; memory stays flat in the log's
   length (``slots`` frames in flight).
 
+With ``truth_every`` (and ``ground_truth``), the child also sends the ground truth it has
+gathered so far after every ``truth_every`` frames (:meth:`ProcessEvents.ground_truth_so_far`),
+so that the replay's controller can run on it during the pass (:mod:`vico.replay.ahead`).
+
 Failures: an error in the child (a corrupt log, a bad message) is sent over and raised in the
 parent as the same :class:`~vico.datasets.errors.VicoError` type with the same message; a child
 that dies without a word (killed, crashed) is a :class:`~vico.datasets.errors.LogError` naming
@@ -128,8 +132,11 @@ def _child(
     rgb_bytes: int,
     conn: Connection,
     free: Any,
+    truth_every: int = 0,
 ) -> None:
-    """The reader process: ``log.events(...)`` into the ring, messages to ``conn``.
+    """The reader process: ``log.events(...)`` into the ring, messages to ``conn``; with
+    ``truth_every`` (and ground truth asked for), the ground truth gathered so far after every
+    ``truth_every`` frames.
 
     Slots are filled in ring order (``k % slots``) and the parent frees them in the order it
     receives them, so ``free`` (a semaphore counting free slots) is all the two share.
@@ -187,6 +194,8 @@ def _child(
                 )
                 batch = []
                 del event
+                if truth_every > 0 and ground_truth and sent % truth_every == 0:
+                    conn.send(("truth", log.pass_ground_truth()))
             if batch:
                 conn.send(("imu", _imu_batch(batch)))
             view = dview = buf = None  # no export of the segment left: close works
@@ -226,6 +235,7 @@ class ProcessEvents:
         imu: bool = True,
         ground_truth: bool = False,
         slots: int = 6,
+        truth_every: int = 0,
     ) -> None:
         self.path = log.path
         if mp.current_process().daemon:
@@ -250,6 +260,7 @@ class ProcessEvents:
         self._slot_size = max(1, self._rgb_bytes + depth_bytes)
         self.stats: EventStats | None = None
         self._truth: Trajectory | None = None
+        self._truth_so_far: Trajectory | None = None
         slots = max(1, slots)
         self._shm = SharedMemory(create=True, size=self._slot_size * slots)
         ctx = _context()
@@ -269,6 +280,7 @@ class ProcessEvents:
                 self._rgb_bytes,
                 send,
                 self._free,
+                truth_every,
             ),
             daemon=True,
             name="vico-reader",
@@ -283,6 +295,11 @@ class ProcessEvents:
 
     def pass_ground_truth(self) -> Trajectory | None:
         return self._truth
+
+    def ground_truth_so_far(self) -> Trajectory | None:
+        """During the pass: the ground truth the child had gathered at its last report (every
+        ``truth_every`` frames; ``None`` before the first); after it, the whole of it."""
+        return self._truth if self._done else self._truth_so_far
 
     def __iter__(self) -> Iterator[RGBDFrame | ImuSample]:
         from .memory import retained_heap
@@ -333,6 +350,8 @@ class ProcessEvents:
                 )
                 self._free.release()
                 yield RGBDFrame(stamp, rgb, depth, K, frame_id)
+            elif kind == "truth":
+                self._truth_so_far = msg[1]
             elif kind == "end":
                 self.stats, self._truth = msg[1], msg[2]
                 self._done = True

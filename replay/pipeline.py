@@ -32,6 +32,11 @@ __all__ = [
 ]
 
 
+#: Frames between the reader process's reports of the ground truth gathered so far, when a
+#: ``feed`` asks for it (:func:`run_localizer`).
+TRUTH_EVERY = 15
+
+
 @dataclass(slots=True)
 class LocalizerRun:
     """The estimates of one localizer on one log, and where the time went [s]."""
@@ -115,12 +120,17 @@ def run_localizer(
     progress: Callable[[RGBDFrame], None] | None = None,
     ground_truth: bool = False,
     reader: str = "auto",
+    feed: Callable[[LocalizerRun, Callable[[], Trajectory | None]], None] | None = None,
 ) -> LocalizerRun:
     """Reset ``localizer`` (at ``initial`` when given), feed it the log, collect its estimates.
 
     Only the streams in ``localizer.needs`` are decoded. ``progress`` is called after each
     frame. With ``ground_truth`` the same pass gathers the ground truth
     (``log.pass_ground_truth()`` afterwards, or :attr:`LocalizerRun.ground_truth`).
+    ``feed(run, truth_so_far)`` is called after each frame with the run so far and a function
+    giving the ground truth gathered so far (``None`` when none yet; with the reader process,
+    as of its last report, every :data:`TRUTH_EVERY` frames): :mod:`vico.replay.ahead` runs the
+    controller on them during the pass.
     ``reader``: ``"process"`` reads and decodes the log in a child process that hands frames
     over through shared memory (:class:`~vico.datasets.shm_events.ProcessEvents`), so the
     localizer does not wait for decoding; ``"thread"`` reads in the localizer's thread;
@@ -154,8 +164,18 @@ def run_localizer(
         "imu": Need.IMU in needs,
         "ground_truth": ground_truth,
     }
-    source = ProcessEvents(log, start_ns, end_ns, **streams) if use_process else None
+    every = TRUTH_EVERY if feed is not None and ground_truth else 0
+    source = (
+        ProcessEvents(log, start_ns, end_ns, truth_every=every, **streams) if use_process else None
+    )
     events = source if source is not None else log.events(start_ns, end_ns, **streams)
+    truth_so_far: Callable[[], Trajectory | None] = (
+        (lambda: None)
+        if not ground_truth
+        else source.ground_truth_so_far
+        if source is not None
+        else log.pass_ground_truth
+    )
     for event in events:
         if isinstance(event, ImuSample):
             t0 = clock()
@@ -172,6 +192,8 @@ def run_localizer(
         run.frames += 1
         if progress is not None:
             progress(event)
+        if feed is not None:
+            feed(run, truth_so_far)
     run.wall_seconds = clock() - t_start
     run.localizer_seconds = in_localizer
     if source is not None:

@@ -37,6 +37,8 @@ from .pipeline import LocalizerRun, first_frame_stamp, ground_truth_near, pose_a
 if TYPE_CHECKING:
     from vico.reports.handeye import HandEyeResult
 
+    from .ahead import ControlAhead
+
 __all__ = [
     "Controlled",
     "Opened",
@@ -357,25 +359,35 @@ def replay(
         if opts.controller != "none"
         else None
     )
-    with open_log(log_path, opts.log_options) as log:
-        opened = open_stage(log, opts, control_cfg is not None)
-        seconds["open"] = clock() - t0
-        note("localizer")
-        run, reference = localize_stage(log, opened, progress)
-        summary = log.summary()
-    seconds["localize"] = run.wall_seconds
-    t1 = clock()
-    scored = evaluate_stage(log_path, opts, opened, run, reference, note)
-    seconds["evaluate"] = clock() - t1
-    t2 = clock()
-    controlled = None
-    if control_cfg is not None:
-        note("controller")
-        controlled = control_stage(opts.controller, control_cfg, opts.latency, opened, scored, run)
-        scored.metrics["control"] = controlled.section
-        if controlled.truth_section is not None:
-            scored.metrics["control_gt"] = controlled.truth_section
-    seconds["control"] = clock() - t2
+    ahead = None
+    try:
+        with open_log(log_path, opts.log_options) as log:
+            opened = open_stage(log, opts, control_cfg is not None)
+            seconds["open"] = clock() - t0
+            ahead = _control_ahead(opts, control_cfg, opened)
+            note("localizer")
+            run, reference = localize_stage(
+                log, opened, progress, feed=ahead.feed if ahead is not None else None
+            )
+            summary = log.summary()
+        seconds["localize"] = run.wall_seconds
+        t1 = clock()
+        scored = evaluate_stage(log_path, opts, opened, run, reference, note)
+        seconds["evaluate"] = clock() - t1
+        t2 = clock()
+        controlled = None
+        if control_cfg is not None:
+            note("controller")
+            controlled = control_stage(
+                opts.controller, control_cfg, opts.latency, opened, scored, run, ahead
+            )
+            scored.metrics["control"] = controlled.section
+            if controlled.truth_section is not None:
+                scored.metrics["control_gt"] = controlled.truth_section
+        seconds["control"] = clock() - t2
+    finally:
+        if ahead is not None:
+            ahead.close()
     config = run_config(log_path, opts, opened, scored, controlled, control_cfg)
     t3 = clock()
     note("writing")
@@ -450,10 +462,14 @@ def open_stage(log: Log, opts: ReplayOptions, with_control: bool) -> Opened:
 
 
 def localize_stage(
-    log: Log, opened: Opened, progress: Callable[[RGBDFrame], None] | None = None
+    log: Log,
+    opened: Opened,
+    progress: Callable[[RGBDFrame], None] | None = None,
+    feed: Callable[[LocalizerRun, Callable[[], Trajectory | None]], None] | None = None,
 ) -> tuple[LocalizerRun, Trajectory | None]:
     """The localizer's pass over the log and the ground truth (read for the start pose, or
-    gathered in the same pass; ``None`` when the log has none)."""
+    gathered in the same pass; ``None`` when the log has none). ``feed``: as
+    :func:`run_localizer` takes it (:meth:`vico.replay.ahead.ControlAhead.feed`)."""
     run = run_localizer(
         log,
         opened.localizer,
@@ -462,6 +478,7 @@ def localize_stage(
         initial=opened.initial,
         progress=progress,
         ground_truth=opened.reference is None,
+        feed=feed,
     )
     return run, opened.reference if opened.reference is not None else run.ground_truth
 
@@ -577,12 +594,19 @@ def control_stage(
     opened: Opened,
     scored: Scored,
     run: LocalizerRun,
+    ahead: ControlAhead | None = None,
 ) -> Controlled:
     """The robot base resolved (given, the log's, or placed for the ground truth), then the
-    controller ``law`` with ``config`` on the estimates and on the ground truth."""
+    controller ``law`` with ``config`` on the estimates and on the ground truth: taken from
+    ``ahead`` (which ran them during the pass) when it has them, else run now."""
     robot_base = _RobotBase.resolve(
         opened.given_base, opened.base_of_log, scored.window, scored.estimates, config
     )
+    outcomes = ahead.results(run, scored.window) if ahead is not None else None
+    if outcomes is not None:
+        control, section = _outcome(outcomes[0], "the localizer gave no usable pose")
+        control_gt, truth_section = _outcome(outcomes[1], None)
+        return Controlled(control, control_gt, section or {}, truth_section, robot_base)
     lag: Any = (
         np.asarray(run.processing_s, dtype=np.float64) if latency == "measured" else float(latency)
     )
@@ -590,6 +614,45 @@ def control_stage(
         scored.estimates, scored.window, law, config, lag, robot_base.T_world_base
     )
     return Controlled(control, control_gt, section, truth_section, robot_base)
+
+
+def _control_ahead(opts: ReplayOptions, config: Any, opened: Opened) -> ControlAhead | None:
+    """The controller's child for the pass (:mod:`vico.replay.ahead`), where it can run: a
+    controller, the robot base known before the pass, the estimates kept as they come, and a
+    second core."""
+    base = opened.given_base if opened.given_base is not None else opened.base_of_log
+    if config is None or base is None or opts.estimate_T_body_cam or not forked.available():
+        return None
+    from . import ahead
+
+    if not ahead.ENABLED:
+        return None
+    from .ahead import ControlAhead
+
+    return ControlAhead(
+        opts.controller,
+        config,
+        np.asarray(base, dtype=np.float64),
+        opts.latency,
+        opened.reference,
+        WINDOW_MARGIN_NS,
+    )
+
+
+def _outcome(outcome: Any, missing: str | None) -> tuple[Any, dict[str, Any] | None]:
+    """A run and its ``metrics.json`` section from a child's ``(ok, value or exception)``,
+    as :func:`_control_runs` makes them (``missing``: the section of a run not made)."""
+    from vico.datasets.errors import ControlError
+    from vico.reports.results import control_section
+
+    if outcome is None:
+        return None, None if missing is None else {"status": "infeasible", "reason": missing}
+    ok, value = outcome
+    if ok:
+        return value, control_section(value)
+    if isinstance(value, ControlError):
+        return None, {"status": "infeasible", "reason": str(value)}
+    raise value
 
 
 def run_config(
