@@ -1,5 +1,5 @@
-"""The controller run during the localizer's pass, in a forked child: ``vico replay`` with
-``--controller`` on two cores.
+"""The controller run during the localizer's pass, in a forked child: ``vico replay`` with a
+controller (``--law``, ``ta`` by default) on two cores.
 
 A replay drives the controller twice at 200 Hz (``Ts = 5 ms``): on the localizer's estimates
 and on the ground truth. Run after the pass, the two runs cost about 55 us a step each, 0.22 s
