@@ -11,7 +11,8 @@
    slope) <= 15 %; fixed cost <= 1.5 s; the ``timing.fps`` the replay records within 10 % of
    the localizer alone (frames over its time on the 20 s log).
 2. ``vico --help`` and ``vico inspect LOG`` from process start to exit (target < 0.5 s).
-3. Grid: the ``vico benchmark`` command (a fresh process) on 2 logs x every localizer with
+3. Grid (``--grid-only``: this alone, in its own section of RESULTS): the ``vico benchmark``
+   command (a fresh process) on 2 logs x every localizer with
    ``--jobs 1`` and ``--jobs 2``. Target: at least 1.8x with 2 workers on 2 cores.
 
 Each timed command runs ``--repeat`` times, the localizer alone and its replay back to back. The
@@ -213,6 +214,9 @@ def main() -> None:
         help="also time each replay with --law none (no controller) and print its overhead",
     )
     parser.add_argument(
+        "--grid-only", action="store_true", help="only the benchmark grid (its own section)"
+    )
+    parser.add_argument(
         "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
     )
     args = parser.parse_args()
@@ -225,7 +229,8 @@ def main() -> None:
     inspect_s = best_command([str(VICO), "inspect", str(long)], 5)
     print(f"vico --help {help_s:.2f} s, vico inspect {inspect_s:.2f} s", flush=True)
     rows = []
-    for name in [n.strip() for n in args.localizers.split(",") if n.strip()]:
+    names = [] if args.grid_only else [n.strip() for n in args.localizers.split(",") if n.strip()]
+    for name in names:
         # the localizer alone and the replay back to back at each length, in every repeat, so a
         # host that slows down over minutes (a shared machine) slows both alike
         timed: list[list[tuple[float, int]]] = [[], []]
@@ -339,6 +344,7 @@ def main() -> None:
             flush=True,
         )
         grid_text = [
+            "## `vico benchmark --jobs 1` against `--jobs 2` (`benchmarks/replay_overhead.py --grid-only`)",
             "",
             f"`vico benchmark` (the command, a fresh process each) on 2 logs ({args.grid_seconds:g} s, 640x480:"
             f" handheld, marker-dropout) x {', '.join(grid_names)}:",
@@ -346,7 +352,16 @@ def main() -> None:
             f" `--jobs 2` {two:.1f} s (CPU {two_cpu:.1f} s), speed-up **{one / two:.2f}x** (target >= 1.8x).",
             f"What the command said: `{one_workers}`; `{two_workers}`.",
         ]
-    if not args.no_write:
+    if not args.no_write and grid_text:
+        from results_md import update_section
+
+        update_section(
+            "benchmark_grid",
+            "\n".join(
+                [*grid_text, "", "`.venv/bin/python benchmarks/replay_overhead.py --grid-only`"]
+            ),
+        )
+    if not args.no_write and rows:
         from results_md import update_section
 
         lines = [
@@ -404,8 +419,12 @@ def main() -> None:
             if rows
             else []
         )
-        lines += grid_text
-        lines += ["", "`.venv/bin/python benchmarks/replay_overhead.py`"]
+        lines += [
+            "",
+            f"`.venv/bin/python benchmarks/replay_overhead.py {' '.join(sys.argv[1:])}`".replace(
+                " `", "`"
+            ),
+        ]
         update_section("replay_overhead", "\n".join(lines))
     shutil.rmtree(CACHE / "tmp", ignore_errors=True)
 

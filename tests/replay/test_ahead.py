@@ -156,3 +156,40 @@ def test_the_ground_truth_so_far_is_a_prefix_of_the_passes(
         np.testing.assert_array_equal(truth.stamps_ns, whole.stamps_ns[:n])
         np.testing.assert_array_equal(truth.positions, whole.positions[:n])
         np.testing.assert_array_equal(truth.quats_xyzw, whole.quats_xyzw[:n])
+
+
+@needs_fork
+def test_measured_latencies_reach_the_child_frame_by_frame(
+    small_logs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # measured processing times differ from run to run: both ways compared in one replay
+    seen: dict[str, Any] = {}
+    original = run_module._control_ahead
+    results = ahead.ControlAhead.results
+
+    def spy(opts: Any, config: Any, opened: Any) -> Any:
+        seen.update(config=config, base=opened.base_of_log)
+        return original(opts, config, opened)
+
+    def both(self: ahead.ControlAhead, run: LocalizerRun, window: Any) -> Any:
+        seen["streamed"] = results(self, run, window)
+        lag = np.asarray(run.processing_s, dtype=np.float64)
+        seen["after"] = run_module._control_runs(
+            run.estimates, window, "ta", seen["config"], lag, seen["base"]
+        )
+        seen["no_lag"] = run_module._control_runs(
+            run.estimates, window, "ta", seen["config"], 0.0, seen["base"]
+        )
+        return seen["streamed"]
+
+    monkeypatch.setattr(run_module, "_control_ahead", spy)
+    monkeypatch.setattr(ahead.ControlAhead, "results", both)
+    options = run_module.ReplayOptions("marker-ekf", latency="measured", control={"predict": True})
+    run_module.replay(small_logs["handheld"], tmp_path, options)
+    streamed, after = seen["streamed"], seen["after"]
+    assert streamed is not None and streamed[0][0] and streamed[1][0]
+    for mine, batch in zip((streamed[0][1], streamed[1][1]), after[:2], strict=True):
+        np.testing.assert_array_equal(mine.q, batch.q)
+        np.testing.assert_array_equal(mine.e_P_true, batch.e_P_true)
+    # and the latencies mattered: without them the run on the estimates differs
+    assert not np.array_equal(seen["no_lag"][0].q, after[0].q)
