@@ -11,7 +11,9 @@
    slope) <= 15 %; fixed cost <= 1.5 s; the ``timing.fps`` the replay records within 10 % of
    the localizer alone (frames over its time on the 20 s log).
 2. ``vico --help`` and ``vico inspect LOG`` from process start to exit (target < 0.5 s).
-3. Grid (``--grid-only``: this alone, in its own section of RESULTS): the ``vico benchmark``
+3. ``--fixed-only``: the fixed cost measured directly, the replay of a 1 s log minus the
+   localizer alone on its frames (its own section of RESULTS).
+4. Grid (``--grid-only``: this alone, in its own section of RESULTS): the ``vico benchmark``
    command (a fresh process) on 2 logs x every localizer with
    ``--jobs 1`` and ``--jobs 2``. Target: at least 1.8x with 2 workers on 2 cores.
 
@@ -196,6 +198,47 @@ def paired_figures(
     }
 
 
+def fixed_on_a_short_log(
+    tiny: Path, names: list[str], repeat: int, cores: int, write: bool
+) -> None:
+    """The fixed cost measured directly: ``vico replay`` of a 1 s log minus the localizer alone
+    on its frames, each repeat back to back (the 31 frames' own overhead is in it, a few ms)."""
+    import statistics
+
+    rows = []
+    for name in names:
+        excess = []
+        frames = 0
+        for _ in range(repeat):
+            alone, frames = localizer_alone(tiny, name)
+            excess.append(replay_command(tiny, name)[0] - alone)
+        median = statistics.median(excess)
+        rows.append((name, frames, median, min(excess), max(excess)))
+        print(
+            f"{name:15s} fixed cost on the 1 s log ({frames} frames): median {median:.2f} s"
+            f" ({min(excess):.2f} .. {max(excess):.2f})",
+            flush=True,
+        )
+    if write:
+        from results_md import update_section
+
+        lines = [
+            "## Fixed cost of `vico replay`, measured on a 1 s log (`benchmarks/replay_overhead.py --fixed-only`)",
+            "",
+            f"`vico replay LOG --localizer NAME --law ta` (a fresh process, start to exit) on the {tiny.name} log, minus",
+            f"the localizer alone on the same frames decoded beforehand; each repeat back to back, median (range) of {repeat},",
+            f"{cores} cores. The frames' own overhead is in it (a few ms at 31 frames); 2 % of noise on the frames' part",
+            "(at most 2 s here) moves it by 0.04 s, against about 0.8 s for the intercept of the 5 s / 20 s line of",
+            "rgbd-odometry; the ranges show the rest of the host's noise. Target <= 1.5 s.",
+            "",
+            "| localizer | frames | fixed cost [s], median | range [s] |",
+            "| --- | ---: | ---: | --- |",
+        ]
+        lines += [f"| {n} | {f} | {m:.2f} | {lo:.2f} .. {hi:.2f} |" for n, f, m, lo, hi in rows]
+        lines += ["", f"`.venv/bin/python benchmarks/replay_overhead.py {' '.join(sys.argv[1:])}`"]
+        update_section("replay_fixed_cost", "\n".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -217,6 +260,11 @@ def main() -> None:
         "--grid-only", action="store_true", help="only the benchmark grid (its own section)"
     )
     parser.add_argument(
+        "--fixed-only",
+        action="store_true",
+        help="only the fixed cost measured on a 1 s log (its own section)",
+    )
+    parser.add_argument(
         "--no-write", action="store_true", help="do not update benchmarks/RESULTS.md"
     )
     args = parser.parse_args()
@@ -229,7 +277,11 @@ def main() -> None:
     inspect_s = best_command([str(VICO), "inspect", str(long)], 5)
     print(f"vico --help {help_s:.2f} s, vico inspect {inspect_s:.2f} s", flush=True)
     rows = []
-    names = [] if args.grid_only else [n.strip() for n in args.localizers.split(",") if n.strip()]
+    chosen = [n.strip() for n in args.localizers.split(",") if n.strip()]
+    if args.fixed_only:
+        fixed_on_a_short_log(tiny, chosen, args.repeat, cores, not args.no_write)
+        return
+    names = [] if args.grid_only else chosen
     for name in names:
         # the localizer alone and the replay back to back at each length, in every repeat, so a
         # host that slows down over minutes (a shared machine) slows both alike

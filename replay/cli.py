@@ -9,7 +9,10 @@ status 1 (``--debug`` shows the traceback instead).
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -140,5 +143,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_OK
 
 
+def console() -> None:
+    """The ``vico`` console script: :func:`main`, then the process exits with its status
+    without the interpreter's teardown.
+
+    When a command returns, its outputs are complete (every file was written atomically and
+    closed). What is left is Python freeing every module and object one by one, which after a
+    replay that loaded Open3D and Pinocchio takes about 0.13 s of the user's wait (measured
+    from outside: process end against the last ``atexit`` handler). The ``atexit`` handlers
+    still run (logging, multiprocessing's children, temporary folders) and the standard streams
+    are flushed; then ``os._exit``. A traceback (``--debug``) takes the interpreter's normal
+    exit."""
+    code = main()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

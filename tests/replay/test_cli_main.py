@@ -1,6 +1,11 @@
-"""The ``vico`` entry point builds only the command a command line names."""
+"""The ``vico`` entry point builds only the command a command line names; the console script
+exits with the command's status and all its output."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -53,3 +58,37 @@ def test_command_help_and_errors_through_the_single_command_app(
     assert "Missing argument" in capsys.readouterr().err
     assert cli.main(["nosuch"]) == 2
     assert "No such command 'nosuch'" in capsys.readouterr().err
+
+
+def test_the_console_script_exits_with_the_commands_status_and_all_its_output(
+    small_logs: dict[str, Path], tmp_path: Path
+) -> None:
+    # the console script skips the interpreter's teardown (os._exit): what the command printed
+    # to a pipe and wrote to disk is all there, the exit status is the command's, and the
+    # atexit handlers (temporary folders among them) ran
+    script = (
+        "import atexit, sys\n"
+        "from vico.replay.cli import console\n"
+        "path = sys.argv[1]\n"
+        "atexit.register(lambda: open(path, 'w').write('atexit ran'))\n"
+        "sys.argv = ['vico', *sys.argv[2:]]\n"
+        "console()\n"
+    )
+    marker = tmp_path / "atexit.txt"
+    out = tmp_path / "out"
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(marker), "replay", str(small_logs["handheld"]),
+         "--localizer", "marker", "--out", str(out), "--quiet"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.rstrip().endswith("report.html") and "ATE rmse" in done.stdout
+    assert marker.read_text() == "atexit ran"
+    folder = out / "handheld" / "marker"
+    assert (folder / "metrics.json").exists() and (folder / "report.html").stat().st_size > 0
+    bad = subprocess.run(
+        [sys.executable, "-c", script, str(marker), "inspect", str(tmp_path / "missing.mcap")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert bad.returncode == 2 and bad.stdout == ""
+    assert bad.stderr.count("\n") == 1 and "missing.mcap" in bad.stderr
