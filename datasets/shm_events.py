@@ -26,7 +26,9 @@ so that the replay's controller can run on it during the pass (:mod:`vico.replay
 Failures: an error in the child (a corrupt log, a bad message) is sent over and raised in the
 parent as the same :class:`~vico.datasets.errors.VicoError` type with the same message; a child
 that dies without a word (killed, crashed) is a :class:`~vico.datasets.errors.LogError` naming
-the log and the exit code. The parent unlinks the segment and ends the child in every case
+the log and the exit code. The segment's name is unlinked as soon as the child has attached
+(its first message), so the memory goes with the last process mapping it, even when every
+process of the run is killed. The parent ends the child in every case
 (``close()``, also when the caller stops iterating early), so no process or segment outlives a
 run.
 
@@ -261,6 +263,7 @@ class ProcessEvents:
         self.stats: EventStats | None = None
         self._truth: Trajectory | None = None
         self._truth_so_far: Trajectory | None = None
+        self._unlinked = False  # the segment's name, removed once the child has attached
         slots = max(1, slots)
         self._shm = SharedMemory(create=True, size=self._slot_size * slots)
         ctx = _context()
@@ -326,6 +329,11 @@ class ProcessEvents:
         assert buf is not None
         while True:
             msg = self._receive()
+            if not self._unlinked:
+                # the child attached before its first message: the name is no longer needed,
+                # and a segment without a name goes away with the last mapping, even when every
+                # process of the replay is killed (SIGKILL leaves no one to unlink it)
+                self._unlink()
             kind = msg[0]
             if kind == "imu":
                 yield from _imu_samples(msg[1])
@@ -375,6 +383,13 @@ class ProcessEvents:
                 self._proc.join(timeout=5.0)
         self._release()
 
+    def _unlink(self) -> None:
+        self._unlinked = True
+        shm = getattr(self, "_shm", None)
+        if shm is not None:
+            with contextlib.suppress(FileNotFoundError):
+                shm.unlink()
+
     def _release(self) -> None:
         with contextlib.suppress(Exception):
             self._conn.close()
@@ -382,8 +397,8 @@ class ProcessEvents:
         if shm is not None:
             with contextlib.suppress(Exception):
                 shm.close()
-            with contextlib.suppress(FileNotFoundError):
-                shm.unlink()
+            if not getattr(self, "_unlinked", False):
+                self._unlink()
             self._shm = None  # type: ignore[assignment]
 
     def __del__(self) -> None:

@@ -209,6 +209,22 @@ def test_stopping_early_ends_the_reader(tmp_path: Path) -> None:
     assert segments() <= before
 
 
+def test_the_ring_has_no_name_once_the_child_has_attached(tmp_path: Path) -> None:
+    # a replay killed with every process of it (SIGKILL, nobody left to unlink) leaks no segment
+    b, _, _ = sensor_log("mcap-ros2", n=12)
+    path = b.write(log_path(tmp_path, "mcap-ros2"))
+    with open_log(path) as log:
+        source = ProcessEvents(log, slots=2)
+        name = source._shm.name.lstrip("/")
+        assert name in segments()  # named until the child has attached
+        events = iter(source)
+        frames = [next(e for e in events if isinstance(e, RGBDFrame))]
+        assert name not in segments()
+        frames += [e for e in events if isinstance(e, RGBDFrame)]  # the ring still works
+    assert len(frames) == 12 and all(f.rgb is not None for f in frames)
+    assert name not in segments()
+
+
 def test_run_localizer_gives_the_same_estimates_with_either_reader(tmp_path: Path) -> None:
     from vico.localizers import LocalizerContext, build_localizer
     from vico.replay.pipeline import run_localizer
