@@ -6,9 +6,10 @@ and on the ground truth. Run after the pass, the two runs cost about 55 us a ste
 on a 20 s log, which the user waits for; during the pass the second core has time to spare
 (the reader process, niced, leaves some). :class:`ControlAhead` forks a child before the pass;
 the localizer's loop hands it the estimates and the ground truth gathered so far every
-:data:`EVERY_NS` of log time (:meth:`ControlAhead.feed`), and the child steps both runs
-(:class:`~vico.control.simulate.StreamingSimulation`) as far as the poses received settle them.
-After the pass :meth:`ControlAhead.results` sends the rest and gets both runs back.
+:data:`EVERY_NS` of log time, less often on long logs (:meth:`ControlAhead.feed`), and the
+child steps both runs (:class:`~vico.control.simulate.StreamingSimulation`) as far as the
+poses received settle them. After the pass :meth:`ControlAhead.results` sends the rest and
+gets both runs back.
 
 The results are what :func:`vico.replay.run._control_runs` computes after the pass, bit for
 bit: the streaming runs check that the steps taken ahead tracked exactly the references of the
@@ -34,10 +35,15 @@ from vico.datasets.types import PoseEstimate, Status, Trajectory
 
 from .pipeline import LocalizerRun
 
-__all__ = ["ENABLED", "EVERY_NS", "ControlAhead"]
+__all__ = ["ENABLED", "EVERY_NS", "GROWTH", "ControlAhead"]
 
-#: Log time between two hand-overs to the child [ns].
+#: Log time between two hand-overs to the child [ns], at least; once the pass is longer than
+#: ``GROWTH`` times that, ``1 / GROWTH`` of the log time so far. Each hand-over plans the whole
+#: prefix again (O(n) in the poses so far), so a fixed interval would make the child's planning
+#: quadratic in the log's length; a growing one keeps it near linear (about ``GROWTH ln(T)``
+#: hand-overs), while the steps left for after the pass stay under ``1 / GROWTH`` of the run.
 EVERY_NS = 1_000_000_000
+GROWTH = 20
 
 #: Whether a replay may run its controller during the pass (off: after it, as without a
 #: second core; ``vico benchmark`` workers that fill the cores turn off
@@ -175,7 +181,8 @@ class ControlAhead:
         self._measured = measured
         self._fixed_truth = truth  # read before the pass (else gathered in it)
         self._sent = 0  # estimates handed over
-        self._next_ns: int | None = None
+        self._next_ns: int | None = None  # the next hand-over's stamp
+        self._first_ns = 0  # the first estimate's stamp
         self._last_truth: Trajectory | None = None
         context = multiprocessing.get_context("fork")
         self._conn, child_end = context.Pipe(duplex=True)
@@ -206,15 +213,16 @@ class ControlAhead:
         return estimates, processing
 
     def feed(self, run: LocalizerRun, truth_so_far: Callable[[], Trajectory | None]) -> None:
-        """After each frame of the pass: every :data:`EVERY_NS` of log time, what is new."""
+        """After each frame of the pass: every :data:`EVERY_NS` of log time (or ``1 / GROWTH``
+        of the time so far, when longer), what is new."""
         if self._broken or not run.estimates:
             return
         stamp = run.estimates[-1].stamp_ns
         if self._next_ns is None:
-            self._next_ns = stamp
+            self._first_ns = self._next_ns = stamp
         if stamp < self._next_ns:
             return
-        self._next_ns = stamp + EVERY_NS
+        self._next_ns = stamp + max(EVERY_NS, (stamp - self._first_ns) // GROWTH)
         truth = self._fixed_truth
         if truth is None:
             try:

@@ -193,3 +193,36 @@ def test_measured_latencies_reach_the_child_frame_by_frame(
         np.testing.assert_array_equal(mine.e_P_true, batch.e_P_true)
     # and the latencies mattered: without them the run on the estimates differs
     assert not np.array_equal(seen["no_lag"][0].q, after[0].q)
+
+
+@needs_fork
+def test_hand_overs_thin_out_on_long_logs(monkeypatch: pytest.MonkeyPatch) -> None:
+    # each hand-over plans the whole prefix again: on a 10 min log at 30 Hz, a fixed second
+    # would be 600 of them (quadratic planning); growing with the log keeps it near 20 ln(T)
+    from vico.control.config import ControlConfig
+    from vico.datasets.types import PoseEstimate
+
+    child = ahead.ControlAhead("ta", ControlConfig(), np.eye(4), 0.0, None, 50_000_000)
+    sent: list[int] = []
+    monkeypatch.setattr(child, "_send", lambda msg: sent.append(len(msg[1])))
+    run = LocalizerRun()
+    stamps = []
+    try:
+        for k in range(30 * 600):
+            stamp = round(k * 1e9 / 30)
+            run.estimates.append(PoseEstimate.lost(stamp))
+            before = len(sent)
+            child.feed(run, lambda: None)
+            if len(sent) > before:
+                stamps.append(stamp)
+    finally:
+        child.close()
+    # every estimate handed over once, in order; what is left for after the pass (results()
+    # sends it) is under 1 / GROWTH of the log
+    assert sum(sent) == child._sent
+    assert 0 <= len(run.estimates) - sum(sent) <= len(run.estimates) / ahead.GROWTH
+    gaps = np.diff(stamps) * 1e-9
+    assert 60 < len(stamps) < 120
+    assert gaps[:19].max() < 1.0 + 1 / 30  # a second apart while the log is short
+    elapsed = (np.array(stamps[1:]) - stamps[0]) * 1e-9
+    assert (gaps <= np.maximum(1.0, elapsed / ahead.GROWTH) + 1 / 30).all()
