@@ -1151,6 +1151,12 @@ def _last_usable_ns(source: Trajectory | Sequence[PoseEstimate]) -> int | None:
     return None
 
 
+def _rows(plan: _Plan, part: slice, copy: bool = True) -> tuple[NDArray[Any], ...]:
+    """``plan``'s control times, references and state codes over the steps ``part``."""
+    arrays = (plan.t, plan.X_d, plan.Z_d, plan.X_d_dot, plan.Z_d_dot, plan.codes)
+    return tuple(a[part].copy() if copy else a[part] for a in arrays)
+
+
 class StreamingSimulation:
     """:func:`simulate` run ahead while its pose stream is still arriving.
 
@@ -1182,7 +1188,9 @@ class StreamingSimulation:
         self.strict_start = strict_start
         self._T_wb, self._T_bw = _base_world(T_world_base)
         self._loop: _Loop | None = None
-        self._plans: list[tuple[_Plan, int, int]] = []  # each plan and the steps it drove
+        #: the references each piece of the loop tracked (copies of its plan's rows ``lo:hi``,
+        #: so that memory stays in the steps, not in the number of pieces) and their start
+        self._plans: list[tuple[int, int, int, tuple[NDArray[Any], ...]]] = []
         #: times :meth:`finish` found the steps taken ahead unusable and started again
         self.restarts = 0
 
@@ -1220,25 +1228,17 @@ class StreamingSimulation:
             except ControlError:
                 return 0
         self._loop.run(plan, stop)
-        self._plans.append((plan, done, stop))
+        self._plans.append((plan.start_ns, done, stop, _rows(plan, slice(done, stop))))
         return stop
 
     def _agrees(self, plan: _Plan, done: int) -> bool:
         """Whether ``plan``'s first ``done`` steps are the references the loop tracked."""
-        for used, lo, hi in self._plans:
-            if used.start_ns != plan.start_ns or len(plan.t) < hi:
+        for start_ns, lo, hi, rows in self._plans:
+            if start_ns != plan.start_ns or len(plan.t) < hi:
                 return False
-            part = slice(lo, hi)
-            for a, b in (
-                (used.t, plan.t),
-                (used.X_d, plan.X_d),
-                (used.Z_d, plan.Z_d),
-                (used.X_d_dot, plan.X_d_dot),
-                (used.Z_d_dot, plan.Z_d_dot),
-                (used.codes, plan.codes),
-            ):
-                if not np.array_equal(a[part], b[part]):
-                    return False
+            mine = _rows(plan, slice(lo, hi), copy=False)
+            if not all(np.array_equal(a, b) for a, b in zip(rows, mine, strict=True)):
+                return False
         return done == (self._plans[-1][2] if self._plans else 0)
 
     def finish(
