@@ -20,8 +20,9 @@ How frames travel:
   length (``slots`` frames in flight).
 
 With ``truth_every`` (and ``ground_truth``), the child also sends the ground truth it has
-gathered so far after every ``truth_every`` frames (:meth:`ProcessEvents.ground_truth_so_far`),
-so that the replay's controller can run on it during the pass (:mod:`vico.replay.ahead`).
+gathered so far after every ``truth_every`` frames, less often on long logs
+(:meth:`ProcessEvents.ground_truth_so_far`), so that the replay's controller can run on it
+during the pass (:mod:`vico.replay.ahead`).
 
 Failures: an error in the child (a corrupt log, a bad message) is sent over and raised in the
 parent as the same :class:`~vico.datasets.errors.VicoError` type with the same message; a child
@@ -138,7 +139,7 @@ def _child(
 ) -> None:
     """The reader process: ``log.events(...)`` into the ring, messages to ``conn``; with
     ``truth_every`` (and ground truth asked for), the ground truth gathered so far after every
-    ``truth_every`` frames.
+    ``truth_every`` frames, or every twentieth of the frames so far when that is more.
 
     Slots are filled in ring order (``k % slots``) and the parent frees them in the order it
     receives them, so ``free`` (a semaphore counting free slots) is all the two share.
@@ -162,6 +163,7 @@ def _child(
         rgb, depth, imu, ground_truth = streams
         view = dview = None
         sent = 0
+        next_truth = truth_every  # frames sent at the next report of the ground truth so far
         with open_log(Path(path), options) as log:
             batch: list[ImuSample] = []
             for event in log.events(
@@ -196,8 +198,11 @@ def _child(
                 )
                 batch = []
                 del event
-                if truth_every > 0 and ground_truth and sent % truth_every == 0:
+                if truth_every > 0 and ground_truth and sent >= next_truth:
                     conn.send(("truth", log.pass_ground_truth()))
+                    # each report is the whole ground truth so far: growing gaps keep their
+                    # cost near linear in the log's length (about 20 ln(frames) reports)
+                    next_truth = sent + max(truth_every, sent // 20)
             if batch:
                 conn.send(("imu", _imu_batch(batch)))
             view = dview = buf = None  # no export of the segment left: close works
