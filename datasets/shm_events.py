@@ -69,6 +69,11 @@ __all__ = ["ENABLED", "ProcessEvents", "available_cores", "process_reader_availa
 ENABLED = True
 
 _NICE = 10  # the reader's niceness over the caller's (see _child)
+#: Reports of the ground truth so far (``truth_every``) come at least ``1 / TRUTH_GROWTH`` of
+#: the frames so far apart (``vico.replay.ahead`` hands them over every second, or every 1/20
+#: of the log so far; 40 keeps the reports of a log of 600 frames or fewer every
+#: ``truth_every = 15`` frames).
+TRUTH_GROWTH = 40
 _IMU_BATCH = 256  # IMU samples per message at most (flushed before every frame anyway)
 
 
@@ -139,7 +144,7 @@ def _child(
 ) -> None:
     """The reader process: ``log.events(...)`` into the ring, messages to ``conn``; with
     ``truth_every`` (and ground truth asked for), the ground truth gathered so far after every
-    ``truth_every`` frames, or every twentieth of the frames so far when that is more.
+    ``truth_every`` frames, or every ``1 / TRUTH_GROWTH`` of the frames so far when that is more.
 
     Slots are filled in ring order (``k % slots``) and the parent frees them in the order it
     receives them, so ``free`` (a semaphore counting free slots) is all the two share.
@@ -201,8 +206,8 @@ def _child(
                 if truth_every > 0 and ground_truth and sent >= next_truth:
                     conn.send(("truth", log.pass_ground_truth()))
                     # each report is the whole ground truth so far: growing gaps keep their
-                    # cost near linear in the log's length (about 20 ln(frames) reports)
-                    next_truth = sent + max(truth_every, sent // 20)
+                    # cost near linear in the log's length (about 40 ln(frames) reports)
+                    next_truth = sent + max(truth_every, sent // TRUTH_GROWTH)
             if batch:
                 conn.send(("imu", _imu_batch(batch)))
             view = dview = buf = None  # no export of the segment left: close works

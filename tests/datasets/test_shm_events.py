@@ -226,9 +226,11 @@ def test_the_ring_has_no_name_once_the_child_has_attached(tmp_path: Path) -> Non
 
 
 def test_reports_of_the_ground_truth_so_far_thin_out_on_long_logs(tmp_path: Path) -> None:
-    # each report is the whole ground truth so far: every 5 frames up to frame 100, then every
-    # twentieth of the frames so far (a fixed 5 would be 80 reports over 400 frames)
-    b, _, _ = sensor_log("mcap-ros2", n=400)
+    # each report is the whole ground truth so far: every 5 frames up to frame 200, then every
+    # 1/40 of the frames so far (a fixed 5 would be 120 reports over 600 frames)
+    from vico.datasets.shm_events import TRUTH_GROWTH
+
+    b, _, _ = sensor_log("mcap-ros2", n=600)
     path = b.write(log_path(tmp_path, "mcap-ros2"))
     with open_log(path) as log:
         source = ProcessEvents(log, rgb=False, ground_truth=True, truth_every=5)
@@ -240,15 +242,16 @@ def test_reports_of_the_ground_truth_so_far_thin_out_on_long_logs(tmp_path: Path
                 if truth is not None and (not lengths or len(truth) != lengths[-1][1]):
                     lengths.append((frames, len(truth)))
         whole = source.pass_ground_truth()
-    assert frames == 400 and whole is not None and len(whole) == 400
+    assert frames == 600 and whole is not None and len(whole) == 600
     reports = [n for n, _ in lengths]
     expected, k = [], 5
-    while k <= 400:
+    while k <= 600:
         expected.append(k)
-        k += max(5, k // 20)
-    # a report reaches the parent after its frame, possibly after the next few
-    assert len(reports) == len(expected) < 60
-    assert all(0 <= r - e <= 6 for r, e in zip(reports, expected, strict=True))
+        k += max(5, k // TRUTH_GROWTH)
+    # a report reaches the parent after its frame, possibly after the next few (after the
+    # last frame: only once the pass is over)
+    assert len(expected) - 1 <= len(reports) <= len(expected) < 90
+    assert all(0 <= r - e <= 6 for r, e in zip(reports, expected, strict=False))
     assert lengths[-1][1] <= len(whole)  # the whole of it after the pass
 
 
