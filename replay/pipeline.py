@@ -129,8 +129,8 @@ def run_localizer(
     (``log.pass_ground_truth()`` afterwards, or :attr:`LocalizerRun.ground_truth`).
     ``feed(run, truth_so_far)`` is called after each frame with the run so far and a function
     giving the ground truth gathered so far (``None`` when none yet; with the reader process,
-    as of its last report, every :data:`TRUTH_EVERY` frames): :mod:`vico.replay.ahead` runs the
-    controller on them during the pass.
+    as of its last report, every :data:`TRUTH_EVERY` frames, less often on long logs):
+    :mod:`vico.replay.ahead` runs the controller on them during the pass.
     ``reader``: ``"process"`` reads and decodes the log in a child process that hands frames
     over through shared memory (:class:`~vico.datasets.shm_events.ProcessEvents`), so the
     localizer does not wait for decoding; ``"thread"`` reads in the localizer's thread;
