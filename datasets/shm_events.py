@@ -27,9 +27,10 @@ during the pass (:mod:`vico.replay.ahead`).
 Failures: an error in the child (a corrupt log, a bad message) is sent over and raised in the
 parent as the same :class:`~vico.datasets.errors.VicoError` type with the same message; a child
 that dies without a word (killed, crashed) is a :class:`~vico.datasets.errors.LogError` naming
-the log and the exit code. The segment's name is unlinked as soon as the child has attached
-(its first message), so the memory goes with the last process mapping it, even when every
-process of the run is killed. The parent ends the child in every case
+the log and the exit code. The segment's name is unlinked before a forked child starts (it
+inherits the mapping), or once a spawned one has attached (its first message), so the memory
+goes with the last process mapping it, even when every process of the run is killed. The
+parent ends the child in every case
 (``close()``, also when the caller stops iterating early), so no process or segment outlives a
 run.
 
@@ -134,7 +135,7 @@ def _child(
     options: LogOptions,
     window: tuple[int | None, int | None],
     streams: tuple[bool, bool, bool, bool],
-    shm_name: str,
+    shm_ref: SharedMemory | str,
     slots: int,
     slot_size: int,
     rgb_bytes: int,
@@ -160,9 +161,10 @@ def _child(
     try:
         from .logs import open_log
 
-        # Attaching registers the name with the resource tracker, which this process shares
-        # with the parent (fork and spawn alike): the parent's unlink unregisters it once.
-        shm = SharedMemory(name=shm_name)
+        # Attaching (spawned) registers the name with the resource tracker, which this process
+        # shares with the parent: the parent's unlink unregisters it once.
+        # forked: the parent's mapping, inherited (its name is gone already); spawned: by name
+        shm = shm_ref if isinstance(shm_ref, SharedMemory) else SharedMemory(name=shm_ref)
         buf = shm.buf
         assert buf is not None
         rgb, depth, imu, ground_truth = streams
@@ -273,10 +275,15 @@ class ProcessEvents:
         self.stats: EventStats | None = None
         self._truth: Trajectory | None = None
         self._truth_so_far: Trajectory | None = None
-        self._unlinked = False  # the segment's name, removed once the child has attached
+        self._unlinked = False  # whether the segment's name is removed (see the module)
         slots = max(1, slots)
         self._shm = SharedMemory(create=True, size=self._slot_size * slots)
         ctx = _context()
+        forking = ctx.get_start_method() == "fork"
+        if forking:
+            # a forked child inherits the mapping: the name is not needed, so none is left for
+            # a run killed with all its processes (SIGKILL leaves no one to unlink it)
+            self._unlink()
         self._free = ctx.Semaphore(slots)
         receive, send = ctx.Pipe(duplex=False)
         self._conn: Connection = receive
@@ -287,7 +294,7 @@ class ProcessEvents:
                 log.options,
                 (start_ns, end_ns),
                 (rgb, depth, imu, ground_truth),
-                self._shm.name,
+                self._shm if forking else self._shm.name,
                 slots,
                 self._slot_size,
                 self._rgb_bytes,
@@ -340,9 +347,8 @@ class ProcessEvents:
         while True:
             msg = self._receive()
             if not self._unlinked:
-                # the child attached before its first message: the name is no longer needed,
-                # and a segment without a name goes away with the last mapping, even when every
-                # process of the replay is killed (SIGKILL leaves no one to unlink it)
+                # a spawned child attached by name before its first message: the name is no
+                # longer needed, and a segment without one goes away with its last mapping
                 self._unlink()
             kind = msg[0]
             if kind == "imu":

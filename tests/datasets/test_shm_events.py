@@ -209,20 +209,39 @@ def test_stopping_early_ends_the_reader(tmp_path: Path) -> None:
     assert segments() <= before
 
 
-def test_the_ring_has_no_name_once_the_child_has_attached(tmp_path: Path) -> None:
-    # a replay killed with every process of it (SIGKILL, nobody left to unlink) leaks no segment
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_the_ring_has_no_name_once_the_child_has_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, method: str
+) -> None:
+    # a replay killed with every process of it (SIGKILL, nobody left to unlink) leaks no
+    # segment: a forked child inherits the mapping (no name from the start), a spawned one
+    # attaches by name, which goes once it has (its first message)
+    import multiprocessing
+
+    from vico.datasets import shm_events
+
+    if method not in multiprocessing.get_all_start_methods():
+        pytest.skip(f"no {method} start method here")
+    monkeypatch.setattr(shm_events, "_context", lambda: multiprocessing.get_context(method))
     b, _, _ = sensor_log("mcap-ros2", n=12)
     path = b.write(log_path(tmp_path, "mcap-ros2"))
+
+    def rings() -> set[str]:  # shared-memory segments (a spawn context also names semaphores)
+        return {n for n in segments() if n.startswith("psm_")}
+
+    before = rings()
     with open_log(path) as log:
         source = ProcessEvents(log, slots=2)
-        name = source._shm.name.lstrip("/")
-        assert name in segments()  # named until the child has attached
+        named = rings() - before
+        assert len(named) == (0 if method == "fork" else 1)
         events = iter(source)
         frames = [next(e for e in events if isinstance(e, RGBDFrame))]
-        assert name not in segments()
+        assert rings() <= before
         frames += [e for e in events if isinstance(e, RGBDFrame)]  # the ring still works
-    assert len(frames) == 12 and all(f.rgb is not None for f in frames)
-    assert name not in segments()
+    in_thread = [e for e in open_log(path).events() if isinstance(e, RGBDFrame)]
+    assert len(frames) == 12
+    assert all(a.rgb.tobytes() == b.rgb.tobytes() for a, b in zip(frames, in_thread, strict=True))
+    assert rings() <= before
 
 
 def test_reports_of_the_ground_truth_so_far_thin_out_on_long_logs(tmp_path: Path) -> None:
