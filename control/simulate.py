@@ -1189,8 +1189,10 @@ class StreamingSimulation:
         self._T_wb, self._T_bw = _base_world(T_world_base)
         self._loop: _Loop | None = None
         #: the references each piece of the loop tracked (copies of its plan's rows ``lo:hi``,
-        #: so that memory stays in the steps, not in the number of pieces) and their start
-        self._plans: list[tuple[int, int, int, tuple[NDArray[Any], ...]]] = []
+        #: so that memory stays in the steps, not in the number of pieces), all from the
+        #: start stamp ``_start_ns``
+        self._plans: list[tuple[int, int, tuple[NDArray[Any], ...]]] = []
+        self._start_ns = 0
         #: times :meth:`finish` found the steps taken ahead unusable and started again
         self.restarts = 0
 
@@ -1217,7 +1219,7 @@ class StreamingSimulation:
         done = self.steps_ahead
         if stop <= done:
             return done
-        if self._loop is not None and not self._agrees(plan, done):
+        if self._loop is not None and not self._agrees(plan):
             self._loop, self._plans = None, []
             done = 0
         if self._loop is None:
@@ -1227,19 +1229,22 @@ class StreamingSimulation:
                 )
             except ControlError:
                 return 0
+            self._start_ns = plan.start_ns
         self._loop.run(plan, stop)
-        self._plans.append((plan.start_ns, done, stop, _rows(plan, slice(done, stop))))
+        self._plans.append((done, stop, _rows(plan, slice(done, stop))))
         return stop
 
-    def _agrees(self, plan: _Plan, done: int) -> bool:
-        """Whether ``plan``'s first ``done`` steps are the references the loop tracked."""
-        for start_ns, lo, hi, rows in self._plans:
-            if start_ns != plan.start_ns or len(plan.t) < hi:
+    def _agrees(self, plan: _Plan) -> bool:
+        """Whether ``plan`` has the references the loop tracked over the steps taken."""
+        if plan.start_ns != self._start_ns:
+            return False
+        for lo, hi, rows in self._plans:
+            if len(plan.t) < hi:
                 return False
             mine = _rows(plan, slice(lo, hi), copy=False)
             if not all(np.array_equal(a, b) for a, b in zip(rows, mine, strict=True)):
                 return False
-        return done == (self._plans[-1][2] if self._plans else 0)
+        return True
 
     def finish(
         self,
@@ -1251,7 +1256,7 @@ class StreamingSimulation:
         """The whole run on the complete ``source`` (see the class)."""
         plan = _plan(source, self.config, self.robot, None, latency, self._T_bw)
         loop = self._loop
-        if loop is not None and (loop.k > len(plan.t) or not self._agrees(plan, loop.k)):
+        if loop is not None and not self._agrees(plan):
             self.restarts += 1
             loop = None
         if loop is None:

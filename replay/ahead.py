@@ -33,7 +33,7 @@ import numpy as np
 
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
-from .pipeline import LocalizerRun
+from .pipeline import LocalizerRun, estimate_span
 
 __all__ = ["ENABLED", "EVERY_NS", "GROWTH", "ControlAhead"]
 
@@ -55,9 +55,11 @@ Outcome = tuple[bool, Any]  # (ok, value) or (False, the exception)
 
 
 def window_of(truth: Trajectory, estimates: list[PoseEstimate], margin_ns: int) -> Trajectory:
-    """The ground truth over the estimates' span, ``margin_ns`` each side (``reference.tum``)."""
-    stamps = [e.stamp_ns for e in estimates]
-    return truth.between(min(stamps) - margin_ns, max(stamps) + margin_ns)
+    """The ground truth over the estimates' span, ``margin_ns`` each side (``reference.tum``,
+    as :func:`vico.replay.run.evaluate_stage` cuts it)."""
+    span = estimate_span(estimates)
+    assert span is not None, "no estimates"
+    return truth.between(span[0] - margin_ns, span[1] + margin_ns)
 
 
 class _Runs:

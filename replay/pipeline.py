@@ -25,6 +25,7 @@ from vico.localizers.base import Localizer, Need
 
 __all__ = [
     "LocalizerRun",
+    "estimate_span",
     "first_frame_stamp",
     "ground_truth_near",
     "pose_at",
@@ -56,6 +57,12 @@ class LocalizerRun:
     def fps(self) -> float:
         """Frames per second of the whole loop."""
         return self.frames / self.wall_seconds if self.wall_seconds > 0 else float("nan")
+
+
+def estimate_span(estimates: list[PoseEstimate]) -> tuple[int, int] | None:
+    """The first and last stamp of ``estimates`` [ns] (``None`` without any)."""
+    stamps = [e.stamp_ns for e in estimates]
+    return (min(stamps), max(stamps)) if stamps else None
 
 
 def first_frame_stamp(

@@ -32,7 +32,14 @@ from vico.localizers.registry import build_localizer
 
 from . import forked
 from .choices import ControlLaw, InitialPose
-from .pipeline import LocalizerRun, first_frame_stamp, ground_truth_near, pose_at, run_localizer
+from .pipeline import (
+    LocalizerRun,
+    estimate_span,
+    first_frame_stamp,
+    ground_truth_near,
+    pose_at,
+    run_localizer,
+)
 
 if TYPE_CHECKING:
     from vico.reports.handeye import HandEyeResult
@@ -244,11 +251,6 @@ def _evaluation_options(
         "align", "none" if reports_in is ReportFrame.WORLD or initial is not None else "se3"
     )
     return build_config(EvalOptions, data, error=ReportError, source="evaluation options")
-
-
-def _span(estimates: list[PoseEstimate]) -> tuple[int, int] | None:
-    stamps = [e.stamp_ns for e in estimates]
-    return (min(stamps), max(stamps)) if stamps else None
 
 
 def _availability_only(reference: Trajectory, estimates: list[PoseEstimate]) -> dict[str, Any]:
@@ -522,7 +524,7 @@ def evaluate_stage(
     eval_options = (
         _evaluation_options(opts, opened.reports_in, initial) if reference is not None else None
     )
-    span = _span(estimates)
+    span = estimate_span(estimates)
     window: Trajectory | None = None
     metrics: dict[str, Any] = {"log": log_name(log_path), "localizer": opts.localizer}
     if reference is not None and span is not None:
@@ -627,9 +629,7 @@ def _control_ahead(opts: ReplayOptions, config: Any, opened: Opened) -> ControlA
 
     if not ahead.ENABLED:
         return None
-    from .ahead import ControlAhead
-
-    return ControlAhead(
+    return ahead.ControlAhead(
         opts.controller,
         config,
         np.asarray(base, dtype=np.float64),
@@ -640,8 +640,9 @@ def _control_ahead(opts: ReplayOptions, config: Any, opened: Opened) -> ControlA
 
 
 def _outcome(outcome: Any, missing: str | None) -> tuple[Any, dict[str, Any] | None]:
-    """A run and its ``metrics.json`` section from a child's ``(ok, value or exception)``,
-    as :func:`_control_runs` makes them (``missing``: the section of a run not made)."""
+    """A run and its ``metrics.json`` section from ``(ok, value or exception)``: a run that
+    cannot control (a :class:`ControlError`) is ``status: infeasible`` and why; ``missing``
+    is the section of a run not made."""
     from vico.datasets.errors import ControlError
     from vico.reports.results import control_section
 
@@ -836,35 +837,30 @@ def _control_runs(
     no feasible task) is not a failure of the replay: its section says ``status: infeasible``
     and why, and the localization results stand."""
     from vico.datasets.errors import ControlError
-    from vico.reports.results import control_section
 
     on_truth = (
         forked.start(_simulate, window, law, config, window, 0.0, T_world_base)
         if window is not None and len(window) > 1
         else None
     )
+    mine = theirs = None
     try:
         if any(e.status is not Status.LOST for e in estimates):
             try:
-                control = _simulate(estimates, law, config, window, latency, T_world_base)
-                section: dict[str, Any] = control_section(control)
+                mine = (True, _simulate(estimates, law, config, window, latency, T_world_base))
             except ControlError as exc:
-                control, section = None, {"status": "infeasible", "reason": str(exc)}
-        else:
-            control = None
-            section = {"status": "infeasible", "reason": "the localizer gave no usable pose"}
-        truth_section: dict[str, Any] | None = None
-        control_gt = None
+                mine = (False, exc)
         if on_truth is not None:
             try:
-                control_gt = on_truth.result()
-                truth_section = control_section(control_gt)
+                theirs = (True, on_truth.result())
             except ControlError as exc:
-                truth_section = {"status": "infeasible", "reason": str(exc)}
+                theirs = (False, exc)
     finally:
         if on_truth is not None:
             on_truth.cancel()
-    return control, control_gt, section, truth_section
+    control, section = _outcome(mine, "the localizer gave no usable pose")
+    control_gt, truth_section = _outcome(theirs, None)
+    return control, control_gt, section or {}, truth_section
 
 
 def _simulate(
