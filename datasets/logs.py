@@ -316,6 +316,11 @@ class Log(abc.ABC):
         """Metadata records (name -> string mapping); empty for formats without them."""
         return {}
 
+    def colour_readout(self) -> tuple[float | None, str]:
+        """``(seconds, source)``: the colour camera's rolling-shutter readout time, first row to
+        last (0: a global shutter), where the log tells it; ``(None, why)`` where it does not."""
+        return None, "not known from the log"
+
     def frame_id(self) -> str:
         return ""
 
@@ -585,6 +590,7 @@ class Log(abc.ABC):
             "images": images,
             "intrinsics": intr,
             "intrinsics_source": self.intrinsics_source(),
+            "colour_readout": dict(zip(("seconds", "source"), self.colour_readout(), strict=True)),
             "ground_truth": streams.get(StreamKind.GROUND_TRUTH),
             "marker_map": None
             if marker_map is None

@@ -231,6 +231,12 @@ class McapLog(RosLog):
         self._check_open()
         return self._metadata
 
+    def colour_readout(self) -> tuple[float | None, str]:
+        """0 for vico's renders (every pixel of an image is drawn at its stamp's pose)."""
+        if "generator" in self.metadata().get("vico.scenario", {}):
+            return 0.0, "vico's renderer (a global shutter)"
+        return super().colour_readout()
+
     # -- decoding
     def _decoder(self, channel: Channel) -> Callable[[bytes | memoryview], Any]:
         cached = self._decoders.get(channel.id, False)

@@ -175,6 +175,17 @@ class TumLog(Log):
             return super().intrinsics_source()
         return self._intrinsics_source
 
+    def colour_readout(self) -> tuple[float | None, str]:
+        """The TUM RGB-D benchmark's freiburg folders were recorded with a Kinect v1 (freiburg1,
+        freiburg2) or an Asus Xtion (freiburg3): rolling-shutter colour cameras
+        (:data:`~vico.localizers.rolling_shutter.KINECT_READOUT_S`)."""
+        if self._preset is not None:
+            from vico.localizers.rolling_shutter import KINECT_READOUT_S
+
+            name, why = self._preset
+            return KINECT_READOUT_S, f"Kinect v1 / Xtion colour camera ({name}, {why})"
+        return super().colour_readout()
+
     @cached_property
     def _intrinsics(self) -> CameraIntrinsics:
         if self.options.intrinsics is not None:

@@ -93,6 +93,11 @@ class LocalizerContext:
     #: own metadata, and where they came from; ``None``: the filter's defaults
     imu_noise: dict[str, float] | None = None
     imu_noise_source: str | None = None
+    #: the colour camera's rolling-shutter readout time, first row to last [s] (0: a global
+    #: shutter; ``None``: the log does not say), and where it came from
+    #: (:meth:`~vico.datasets.logs.Log.colour_readout`)
+    colour_readout_s: float | None = None
+    colour_readout_source: str | None = None
 
     @classmethod
     def from_log(
@@ -134,6 +139,7 @@ class LocalizerContext:
         else:
             noise = imu_noise_from_log(log)
             noise_source = "the log's metadata" if noise is not None else None
+        readout, readout_source = log.colour_readout()
         return cls(
             source=str(log.path),
             intrinsics=intrinsics,
@@ -142,6 +148,8 @@ class LocalizerContext:
             streams=available,
             imu_noise=noise,
             imu_noise_source=noise_source,
+            colour_readout_s=readout,
+            colour_readout_source=readout_source,
         )
 
     def check(self, name: str, needs: frozenset[Need]) -> None:

@@ -45,6 +45,7 @@ from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
 from .base import LocalizerContext, Need, check_config
 from .clouds import normalized_rays, rigid
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
+from .rolling_shutter import deskew_pixels, deskew_points
 from .uncertainty import image_tiles, registration_covariances
 
 __all__ = [
@@ -102,6 +103,12 @@ class OrbVoConfig(RecoveryConfig):
         "keyframes tried when re-localizing (best thumbnails first)", default=3
     )
     seed: int = doc("seed of OpenCV's random generator for RANSAC", default=0)
+    readout_ms: float = doc(
+        "rolling-shutter readout time of the colour camera, first row to last [ms]; 0: a global"
+        " shutter; negative: what the log says (28 for the Kinect / Xtion of TUM freiburg folders,"
+        " 0 for vico's renders and for logs that do not say)",
+        default=-1.0,
+    )
     max_position_std_m: float = doc(
         "largest accepted position standard deviation (degenerate geometry) [m]", default=0.05
     )
@@ -138,6 +145,11 @@ class OrbVoConfig(RecoveryConfig):
             raise LocalizerError(msg)
         if self.seed < 0:
             msg = f"seed must be non-negative, got {self.seed}"
+            raise LocalizerError(msg)
+        if not (math.isfinite(self.readout_ms) and self.readout_ms <= 1000.0):
+            msg = (
+                f"readout_ms must be at most 1000, or negative for the log's, got {self.readout_ms}"
+            )
             raise LocalizerError(msg)
         check_recovery_config(self)
 
@@ -213,6 +225,16 @@ def reprojection_information(
     return (J.T @ J) / sigma2, math.sqrt(sigma2)
 
 
+def _pose(rvec: Any, tvec: Any) -> F64:
+    """``T_world_cam`` of OpenCV's world-to-camera ``(rvec, tvec)``."""
+    import cv2
+
+    T_cw = np.eye(4)
+    T_cw[:3, :3] = cv2.Rodrigues(rvec)[0]
+    T_cw[:3, 3] = np.asarray(tvec).reshape(3)
+    return rigid(invert_pose(T_cw))
+
+
 @dataclass(slots=True)
 class _Prepared:
     features: _Features
@@ -241,10 +263,17 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
             fastThreshold=config.fast_threshold,
         )
         self._tried_relocalization = False
+        if config.readout_ms < 0.0:
+            readout = context.colour_readout_s
+            self.readout_s = 0.0 if readout is None else float(readout)
+        else:
+            self.readout_s = config.readout_ms * 1e-3
+        self._stamp_ns = 0
         super().__init__(config, context)
 
     def reset_reference(self) -> None:
         self._keyframes: list[_Keyframe] = []
+        self._first_unskewed: _Prepared | None = None
 
     # -- features
     def _features(self, frame: RGBDFrame) -> tuple[_Features, NDArray[np.float32]]:
@@ -308,9 +337,17 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         import cv2
 
         cfg = self.config
-        object_points, image_points = [], []
+        object_points: list[F64] = []
+        image_points: list[F64] = []
+        # the rows of the first keyframe's matches while it is not de-skewed yet
+        first_rows: NDArray[np.intp] | None = None
+        first_train: NDArray[np.intp] = np.zeros(0, np.intp)
         for kf in keyframes:
             qi, ti = self._match(features.descriptors, kf.descriptors)
+            if self._first_unskewed is not None and kf is self._keyframes[0]:
+                start = sum(p.shape[0] for p in object_points)
+                first_rows = np.arange(start, start + len(ti))
+                first_train = ti
             object_points.append(kf.points_world[ti])
             image_points.append(features.uv[qi])
         X = np.vstack(object_points) if object_points else np.zeros((0, 3))
@@ -323,7 +360,16 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         }
         if n < cfg.min_inliers:
             return Miss(f"{n} matches", details)
-        dist = K.distortion_coefficients
+        dist: F64 | None = K.distortion_coefficients
+        rolling = self.readout_s > 0.0
+        uv_seen = uv
+        if (
+            rolling
+        ):  # undistorted pinhole pixels at the middle row's pose, from the motion model's rate
+            uv = deskew_pixels(
+                K, uv_seen, self.readout_s, np.zeros(3) if relocalized else self._rate()
+            )
+            dist = None
         if guess is not None:
             T_cw = invert_pose(guess)
             rvec0 = cv2.Rodrigues(T_cw[:3, :3])[0]
@@ -350,10 +396,18 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         idx = inliers.reshape(-1)
         details["inliers"] = int(idx.size)
         rvec, tvec = cv2.solvePnPRefineLM(X[idx], uv[idx], K.K, dist, rvec, tvec)
-        T_cw = np.eye(4)
-        T_cw[:3, :3] = cv2.Rodrigues(rvec)[0]
-        T_cw[:3, 3] = tvec.reshape(3)
-        T = rigid(invert_pose(T_cw))
+        T = _pose(rvec, tvec)
+        rate = self._rate_to(T) if rolling and not relocalized else None
+        if rate is not None:
+            # de-skewed again with this frame's own rate (and the first keyframe with it, the
+            # best rate known for the first frame), and refined once: a second round feeds the
+            # pose's noise back into the rate (on the real TUM subsets 2 and 3 rounds gave
+            # larger and more scattered errors than 1)
+            uv = deskew_pixels(K, uv_seen, self.readout_s, rate)
+            if first_rows is not None:
+                X[first_rows] = self._first_points(rate)[first_train]
+            rvec, tvec = cv2.solvePnPRefineLM(X[idx], uv[idx], K.K, dist, rvec, tvec)
+            T = _pose(rvec, tvec)
         projected = cv2.projectPoints(X[idx], rvec, tvec, K.K, dist)[0].reshape(-1, 2)
         residuals = projected - uv[idx]
         # the inlier set after refinement: points behind the camera cannot be inliers
@@ -399,7 +453,9 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         return _Prepared(features, thumb, frame.intrinsics)
 
     def start(self, prepared: _Prepared) -> None:
-        self._add_keyframe(prepared.features, prepared.thumb, np.eye(4))
+        self._add_keyframe(prepared, np.eye(4))
+        # the first keyframe is made before any rate is known: de-skewed at the next accepted frame
+        self._first_unskewed = prepared if self.readout_s > 0.0 and self._keyframes else None
 
     def register(
         self, prepared: _Prepared, guess: F64, widen: float, variant: int = 0
@@ -413,14 +469,45 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         return self._relocalize(prepared.features, prepared.thumb, prepared.K)
 
     def commit(self, prepared: _Prepared, fit: Fit) -> bool:
+        if self._first_unskewed is not None:  # the first step's rate: the first frame's best
+            self._keyframes[0].points_world = self._first_points(self._rate())
+            self._first_unskewed = None
         new_kf = self.config.extend_map and self._wants_keyframe(prepared.features, fit.T_odom_cam)
         if new_kf:
-            self._add_keyframe(prepared.features, prepared.thumb, fit.T_odom_cam)
+            self._add_keyframe(prepared, fit.T_odom_cam)
         return new_kf
 
     def update_frame(self, frame: RGBDFrame) -> PoseEstimate:
         self._tried_relocalization = False
+        self._stamp_ns = frame.stamp_ns
         return super().update_frame(frame)
+
+    # -- rolling shutter
+    def _rate(self) -> F64:
+        """Body-frame angular velocity [rad/s] of the motion model's last step (zero before one)."""
+        motion = self._motion
+        if motion.delta is None or motion.step_ns <= 0:
+            return np.zeros(3)
+        return so3_log(motion.delta[:3, :3]) / (motion.step_ns * 1e-9)
+
+    def _first_points(self, rate: F64) -> F64:
+        """The first keyframe's map points de-skewed with the body rate ``rate``."""
+        first = self._first_unskewed
+        assert first is not None
+        features, kf = first.features, self._keyframes[0]
+        ok = np.isfinite(features.points_cam[:, 2])
+        points = deskew_points(
+            first.K, features.uv[ok], features.points_cam[ok], self.readout_s, rate
+        )
+        return points @ kf.T_world_cam[:3, :3].T + kf.T_world_cam[:3, 3]
+
+    def _rate_to(self, T: F64) -> F64 | None:
+        """Body-frame angular velocity [rad/s] from the last accepted pose to ``T`` at this frame's stamp."""
+        motion = self._motion
+        dt = (self._stamp_ns - motion.last_stamp_ns) * 1e-9
+        if motion.last is None or dt <= 0.0:
+            return None
+        return so3_log((invert_pose(motion.last) @ T)[:3, :3]) / dt
 
     def _wants_keyframe(self, features: _Features, T: F64) -> bool:
         cfg = self.config
@@ -433,18 +520,23 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         qi, _ = self._match(features.descriptors, last.descriptors)
         return qi.size < cfg.keyframe_overlap * features.uv.shape[0]
 
-    def _add_keyframe(self, features: _Features, thumb: NDArray[np.float32], T: F64) -> None:
+    def _add_keyframe(self, prepared: _Prepared, T: F64) -> None:
+        features = prepared.features
         ok = np.isfinite(features.points_cam[:, 2])
         if int(ok.sum()) < self.config.min_inliers:
             return
         points = features.points_cam[ok]
+        if self.readout_s > 0.0:  # the frame's rate: the motion model has just accepted it
+            points = deskew_points(
+                prepared.K, features.uv[ok], points, self.readout_s, self._rate()
+            )
         world = points @ T[:3, :3].T + T[:3, 3]
         self._keyframes.append(
             _Keyframe(
                 T.copy(),
                 features.descriptors[ok].copy(),
                 world,
-                thumb,
+                prepared.thumb,
                 float(np.median(points[:, 2])),
             )
         )

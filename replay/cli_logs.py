@@ -74,6 +74,18 @@ def print_summary(summary: dict[str, Any]) -> None:
         )
     elif k:
         detected.add_row("intrinsics", Text(k["error"]))
+    readout = summary.get("colour_readout")
+    if readout is not None and summary["detected"].get("rgb"):
+        seconds, why = readout["seconds"], readout["source"]
+        detected.add_row(
+            "colour shutter",
+            Text(
+                f"{why}: orb-vo assumes a global shutter (--localizer-set readout_ms=MS sets one)"
+                if seconds is None
+                else ("global" if seconds == 0 else f"rolling, readout {seconds * 1e3:g} ms")
+                + f" ({why})"
+            ),
+        )
     mm = summary["marker_map"]
     detected.add_row(
         "marker map", "none" if mm is None else f"{mm['markers']} markers, ids {mm['ids']}"

@@ -351,3 +351,19 @@ def test_real_freiburg1_folder_through_a_symlink(
     with open_log(cell.log, cell.options.log_options) as log:  # what a benchmark cell opens
         assert log.intrinsics() == INTRINSICS_PRESETS["freiburg1"]
         assert log.intrinsics_source() == by_name["intrinsics_source"]
+
+
+def test_inspect_says_which_shutter_the_colour_camera_has(
+    linked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A freiburg folder (through the same naming rule as its intrinsics) is a Kinect's rolling
+    shutter; a log that does not say is reported as not known."""
+    summary = inspect_json(capsys, str(linked))
+    assert summary["colour_readout"]["seconds"] == 0.028
+    assert "Kinect v1" in summary["colour_readout"]["source"]
+    assert main(["inspect", str(linked)]) == 0
+    assert "colour shutter rolling, readout 28 ms (Kinect v1" in plain(capsys.readouterr().out)
+    plain_folder = tum_folder(tmp_path, "my_recording")
+    assert inspect_json(capsys, str(plain_folder))["colour_readout"]["seconds"] is None
+    assert main(["inspect", str(plain_folder)]) == 0
+    assert "orb-vo assumes a global shutter" in plain(capsys.readouterr().out)

@@ -1,0 +1,230 @@
+"""Rolling-shutter correction: de-skewed measurements, orb-vo on rolling-shutter images, and
+the readout time a log gives its localizers."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from vico.datasets.errors import LocalizerError
+from vico.datasets.geometry import so3_exp, so3_log
+from vico.datasets.logs import open_log
+from vico.datasets.sim.render import Renderer, SensorModel
+from vico.datasets.sim.scenarios import plan_scenario
+from vico.datasets.sim.scene import build_scene
+from vico.datasets.types import CameraIntrinsics, RGBDFrame, Status
+from vico.localizers import LocalizerContext, build_localizer
+from vico.localizers.orb_vo import OrbVoLocalizer
+from vico.localizers.rolling_shutter import (
+    KINECT_READOUT_S,
+    deskew_pixels,
+    deskew_points,
+    row_offsets_s,
+)
+
+K = CameraIntrinsics(320, 240, 262.0, 262.0, 159.5, 119.5)
+OMEGA = np.array([0.4, 1.5, -0.3])  # body-frame rate [rad/s]
+
+
+def rolling_observation(
+    K: CameraIntrinsics, X_cam_mid: np.ndarray, readout_s: float, omega: np.ndarray
+) -> np.ndarray:
+    """Pixels of camera-frame points (middle row's frame) seen by a rolling shutter turning at
+    ``omega``: each row ``v`` is read at ``tau(v)``, when the camera is ``exp(omega tau)``
+    further on, so a point is seen in the row where its own projection lands (solved by
+    fixed-point iteration)."""
+    dist = np.asarray(K.distortion, dtype=np.float64) if K.distortion else None
+    uv = np.zeros((X_cam_mid.shape[0], 2))
+    v = np.full(X_cam_mid.shape[0], K.height / 2.0)
+    for _ in range(50):
+        tau = row_offsets_s(v, K.height, readout_s)
+        for i, (X, t) in enumerate(zip(X_cam_mid, tau, strict=True)):
+            R = so3_exp(omega * t)  # camera at row time, in the middle row's frame
+            Xc = R.T @ X
+            uv[i] = cv2.projectPoints(Xc[None], np.zeros(3), np.zeros(3), K.K, dist)[0].reshape(2)
+        v = uv[:, 1].copy()
+    return uv
+
+
+def points_in_view(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform([20, 20], [K.width - 20, K.height - 20], (n, 2))
+    z = rng.uniform(0.8, 3.0, n)
+    return np.column_stack([(uv[:, 0] - K.cx) / K.fx * z, (uv[:, 1] - K.cy) / K.fy * z, z])
+
+
+def test_row_offsets_are_zero_at_the_middle_row_and_span_the_readout() -> None:
+    tau = row_offsets_s([0.0, 120.0, 240.0], 240, 0.028)
+    np.testing.assert_allclose(tau, [-0.014, 0.0, 0.014])
+
+
+@pytest.mark.parametrize("distortion", [(), (0.26, -0.95, -0.005, 0.003, 1.16)])
+def test_deskewed_pixels_are_the_global_shutter_projection(distortion: tuple[float, ...]) -> None:
+    """Known answer: the rolling-shutter pixels of a turning camera, de-skewed, are the pinhole
+    projection at the middle row's pose (pure rotation, constant rate: exact)."""
+    Kd = CameraIntrinsics(K.width, K.height, K.fx, K.fy, K.cx, K.cy, distortion=distortion)
+    X = points_in_view(40, 1)
+    seen = rolling_observation(Kd, X, KINECT_READOUT_S, OMEGA)
+    truth = np.column_stack([K.fx * X[:, 0] / X[:, 2] + K.cx, K.fy * X[:, 1] / X[:, 2] + K.cy])
+    skew = np.linalg.norm(seen - truth, axis=1) if not distortion else None
+    if skew is not None:  # the effect is real: several pixels at the top and bottom rows
+        assert skew.max() > 3.0
+    np.testing.assert_allclose(deskew_pixels(Kd, seen, KINECT_READOUT_S, OMEGA), truth, atol=1e-6)
+    # no readout or no rotation: only the lens distortion is removed
+    if not distortion:
+        np.testing.assert_allclose(deskew_pixels(K, seen, 0.0, OMEGA), seen, atol=1e-9)
+        np.testing.assert_allclose(deskew_pixels(K, seen, 0.028, np.zeros(3)), seen, atol=1e-9)
+
+
+def test_deskewed_points_are_the_middle_rows_points() -> None:
+    X = points_in_view(30, 2)
+    seen = rolling_observation(K, X, KINECT_READOUT_S, OMEGA)
+    tau = row_offsets_s(seen[:, 1], K.height, KINECT_READOUT_S)
+    measured = np.array([so3_exp(OMEGA * t).T @ x for x, t in zip(X, tau, strict=True)])
+    np.testing.assert_allclose(
+        deskew_points(K, seen, measured, KINECT_READOUT_S, OMEGA), X, atol=1e-12
+    )
+
+
+# -- orb-vo on rendered rolling-shutter images
+
+READOUT_S = 0.030
+BANDS = 16  # rows rendered at one pose each
+
+
+def turn(t: float) -> np.ndarray:
+    """The camera's rotation at ``t`` [s]: about a fixed axis, its rate swinging as a hand-held
+    camera's does, ``|OMEGA| cos(2 pi t / 0.8 s)`` (like fr1_rpy's, up to 1.6 rad/s)."""
+    period = 0.8
+    angle = np.linalg.norm(OMEGA) * period / (2 * math.pi) * math.sin(2 * math.pi * t / period)
+    return so3_exp(OMEGA / np.linalg.norm(OMEGA) * angle)
+
+
+@pytest.fixture(scope="module")
+def turning() -> list[tuple[RGBDFrame, np.ndarray]]:
+    """320x240 frames of the default scene at 30 Hz, the camera turning (:func:`turn`), each image
+    read by a rolling shutter of 30 ms (16 bands of rows, each rendered at its own time), with
+    the true pose of its middle row."""
+    renderer = Renderer(build_scene(), K, SensorModel.ideal())
+    T0 = np.asarray(plan_scenario("slow-static", 4.0, 0).path.sample(np.array([0.0])).poses()[0])
+    rows = K.height // BANDS
+    out = []
+    for k in range(12):
+        t_mid = k / 30.0
+        mid = np.eye(4)
+        mid[:3, :3] = turn(t_mid)
+        rgb = np.zeros((K.height, K.width, 3), np.uint8)
+        depth = np.zeros((K.height, K.width), np.float32)
+        for b in range(BANDS):
+            tau = float(row_offsets_s(b * rows + rows / 2.0, K.height, READOUT_S))
+            step = np.eye(4)
+            step[:3, :3] = turn(t_mid + tau)
+            r = renderer.render(T0 @ step)
+            rgb[b * rows : (b + 1) * rows] = r.rgb[b * rows : (b + 1) * rows]
+            depth[b * rows : (b + 1) * rows] = r.depth_m[b * rows : (b + 1) * rows]
+        out.append((RGBDFrame(round(t_mid * 1e9), rgb, depth, K), mid))
+    return out
+
+
+def rotation_errors(readout_ms: float, frames: list[tuple[RGBDFrame, np.ndarray]]) -> np.ndarray:
+    loc = build_localizer("orb-vo", {"readout_ms": readout_ms}, LocalizerContext(intrinsics=K))
+    errors = []
+    for frame, truth in frames:
+        e = loc.update_frame(frame)
+        assert e.status is Status.TRACKING
+        errors.append(np.linalg.norm(so3_log(truth[:3, :3].T @ e.T_world_cam[:3, :3])))
+    return np.degrees(np.array(errors))
+
+
+def test_orb_vo_with_the_readout_tracks_a_rolling_shutter_camera(
+    turning: list[tuple[RGBDFrame, np.ndarray]],
+) -> None:
+    """A global-shutter model drifts on rolling-shutter images of a camera whose rate changes
+    (the skew of the keyframe and of the frame differ); with the readout time it keeps the
+    middle row's pose."""
+    corrected = rotation_errors(READOUT_S * 1e3, turning)
+    uncorrected = rotation_errors(0.0, turning)
+    # measured: at most 0.19 deg corrected; uncorrected 2.6 deg after 11 frames, and growing
+    assert corrected.max() < 0.3, corrected
+    assert uncorrected[-1] > 5.0 * corrected.max(), (uncorrected, corrected)
+
+
+# -- the readout a log gives
+
+
+def test_the_readout_comes_from_the_log_unless_configured(tmp_path: Path) -> None:
+    from vico.datasets.sim.generate import GenerateOptions, generate_log
+
+    tum = tmp_path / "rgbd_dataset_freiburg1_desk"
+    rendered = tmp_path / "rendered.mcap"
+    frames = write_tiny_tum(tum)
+    assert frames == 3
+    with open_log(tum) as log:
+        context = LocalizerContext.from_log(log)
+    assert context.colour_readout_s == KINECT_READOUT_S
+    assert "Kinect v1" in (context.colour_readout_source or "")
+    assert build_localizer("orb-vo", {}, context).readout_s == KINECT_READOUT_S  # type: ignore[attr-defined]
+    assert build_localizer("orb-vo", {"readout_ms": 0}, context).readout_s == 0.0  # type: ignore[attr-defined]
+    assert build_localizer("orb-vo", {"readout_ms": 12.5}, context).readout_s == 0.0125  # type: ignore[attr-defined]
+    # a TUM folder of another camera does not say
+    other = tmp_path / "my_recording"
+    write_tiny_tum(other)
+    with open_log(other) as log:
+        assert log.colour_readout()[0] is None
+        assert build_localizer("orb-vo", {}, LocalizerContext.from_log(log)).readout_s == 0.0  # type: ignore[attr-defined]
+    # vico's renders are a global shutter
+    generate_log(rendered, GenerateOptions("slow-static", duration_s=0.2, width=160, height=120))
+    with open_log(rendered) as log:
+        assert log.colour_readout() == (0.0, "vico's renderer (a global shutter)")
+    with pytest.raises(LocalizerError, match="readout_ms"):
+        build_localizer("orb-vo", {"readout_ms": math.inf}, context)
+    assert isinstance(build_localizer("orb-vo", {}, context), OrbVoLocalizer)
+
+
+def write_tiny_tum(folder: Path) -> int:
+    """A TUM RGB-D folder of three black 64x48 frames (only its layout matters here)."""
+    (folder / "rgb").mkdir(parents=True)
+    (folder / "depth").mkdir()
+    rgb_lines, depth_lines = [], []
+    for i in range(3):
+        stamp = f"{1000 + i / 30:.6f}"
+        cv2.imwrite(str(folder / "rgb" / f"{stamp}.png"), np.zeros((48, 64, 3), np.uint8))
+        cv2.imwrite(str(folder / "depth" / f"{stamp}.png"), np.full((48, 64), 5000, np.uint16))
+        rgb_lines.append(f"{stamp} rgb/{stamp}.png")
+        depth_lines.append(f"{stamp} depth/{stamp}.png")
+    (folder / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
+    (folder / "depth.txt").write_text("\n".join(depth_lines) + "\n")
+    return 3
+
+
+TUM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "tum"
+
+
+@pytest.mark.skipif(not TUM.is_dir(), reason=f"the real TUM RGB-D subsets are not at {TUM}")
+@pytest.mark.parametrize("step", [1, 2])
+def test_the_readout_halves_orb_vo_error_on_real_fast_rotation(tmp_path: Path, step: int) -> None:
+    """The first 60 frames of fr1_rpy (a Kinect v1 turning at up to 2.7 rad/s): with the
+    folder's readout (28 ms) orb-vo's ATE is at most 0.7 of the global-shutter model's
+    (measured 1.36 against 3.07 cm every frame, 1.27 against 3.00 every 2nd)."""
+    from vico.datasets.reader_tum import write_frame_subset
+    from vico.replay.pipeline import run_localizer
+    from vico.reports import EvalOptions, evaluate
+
+    name = "rgbd_dataset_freiburg1_rpy_first90"
+    folder = write_frame_subset(TUM / name, tmp_path / f"{name}_every{step}", step, 60)
+    ates = []
+    for readout_ms in (-1.0, 0.0):
+        with open_log(folder) as log:
+            gt = log.ground_truth()
+            loc = build_localizer(
+                "orb-vo", {"readout_ms": readout_ms}, LocalizerContext.from_log(log)
+            )
+            run = run_localizer(log, loc)
+        assert all(e.status is Status.TRACKING for e in run.estimates)
+        metrics = evaluate(gt, run.estimates, EvalOptions(align="se3")).to_metrics()  # type: ignore[arg-type]
+        ates.append(float(metrics["ape"]["trans_part"]["rmse"]))
+    assert ates[0] < 0.7 * ates[1], ates
