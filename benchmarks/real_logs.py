@@ -17,7 +17,11 @@ recomputed with evo from the estimate files and the ground-truth file (they must
 1e-6 m). The estimates (TUM files) and the rows (``rows.json``, ``table.md``) go to ``--out``.
 
     .venv/bin/python benchmarks/real_logs.py [--data DIR] [--localizers a,b] [--skips 1,2,3]
-        [--out DIR] [--no-peer] [--write-results]
+        [--out DIR] [--no-peer] [--no-readout-sweep] [--write-results]
+
+orb-vo also runs on every copy at each rolling-shutter readout of ``READOUTS_MS``
+(``readout_ms``; its default is the folder's, 28 ms for a freiburg folder), unless
+``--no-readout-sweep``: the table shows how much of its accuracy depends on that one figure.
 
 With ``--write-results`` the table replaces the ``Real recordings (TUM RGB-D)`` section of
 ``benchmarks/RESULTS.md`` (``make bench`` passes it).
@@ -50,6 +54,9 @@ EVO_TOLERANCE_M = 1e-6
 #: Shifts of the estimates' stamps [ms] at which the every-frame runs' ATE is also given: how
 #: far the camera's clock may sit from the motion capture's.
 SHIFTS_MS = (-30, -20, -10, 0, 10)
+#: orb-vo's rolling-shutter readouts [ms] of the sweep (28: the Kinect default; 0: a global
+#: shutter; 33: the whole frame period).
+READOUTS_MS = (0.0, 10.0, 20.0, 28.0, 33.0)
 
 
 #: Files of a TUM folder linked into its frame-skipped copies.
@@ -122,6 +129,17 @@ def shifted_ates(reference: Any, estimates: list[Any]) -> dict[int, float]:
     return out
 
 
+def readout_markdown(sweep: dict[tuple[str, int], dict[float, float]]) -> str:
+    """The readout sweep's table: a row per readout, a column per sequence and skip."""
+    keys = list(sweep)
+    head = "| readout [ms] | " + " | ".join(f"{s} every {k}" for s, k in keys) + " |"
+    lines = [head, "| ---: | " + " | ".join("---:" for _ in keys) + " |"]
+    for ms in READOUTS_MS:
+        cells = " | ".join(_cm(sweep[key].get(ms, math.nan)) for key in keys)
+        lines.append(f"| {ms:g} | {cells} |")
+    return "\n".join(lines)
+
+
 def shift_markdown(rows: list[dict[str, Any]]) -> str:
     """The every-frame runs' ATE [cm] at each stamp shift, and the shift of the least."""
     lines = [
@@ -187,8 +205,10 @@ def evo_score(gt_file: Path, est_file: Path) -> tuple[float, float]:
     return ate, float(rpe.get_statistic(metrics.StatisticsType.rmse))
 
 
-def run_vico(folder: Path, name: str, progress: Callable[[], None]) -> dict[str, Any]:
-    """One vico localizer on one folder: estimates and timing."""
+def run_vico(
+    folder: Path, name: str, progress: Callable[[], None], config: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """One vico localizer on one folder (its default config, or ``config``): estimates and timing."""
     from vico.datasets.logs import open_log
     from vico.localizers import LocalizerContext, ReportFrame, build_localizer
     from vico.replay.pipeline import first_frame_stamp, pose_at, run_localizer
@@ -196,7 +216,7 @@ def run_vico(folder: Path, name: str, progress: Callable[[], None]) -> dict[str,
     with open_log(folder) as log:
         reference = log.ground_truth()
         assert reference is not None, f"{folder}: no ground truth"
-        localizer = build_localizer(name, {}, LocalizerContext.from_log(log))
+        localizer = build_localizer(name, config or {}, LocalizerContext.from_log(log))
         initial = None
         if localizer.reports_in is ReportFrame.ODOMETRY:
             stamp = first_frame_stamp(log)
@@ -315,6 +335,11 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=OUT, help="folder for estimates and rows")
     parser.add_argument("--no-peer", action="store_true", help="leave stock Open3D out")
     parser.add_argument(
+        "--no-readout-sweep",
+        action="store_true",
+        help="leave out orb-vo's runs at other rolling-shutter readouts",
+    )
+    parser.add_argument(
         "--write-results", action="store_true", help="replace the section of RESULTS.md"
     )
     args = parser.parse_args()
@@ -345,6 +370,7 @@ def main() -> int:
 
     rows: list[dict[str, Any]] = []
     evo_checks: list[tuple[str, float, float, float, float]] = []
+    sweep: dict[tuple[str, int], dict[float, float]] = {}
     t_start = time.perf_counter()
     with (
         tempfile.TemporaryDirectory(prefix="vico-real-logs-") as tmp,
@@ -404,6 +430,15 @@ def main() -> int:
                         flush=True,
                     )
                     bar.advance(task)
+                if "orb-vo" in names and not args.no_readout_sweep:
+                    sweep[(short_name(folder), k)] = {}
+                    for ms in READOUTS_MS:
+                        bar.update(
+                            task, current=f"{short_name(folder)} every {k}: orb-vo {ms:g} ms"
+                        )
+                        result = run_vico(copy, "orb-vo", lambda: None, {"readout_ms": ms})
+                        ate, _, _ = score(result["reference"], result["estimates"])
+                        sweep[(short_name(folder), k)][ms] = ate
     seconds = time.perf_counter() - t_start
 
     table = markdown(rows)
@@ -422,6 +457,10 @@ def main() -> int:
     print()
     print(shifts)
     print()
+    readouts = readout_markdown(sweep) if sweep else ""
+    if readouts:
+        print(readouts)
+        print()
     print("\n".join(evo_lines))
     print(f"{len(rows)} runs in {seconds:.0f} s; estimates and rows in {args.out}")
     (args.out / "rows.json").write_text(json.dumps(rows, indent=1, default=float) + "\n")
@@ -454,6 +493,12 @@ def main() -> int:
             "clock disagree by about that much, an error in the recording that no localizer "
             "can remove. The table above scores the stamps as recorded.\n\n" + shifts
         )
+        if readouts:
+            body += (
+                "\n\norb-vo's ATE [cm] with other rolling-shutter readouts of the colour camera "
+                "(`--localizer-set orb-vo.readout_ms=MS`; the table above uses the folders' 28 ms, "
+                "a Kinect v1's; 0 is a global shutter, 33 the whole frame period):\n\n" + readouts
+            )
         update_section("real_logs", body)
     return 0 if agree else 1
 

@@ -19,6 +19,25 @@ keyframes chosen by how many of their points the predicted view sees (covisibili
 too: as good on fr1_xyz, worse on fr1_rpy (3.8 to 4.2 cm, 97 % tracked every 3rd frame), where
 the older keyframes' poses have drifted from the recent ones.
 
+The colour cameras of consumer RGB-D sensors have a rolling shutter: their rows are read one
+after the other over the readout time (``readout_ms``; by default what the log says, see
+:meth:`~vico.datasets.logs.Log.colour_readout`: 28 ms for the Kinect v1 / Xtion of the TUM
+freiburg folders, 0 for vico's renders). A turning camera then sees each row from a slightly
+different orientation, and a global-shutter PnP is biased by several pixels at the top and
+bottom rows. With a readout, the matched pixels are de-skewed to the middle row's pose
+(:mod:`.rolling_shutter`) with the motion model's angular rate, and once more, before the final
+refinement, with the rate from the last accepted pose to this frame's PnP pose; a keyframe's
+map points are de-skewed with its own rate, the first keyframe's once the first step has given
+one. On the real TUM subsets (every frame / every 2nd / every 3rd) this took orb-vo from 3.65 /
+2.86 / 3.25 to 1.48 / 1.52 / 1.49 cm on fr1_rpy (up to 2.7 rad/s) and from 1.06 / 0.97 / 1.02 to
+0.79 / 0.71 / 0.80 cm on fr1_xyz. Every readout from 10 to 28 ms gave 1.2 to 2.4 cm on fr1_rpy
+and 0.64 to 0.86 cm on fr1_xyz (``benchmarks/real_logs.py``'s sweep), so the gain does not hang
+on one fitted figure; 33 ms, the whole frame period, over-corrects (3.7 cm on fr1_rpy, every
+frame). A second de-skew and refine round was worse: it feeds the pose's noise back into the
+rate. The same correction of
+whole images for ``rgbd-odometry`` (its dense terms de-skewed with the motion model's rate)
+was tried and not kept: better on some of those runs, much worse on others.
+
 After a rejected frame (``PREDICTED``, then ``LOST``: the shared skeleton of :mod:`.odometry`)
 the next frames are tried against the recent keyframes from the motion model's guess and, if
 that fails, re-localized: like PTAM, all stored keyframes are ranked by the difference of small
