@@ -354,10 +354,11 @@ def test_real_freiburg1_folder_through_a_symlink(
 
 
 def test_inspect_says_which_shutter_the_colour_camera_has(
-    linked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    linked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], constant_localizer: Path
 ) -> None:
     """A freiburg folder (through the same naming rule as its intrinsics) is a Kinect's rolling
-    shutter; a log that does not say is reported as not known."""
+    shutter, in inspect and in a replay's results; a log that does not say is reported as not
+    known."""
     summary = inspect_json(capsys, str(linked))
     assert summary["colour_readout"]["seconds"] == 0.028
     assert "Kinect v1" in summary["colour_readout"]["source"]
@@ -367,3 +368,9 @@ def test_inspect_says_which_shutter_the_colour_camera_has(
     assert inspect_json(capsys, str(plain_folder))["colour_readout"]["seconds"] is None
     assert main(["inspect", str(plain_folder)]) == 0
     assert "orb-vo assumes a global shutter" in plain(capsys.readouterr().out)
+    out = tmp_path / "out"
+    summary = replayed_summary(linked, out, constant_localizer)
+    assert summary["colour_readout"]["seconds"] == 0.028
+    (folder,) = out.glob("*/constant")
+    config = json.loads((folder / "config.json").read_text())
+    assert config["colour_readout"] == summary["colour_readout"]
