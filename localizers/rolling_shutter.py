@@ -6,10 +6,10 @@ time* ``t_r`` (first row to last). Row ``v`` of an image of ``H`` rows is theref
 camera's pose when its middle row was read. A camera turning at the body-frame rate
 ``omega`` [rad/s] has turned by ``exp(omega tau)`` between the middle row and row ``v``, so a
 bearing ``b`` measured in row ``v`` is the bearing ``exp(omega tau) b`` in the middle row's
-camera frame; a point at depth is rotated the same way (the camera's travel within a frame,
-a few millimetres at hand-held speeds, is left out: Duchamp et al. 2015, "A rolling shutter
-compliant method for localisation and reconstruction", show that the rotational part carries
-the distortion).
+camera frame; a point at depth is rotated the same way. The camera's travel within a frame, a
+millimetre or two at hand-held speeds, is left out: the rotation-only model that Duchamp et al.
+(VISAPP 2015, "A rolling shutter compliant method for localisation and reconstruction") find a
+good compromise between the full rolling-shutter model and the global-shutter one.
 
 At 1 rad/s and ``t_r`` = 28 ms the top and bottom rows of a 640 x 480 Kinect image are 14 ms
 away from the middle and shifted by about +-7 px against a global-shutter image: more than a
