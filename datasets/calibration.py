@@ -64,6 +64,7 @@ from .yaml12 import YAML_ERRORS, load_yaml
 __all__ = [
     "IMU_NOISE_KEYS",
     "INTRINSICS_PRESETS",
+    "KINECT_READOUT_S",
     "PRESET_SIZE",
     "ROS_DEFAULT_INTRINSICS",
     "check_rigid",
@@ -78,6 +79,13 @@ __all__ = [
 
 #: Image size of the preset calibrations (the Kinect's colour camera) [px].
 PRESET_SIZE = (640, 480)
+
+#: Readout time of the colour camera of a Kinect v1 / Asus Xtion at 640 x 480 and 30 Hz [s]:
+#: the readout Kerl, Stueckler and Cremers (ICCV 2015, "Dense continuous-time tracking and
+#: mapping with rolling shutter RGB-D cameras", from the group behind the TUM RGB-D
+#: benchmark) give the rolling-shutter RGB-D camera of their simulated sequences, a little
+#: under the 33 ms frame period.
+KINECT_READOUT_S = 0.028
 
 #: Colour-camera calibrations published with the TUM RGB-D benchmark, for 640x480 images.
 INTRINSICS_PRESETS: dict[str, CameraIntrinsics] = {

@@ -25,7 +25,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import codecs
-from .calibration import INTRINSICS_PRESETS, ROS_DEFAULT_INTRINSICS, fit_intrinsics
+from .calibration import (
+    INTRINSICS_PRESETS,
+    KINECT_READOUT_S,
+    ROS_DEFAULT_INTRINSICS,
+    fit_intrinsics,
+)
 from .errors import DataError, LogError
 from .fileio import read_text
 from .logs import Item, Log, LogOptions, StreamKind, TopicInfo
@@ -178,10 +183,8 @@ class TumLog(Log):
     def colour_readout(self) -> tuple[float | None, str]:
         """The TUM RGB-D benchmark's freiburg folders were recorded with a Kinect v1 (freiburg1,
         freiburg2) or an Asus Xtion (freiburg3): rolling-shutter colour cameras
-        (:data:`~vico.localizers.rolling_shutter.KINECT_READOUT_S`)."""
+        (:data:`~vico.datasets.calibration.KINECT_READOUT_S`)."""
         if self._preset is not None:
-            from vico.localizers.rolling_shutter import KINECT_READOUT_S
-
             name, why = self._preset
             return KINECT_READOUT_S, f"Kinect v1 / Xtion colour camera ({name}, {why})"
         return super().colour_readout()

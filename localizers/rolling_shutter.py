@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vico.datasets.calibration import KINECT_READOUT_S
 from vico.datasets.types import CameraIntrinsics
 
 from .clouds import normalized_rays
@@ -28,13 +29,6 @@ from .clouds import normalized_rays
 __all__ = ["KINECT_READOUT_S", "deskew_bearings", "deskew_pixels", "deskew_points", "row_offsets_s"]
 
 F64 = NDArray[np.float64]
-
-#: Readout time of the colour camera of a Kinect v1 / Asus Xtion at 640 x 480 and 30 Hz [s]:
-#: the readout Kerl, Stueckler and Cremers (ICCV 2015, "Dense continuous-time tracking and
-#: mapping with rolling shutter RGB-D cameras", from the group behind the TUM RGB-D
-#: benchmark) give the rolling-shutter RGB-D camera of their simulated sequences, a little
-#: under the 33 ms frame period.
-KINECT_READOUT_S = 0.028
 
 
 def row_offsets_s(v_px: ArrayLike, height: int, readout_s: float) -> F64:
