@@ -34,9 +34,9 @@ one. On the real TUM subsets (every frame / every 2nd / every 3rd) this took orb
 and 0.64 to 0.86 cm on fr1_xyz (``benchmarks/real_logs.py``'s sweep), so the gain does not hang
 on one fitted figure; 33 ms, the whole frame period, over-corrects (3.7 cm on fr1_rpy, every
 frame). A second de-skew and refine round was worse: it feeds the pose's noise back into the
-rate. The same correction of
-whole images for ``rgbd-odometry`` (its dense terms de-skewed with the motion model's rate)
-was tried and not kept: better on some of those runs, much worse on others.
+rate. The same correction of whole images for ``rgbd-odometry`` (its dense terms de-skewed with
+the motion model's rate) was tried and not kept: better on some of those runs, much worse on
+others.
 
 After a rejected frame (``PREDICTED``, then ``LOST``: the shared skeleton of :mod:`.odometry`)
 the next frames are tried against the recent keyframes from the motion model's guess and, if
@@ -382,9 +382,8 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         dist: F64 | None = K.distortion_coefficients
         rolling = self.readout_s > 0.0
         uv_seen = uv
-        if (
-            rolling
-        ):  # undistorted pinhole pixels at the middle row's pose, from the motion model's rate
+        if rolling:
+            # undistorted pinhole pixels at the middle row's pose, from the motion model's rate
             uv = deskew_pixels(
                 K, uv_seen, self.readout_s, np.zeros(3) if relocalized else self._rate()
             )
