@@ -44,6 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from vico.datasets.errors import ConfigError, ControlError, VicoError
+from vico.datasets.logs import METADATA_SCENARIO
 
 from .config import ControlConfig
 from .limits import STATE_CODES, TaskLimitSphere, TaskState
@@ -89,9 +90,6 @@ _AXES = np.array(
 _AXIS_NAMES = ("+z", "-z", "+y", "-y", "+x", "-x")
 #: Below this length the mean of the cameras' ``-y_c`` gives no up (the y axes average out).
 _MIN_UP_NORM = 0.2
-#: The metadata record of vico's synthetic logs (``vico.datasets.sim.generate.METADATA_SCENARIO``;
-#: not imported from there, which would load the renderer).
-_SCENARIO_RECORD = "vico.scenario"
 #: Coarse grid: shoulder offsets up to one sphere radius from the task points' centre in steps of
 #: ``radius / _COARSE_STEPS``, on at most :data:`_COARSE_POSES` of the poses (evenly spaced);
 #: then :data:`_REFINEMENTS` finer grids of ``+-1`` step each on all the evaluated poses, the
@@ -174,7 +172,7 @@ def _rigid(value: Any, what: str) -> F64:
 
 
 def _scenario_record(log: Log) -> dict[str, str] | None:
-    return log.metadata().get(_SCENARIO_RECORD)
+    return log.metadata().get(METADATA_SCENARIO)
 
 
 def robot_base_from_log(log: Log) -> F64 | None:

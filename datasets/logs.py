@@ -162,6 +162,7 @@ _FRAME_NEXT = 1
 METADATA_MARKER_MAP = "vico.marker_map"  # {"yaml": <MarkerMap YAML>}
 METADATA_T_CAM_IMU = "vico.T_cam_imu"  # {"matrix": <JSON 4x4 rows>}
 METADATA_INFO = "vico.info"  # free-form {str: str}
+METADATA_SCENARIO = "vico.scenario"  # vico's synthetic logs: scenario and every parameter
 
 
 _Ready = tuple[int, int, int, Callable[[], "RGBDFrame | ImuSample"]]  # stamp, order, seq, make
@@ -553,6 +554,7 @@ class Log(abc.ABC):
         start, end = self.time_range_ns()
         duration = max(0.0, (end - start) * 1e-9)
         streams = self.streams()
+        readout_s, readout_source = self.colour_readout()
         topics = []
         for t in self.topics():
             rate = t.count / duration if duration > 0 and t.count > 1 else None
@@ -590,7 +592,7 @@ class Log(abc.ABC):
             "images": images,
             "intrinsics": intr,
             "intrinsics_source": self.intrinsics_source(),
-            "colour_readout": dict(zip(("seconds", "source"), self.colour_readout(), strict=True)),
+            "colour_readout": {"seconds": readout_s, "source": readout_source},
             "ground_truth": streams.get(StreamKind.GROUND_TRUTH),
             "marker_map": None
             if marker_map is None

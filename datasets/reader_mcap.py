@@ -32,7 +32,7 @@ from mcap.summary import Summary
 
 from .errors import LogError, VicoError, describe_exception
 from .librealsense import split_ros1_image
-from .logs import LogOptions
+from .logs import METADATA_SCENARIO, LogOptions
 from .reader_ros import RawMessage, RosLog
 from .rosmsg import (
     COMPRESSED_TYPES,
@@ -233,7 +233,7 @@ class McapLog(RosLog):
 
     def colour_readout(self) -> tuple[float | None, str]:
         """0 for vico's renders (every pixel of an image is drawn at its stamp's pose)."""
-        if "generator" in self.metadata().get("vico.scenario", {}):
+        if "generator" in self.metadata().get(METADATA_SCENARIO, {}):
             return 0.0, "vico's renderer (a global shutter)"
         return super().colour_readout()
 

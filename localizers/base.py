@@ -211,7 +211,9 @@ def imu_noise_from_log(log: Log) -> dict[str, float] | None:
     filter can be tuned to)."""
     import json
 
-    record = log.metadata().get("vico.scenario")
+    from vico.datasets.logs import METADATA_SCENARIO
+
+    record = log.metadata().get(METADATA_SCENARIO)
     text = record.get("imu") if record is not None else None
     if text is None:
         return None

@@ -231,6 +231,12 @@ class Motion:
         """Seconds from the last accepted pose to ``stamp_ns`` (0 before the first)."""
         return 0.0 if self.last is None else (stamp_ns - self.last_stamp_ns) * 1e-9
 
+    def body_rate(self) -> F64 | None:
+        """The angular velocity [rad/s] in the camera (body) frame over the last step, or ``None``."""
+        if self.last is None or self.delta is None or self.step_ns <= 0:
+            return None
+        return so3_log(self.delta[:3, :3]) / (self.step_ns * 1e-9)
+
     def velocity(self) -> tuple[F64, F64] | None:
         """``(v [m/s], omega [rad/s])`` in the world frame over the last step, or ``None``."""
         if self.last is None or self.delta is None or self.step_ns <= 0:

@@ -503,10 +503,8 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
     # -- rolling shutter
     def _rate(self) -> F64:
         """Body-frame angular velocity [rad/s] of the motion model's last step (zero before one)."""
-        motion = self._motion
-        if motion.delta is None or motion.step_ns <= 0:
-            return np.zeros(3)
-        return so3_log(motion.delta[:3, :3]) / (motion.step_ns * 1e-9)
+        rate = self._motion.body_rate()
+        return np.zeros(3) if rate is None else rate
 
     def _first_points(self, rate: F64) -> F64:
         """The first keyframe's map points de-skewed with the body rate ``rate``."""

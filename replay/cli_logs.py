@@ -77,15 +77,15 @@ def print_summary(summary: dict[str, Any]) -> None:
     readout = summary.get("colour_readout")
     if readout is not None and summary["detected"].get("rgb"):
         seconds, why = readout["seconds"], readout["source"]
-        detected.add_row(
-            "colour shutter",
-            Text(
+        if seconds is None:
+            shutter = (
                 f"{why}: orb-vo assumes a global shutter (--localizer-set readout_ms=MS sets one)"
-                if seconds is None
-                else ("global" if seconds == 0 else f"rolling, readout {seconds * 1e3:g} ms")
-                + f" ({why})"
-            ),
-        )
+            )
+        elif seconds == 0:
+            shutter = f"global ({why})"
+        else:
+            shutter = f"rolling, readout {seconds * 1e3:g} ms ({why})"
+        detected.add_row("colour shutter", Text(shutter))
     mm = summary["marker_map"]
     detected.add_row(
         "marker map", "none" if mm is None else f"{mm['markers']} markers, ids {mm['ids']}"

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ScenarioError, VicoError
+from ..logs import METADATA_SCENARIO
 from ..memory import retained_heap
 from ..types import CameraIntrinsics
 from .imu import DEFAULT_T_CAM_IMU, ImuModel, synthesize_imu
@@ -56,7 +57,6 @@ IMU_FRAME_ID = "imu"
 WORLD_FRAME = "world"
 GT_CHILD_FRAME = "camera_gt"
 #: Metadata record with the scenario, seed, sizes, rates, sensor and IMU parameters (flat strings).
-METADATA_SCENARIO = "vico.scenario"
 #: Log start time [ns]: 2023-11-14T22:13:20Z (real-looking, non-zero stamps).
 DEFAULT_START_NS = 1_700_000_000_000_000_000
 MAX_SIDE_PX = 4096

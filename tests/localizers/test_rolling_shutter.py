@@ -161,8 +161,7 @@ def test_the_readout_comes_from_the_log_unless_configured(tmp_path: Path) -> Non
 
     tum = tmp_path / "rgbd_dataset_freiburg1_desk"
     rendered = tmp_path / "rendered.mcap"
-    frames = write_tiny_tum(tum)
-    assert frames == 3
+    write_tiny_tum(tum)
     with open_log(tum) as log:
         context = LocalizerContext.from_log(log)
     assert context.colour_readout_s == KINECT_READOUT_S
@@ -185,7 +184,7 @@ def test_the_readout_comes_from_the_log_unless_configured(tmp_path: Path) -> Non
     assert isinstance(build_localizer("orb-vo", {}, context), OrbVoLocalizer)
 
 
-def write_tiny_tum(folder: Path) -> int:
+def write_tiny_tum(folder: Path) -> None:
     """A TUM RGB-D folder of three black 64x48 frames (only its layout matters here)."""
     (folder / "rgb").mkdir(parents=True)
     (folder / "depth").mkdir()
@@ -198,7 +197,6 @@ def write_tiny_tum(folder: Path) -> int:
         depth_lines.append(f"{stamp} depth/{stamp}.png")
     (folder / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
     (folder / "depth.txt").write_text("\n".join(depth_lines) + "\n")
-    return 3
 
 
 TUM = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "tum"
