@@ -162,7 +162,8 @@ _FRAME_NEXT = 1
 METADATA_MARKER_MAP = "vico.marker_map"  # {"yaml": <MarkerMap YAML>}
 METADATA_T_CAM_IMU = "vico.T_cam_imu"  # {"matrix": <JSON 4x4 rows>}
 METADATA_INFO = "vico.info"  # free-form {str: str}
-METADATA_SCENARIO = "vico.scenario"  # vico's synthetic logs: scenario and every parameter
+#: vico's synthetic logs: the scenario, seed, sizes, rates, sensor and IMU parameters (flat strings)
+METADATA_SCENARIO = "vico.scenario"
 
 
 _Ready = tuple[int, int, int, Callable[[], "RGBDFrame | ImuSample"]]  # stamp, order, seq, make

@@ -35,6 +35,7 @@ __all__ = [
     "open3d_threads",
     "require_intrinsics",
     "rigid",
+    "rt_to_T",
     "stride_for_width",
 ]
 
@@ -246,6 +247,16 @@ class Motion:
         v = (self.last[:3, 3] - T_prev[:3, 3]) / dt
         omega = T_prev[:3, :3] @ so3_log(self.delta[:3, :3]) / dt
         return v, omega
+
+
+def rt_to_T(rvec: ArrayLike, tvec: ArrayLike) -> F64:
+    """``T_cam_x`` of OpenCV's rotation vector and translation (``solvePnP``'s pose of ``x``)."""
+    import cv2
+
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0]
+    T[:3, 3] = np.asarray(tvec, dtype=float).reshape(3)
+    return T
 
 
 def constant_velocity(T_world_last: F64, delta: F64 | None, step_ns: int, elapsed_ns: int) -> F64:

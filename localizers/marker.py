@@ -30,6 +30,7 @@ from vico.datasets.types import (
 
 from .aruco import CornerRefinement, Detection, MarkerDetector, Region
 from .base import LocalizerContext, Need, ReportFrame
+from .clouds import rt_to_T
 from .uncertainty import pose_error
 
 __all__ = [
@@ -247,16 +248,6 @@ def variance_factor(
     return chi2 / dof if chi2 > gate[dof] else 1.0
 
 
-def _rt_to_T(rvec: F64, tvec: F64) -> F64:
-    """``T_cam_x`` of OpenCV's rotation vector and translation."""
-    import cv2
-
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=float).reshape(3, 1))[0]
-    T[:3, 3] = np.asarray(tvec, dtype=float).reshape(3)
-    return T
-
-
 def _projections(T_world_cam: F64, points_world: F64, intrinsics: CameraIntrinsics) -> F64:
     """Pinhole projections ``(S, N, 2)`` of world points under ``S`` camera poses ``(S, 4, 4)``."""
     R = T_world_cam[:, :3, :3]
@@ -407,8 +398,7 @@ class MarkerPoseSolver:
             return None
         errs = [float(e) for e in np.asarray(errors).reshape(-1)]
         poses = tuple(
-            marker.T_world_marker
-            @ invert_pose(_rt_to_T(np.asarray(r, float), np.asarray(t, float)))
+            marker.T_world_marker @ invert_pose(rt_to_T(r, t))
             for r, t in zip(rvecs, tvecs, strict=True)
         )
         if not math.isfinite(errs[0]) or errs[0] > self.config.max_reprojection_px:
@@ -485,7 +475,7 @@ class MarkerPoseSolver:
             rvec0 = cv2.Rodrigues(np.ascontiguousarray(T_cw[:3, :3]))[0]
             tvec0 = T_cw[:3, 3].reshape(3, 1).copy()
             rvec, tvec = cv2.solvePnPRefineLM(pts, pix, self._K, self._zero, rvec0, tvec0)
-            T0 = invert_pose(_rt_to_T(np.asarray(rvec, float), np.asarray(tvec, float)))
+            T0 = invert_pose(rt_to_T(rvec, tvec))
             rms = self._rms(T0[None], used)[0]
             keep = [
                 c for c, e in zip(used, rms, strict=True) if e <= self.config.max_reprojection_px

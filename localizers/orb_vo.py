@@ -62,7 +62,7 @@ from vico.datasets.geometry import invert_pose, so3_log
 from vico.datasets.types import CameraIntrinsics, PoseEstimate, RGBDFrame
 
 from .base import LocalizerContext, Need, check_config
-from .clouds import normalized_rays, rigid
+from .clouds import normalized_rays, rigid, rt_to_T
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
 from .rolling_shutter import deskew_pixels, deskew_points
 from .uncertainty import image_tiles, registration_covariances
@@ -246,12 +246,7 @@ def reprojection_information(
 
 def _pose(rvec: Any, tvec: Any) -> F64:
     """``T_world_cam`` of OpenCV's world-to-camera ``(rvec, tvec)``."""
-    import cv2
-
-    T_cw = np.eye(4)
-    T_cw[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T_cw[:3, 3] = np.asarray(tvec).reshape(3)
-    return rigid(invert_pose(T_cw))
+    return rigid(invert_pose(rt_to_T(rvec, tvec)))
 
 
 @dataclass(slots=True)
@@ -506,21 +501,26 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         rate = self._motion.body_rate()
         return np.zeros(3) if rate is None else rate
 
+    def _map_points(self, prepared: _Prepared, rate: F64) -> F64:
+        """The camera-frame points of a frame's features with depth, de-skewed with the body
+        rate ``rate`` when the camera has a rolling shutter."""
+        features = prepared.features
+        ok = np.isfinite(features.points_cam[:, 2])
+        points = features.points_cam[ok]
+        if self.readout_s > 0.0:
+            points = deskew_points(prepared.K, features.uv[ok], points, self.readout_s, rate)
+        return points
+
     def _first_points(self, rate: F64) -> F64:
         """The first keyframe's map points de-skewed with the body rate ``rate``."""
-        first = self._first_unskewed
-        assert first is not None
-        features, kf = first.features, self._keyframes[0]
-        ok = np.isfinite(features.points_cam[:, 2])
-        points = deskew_points(
-            first.K, features.uv[ok], features.points_cam[ok], self.readout_s, rate
-        )
-        return points @ kf.T_world_cam[:3, :3].T + kf.T_world_cam[:3, 3]
+        assert self._first_unskewed is not None
+        T = self._keyframes[0].T_world_cam
+        return self._map_points(self._first_unskewed, rate) @ T[:3, :3].T + T[:3, 3]
 
     def _rate_to(self, T: F64) -> F64 | None:
         """Body-frame angular velocity [rad/s] from the last accepted pose to ``T`` at this frame's stamp."""
         motion = self._motion
-        dt = (self._stamp_ns - motion.last_stamp_ns) * 1e-9
+        dt = motion.unobserved_s(self._stamp_ns)
         if motion.last is None or dt <= 0.0:
             return None
         return so3_log((invert_pose(motion.last) @ T)[:3, :3]) / dt
@@ -541,11 +541,8 @@ class OrbVoLocalizer(OdometryLocalizer[_Prepared]):
         ok = np.isfinite(features.points_cam[:, 2])
         if int(ok.sum()) < self.config.min_inliers:
             return
-        points = features.points_cam[ok]
-        if self.readout_s > 0.0:  # the frame's rate: the motion model has just accepted it
-            points = deskew_points(
-                prepared.K, features.uv[ok], points, self.readout_s, self._rate()
-            )
+        # the frame's rate: the motion model has just accepted it
+        points = self._map_points(prepared, self._rate())
         world = points @ T[:3, :3].T + T[:3, 3]
         self._keyframes.append(
             _Keyframe(

@@ -56,7 +56,6 @@ FRAME_ID = "camera_color_optical_frame"
 IMU_FRAME_ID = "imu"
 WORLD_FRAME = "world"
 GT_CHILD_FRAME = "camera_gt"
-#: Metadata record with the scenario, seed, sizes, rates, sensor and IMU parameters (flat strings).
 #: Log start time [ns]: 2023-11-14T22:13:20Z (real-looking, non-zero stamps).
 DEFAULT_START_NS = 1_700_000_000_000_000_000
 MAX_SIDE_PX = 4096
