@@ -92,8 +92,13 @@ def open3d_frame_to_frame(
     depth_trunc: float = TUM_DEPTH_TRUNC,
     threads: int = 1,
     progress: Callable[[], None] | None = None,
+    depth_time_offset_s: float = 0.0,
 ) -> PeerPoses:
     """Stock Open3D hybrid RGB-D odometry from every ``stride``-th frame to the next one.
+
+    Colour and depth are paired by nearest stamp, as TUM's ``associate.py`` pairs them (the
+    stamps as recorded: ``depth_time_offset_s`` 0; ``None`` pairs as vico does, with the
+    depth timing it measures).
 
     ``compute_rgbd_odometry(source=previous, target=current)`` returns the motion taking points
     of the previous camera frame into the current one, so ``T_world_cur = T_world_prev @
@@ -117,7 +122,7 @@ def open3d_frame_to_frame(
     out.threads = int(o3d.utility.get_max_threads())
     try:
         t_start = time.perf_counter()
-        with open_log(folder) as log:
+        with open_log(folder, depth_time_offset_s=depth_time_offset_s) as log:
             intr = log.intrinsics()
             assert intr is not None
             camera = o3d.camera.PinholeCameraIntrinsic(
@@ -161,8 +166,9 @@ def check_same_input(folder: str | Path, frames: int | None = None) -> tuple[int
     those built from the PNG files with ``o3d.io.read_image`` and the tutorial's call (the first
     ``frames``, or all).
 
-    The depth PNG of a frame is found as vico and the TUM tools pair them: one to one, in time
-    order, the nearest depth image after the one the previous frame took.
+    The depth PNG of a frame is found as the TUM tools pair them, and as the peer has vico pair
+    them (the stamps as recorded): one to one, in time order, the nearest depth image after
+    the one the previous frame took.
     """
     import open3d as o3d
 
@@ -183,7 +189,7 @@ def check_same_input(folder: str | Path, frames: int | None = None) -> tuple[int
     depth_files = listed("depth.txt")
     compared = same = 0
     first_free = 0
-    with open_log(folder) as log:
+    with open_log(folder, depth_time_offset_s=0.0) as log:
         for event in log.events(imu=False):
             if not isinstance(event, RGBDFrame) or event.rgb is None or event.depth_m is None:
                 continue

@@ -3,15 +3,18 @@
 For every TUM RGB-D folder under ``--data`` (a folder with an ``rgb.txt``) and every skip k of
 ``--skips``, the folder itself (k = 1) or a frame-skipped copy in a temporary folder
 ``<name>_every<k>`` (``vico.datasets.reader_tum.write_frame_subset``: every k-th colour frame
-and its nearest depth image, the images named by absolute path, the ground truth linked; the
-name keeps ``freiburg1``, so vico applies the same preset intrinsics). The inputs are only read.
+and the depth image exposed with it (by the depth timing vico measures on the whole folder),
+at its stamp as recorded, the images named by absolute path, the ground truth linked; the name
+keeps ``freiburg1``, so vico applies the same preset intrinsics). The inputs are only read.
 
 Each localizer of ``--localizers`` runs on each copy with its default config, starting at the
 true first pose, and so does ``stock Open3D (frame to frame)`` (``peers.open3d_frame_to_frame``:
 the tutorial's hybrid RGB-D odometry from each frame to the next, chained; a failed pair keeps
-the previous pose). The estimates are scored by ``vico.reports.evaluate`` against the
-recording's motion-capture ground truth after an SE(3) alignment: ATE (RMS position error), RPE
-(RMS translation error over pairs 1 s apart), the shares of frames TRACKING and PREDICTED, and
+the previous pose; colour and depth paired by the stamps as recorded, as TUM's
+``associate.py`` pairs them, and again as vico pairs them: ``stock Open3D, vico's depth
+timing``). The estimates are scored by ``vico.reports.evaluate`` against the recording's
+motion-capture ground truth after an SE(3) alignment: ATE (RMS position error), RPE (RMS
+translation error over pairs 1 s apart), the shares of frames TRACKING and PREDICTED, and
 frames per second of the whole loop (reading and decoding included). Every ATE and RPE is
 recomputed with evo from the estimate files and the ground-truth file (they must agree to
 1e-6 m). The estimates (TUM files) and the rows (``rows.json``, ``table.md``) go to ``--out``.
@@ -47,6 +50,8 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum"
 OUT = Path(tempfile.gettempdir()) / "vico-real-logs"
 LOCALIZERS = ("p2plane", "rgbd-odometry", "kiss-icp", "orb-vo")
 PEER = "stock Open3D (frame to frame)"
+#: The peer on the same frames, with colour and depth paired as vico pairs them.
+PEER_VICO_TIMING = "stock Open3D, vico's depth timing"
 #: RPE pairs this far apart [s].
 RPE_DELTA_S = 1.0
 #: ATE and RPE of vico and of evo must agree to this [m].
@@ -231,8 +236,12 @@ def run_vico(
     }
 
 
-def run_peer(folder: Path, progress: Callable[[], None]) -> dict[str, Any]:
-    """Stock Open3D frame to frame on one folder, its poses as TRACKING estimates."""
+def run_peer(
+    folder: Path, progress: Callable[[], None], depth_time_offset_s: float | None = 0.0
+) -> dict[str, Any]:
+    """Stock Open3D frame to frame on one folder, its poses as TRACKING estimates; colour and
+    depth paired by the stamps as recorded (``depth_time_offset_s`` 0, as TUM's ``associate.py``
+    pairs them) or, with ``None``, as vico pairs them."""
     from peers import open3d_frame_to_frame
 
     from vico.datasets.logs import open_log
@@ -244,7 +253,9 @@ def run_peer(folder: Path, progress: Callable[[], None]) -> dict[str, Any]:
         assert reference is not None, f"{folder}: no ground truth"
         stamp = first_frame_stamp(log)
         initial = pose_at(reference, stamp).T_world_cam if stamp is not None else None
-    poses = open3d_frame_to_frame(folder, initial=initial, progress=progress)
+    poses = open3d_frame_to_frame(
+        folder, initial=initial, progress=progress, depth_time_offset_s=depth_time_offset_s
+    )
     return {
         "reference": reference,
         "estimates": [PoseEstimate(s, T, None, Status.TRACKING) for s, T in poses],
@@ -254,6 +265,21 @@ def run_peer(folder: Path, progress: Callable[[], None]) -> dict[str, Any]:
         "pairs": poses.pairs,
         "threads": poses.threads,
     }
+
+
+def depth_timing(folders: list[Path]) -> str:
+    """A sentence on when each folder's depth images were exposed, as vico measures it."""
+    from vico.datasets.logs import open_log
+
+    parts = []
+    for folder in folders:
+        with open_log(folder) as log:
+            sync = log.depth_sync()
+        parts.append(f"{short_name(folder)} {sync.offset_s * 1e3:.1f} ms ({sync.source})")
+    return (
+        "vico pairs each colour image with the depth image exposed with it: depth stamps lag "
+        "the exposure, by " + "; ".join(parts) + " (`vico inspect`'s `depth timing`)."
+    )
 
 
 def write_estimates(path: Path, estimates: list[Any]) -> None:
@@ -368,18 +394,20 @@ def main() -> int:
         if same != compared:
             return 1
 
+    timing = depth_timing(folders)
+    print(timing, flush=True)
     rows: list[dict[str, Any]] = []
     evo_checks: list[tuple[str, float, float, float, float]] = []
     sweep: dict[tuple[str, int], dict[float, float]] = {}
     t_start = time.perf_counter()
     with (
         tempfile.TemporaryDirectory(prefix="vico-real-logs-") as tmp,
-        progress_bar(len(folders) * len(skips) * len(labels)) as (bar, task),
+        progress_bar(len(folders) * len(skips) * (len(labels) + (PEER in labels))) as (bar, task),
     ):
         for folder in folders:
             for k in skips:
                 copy = folder if k == 1 else skipped_copy(folder, k, Path(tmp))
-                for label in labels:
+                for label in labels + ([PEER_VICO_TIMING] if PEER in labels else []):
                     tag = f"{short_name(folder)} every {k}: {label}"
                     bar.update(task, current=tag)
                     frame_task = bar.add_task("frames", total=None, current="frames")
@@ -388,7 +416,12 @@ def main() -> int:
                         bar.advance(frame_task)
 
                     t0 = time.perf_counter()
-                    result = run_peer(copy, tick) if label == PEER else run_vico(copy, label, tick)
+                    if label == PEER:
+                        result = run_peer(copy, tick)
+                    elif label == PEER_VICO_TIMING:
+                        result = run_peer(copy, tick, None)
+                    else:
+                        result = run_vico(copy, label, tick)
                     bar.remove_task(frame_task)
                     ate, rpe, rpe_pairs = score(result["reference"], result["estimates"])
                     tracked, predicted = shares(result["estimates"])
@@ -473,12 +506,16 @@ def main() -> int:
             "## Real recordings (TUM RGB-D)\n\n"
             f"`{command}` ({seconds:.0f} s)\n\n"
             "Kinect v1 recordings with motion-capture ground truth (`freiburg1` preset "
-            "intrinsics); `every k`: every k-th colour frame with its nearest depth image "
-            "(a k times slower camera). Default configs, started at the true first pose; "
+            "intrinsics); `every k`: every k-th colour frame with the depth image exposed with "
+            "it, at its stamp as recorded (a k times slower camera). Default configs, started "
+            "at the true first pose; "
             "`stock Open3D (frame to frame)` is Open3D's tutorial hybrid RGB-D odometry chained "
             "from each frame to the next (`benchmarks/peers.py`; a failed pair keeps the previous "
             "pose; like the tutorial it ignores the lens distortion, which vico's localizers "
-            "undo). ATE: RMS position error after an SE(3) alignment; RPE: RMS translation error "
+            "undo) pairs colour and depth by the stamps as recorded, as TUM's `associate.py` "
+            "does; `stock Open3D, vico's depth timing` is the same on the pairs vico makes. "
+            + timing
+            + " ATE: RMS position error after an SE(3) alignment; RPE: RMS translation error "
             "over pairs 1 s apart; tracked / predicted: shares of the frames; frames/s: the whole "
             "loop, reading and decoding included (Open3D and KISS-ICP on 1 thread, vico's and the "
             "peer's alike). "

@@ -20,13 +20,16 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .errors import DataError, LogError
 from .types import CameraIntrinsics, ImuSample, MarkerMap, RGBDFrame, Trajectory
+
+if TYPE_CHECKING:
+    from .depth_sync import DepthSync
 
 __all__ = [
     "READERS",
@@ -64,6 +67,11 @@ class LogOptions:
     ``given (<source>)``), and ``scale_intrinsics`` scales them to the log's image size
     (presets) instead of requiring that size (calibration files). :meth:`with_intrinsics`
     sets all three from a preset name or a YAML file.
+
+    ``depth_time_offset_s``: how long before its stamp each depth image was exposed, on the
+    colour stamps' clock; depth stamps are moved back by it before colour and depth are paired
+    and before depth-only frames are stamped. ``None`` measures it from the images
+    (:mod:`vico.datasets.depth_sync`; 0 for one synchronized capture).
     """
 
     rgb_topic: str | None = None
@@ -81,8 +89,17 @@ class LogOptions:
     scale_intrinsics: bool = False
     gt_time_offset_s: float = 0.0
     gt_T_body_cam: tuple[tuple[float, ...], ...] | None = None
+    depth_time_offset_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.depth_time_offset_s is not None and not (
+            math.isfinite(self.depth_time_offset_s) and abs(self.depth_time_offset_s) < 1.0
+        ):
+            msg = (
+                "depth time offset must be a number of seconds under 1 in size, got "
+                f"{self.depth_time_offset_s}"
+            )
+            raise DataError(msg)
         if not math.isfinite(self.gt_time_offset_s):
             msg = f"ground-truth time offset must be a finite number of seconds, got {self.gt_time_offset_s}"
             raise DataError(msg)
@@ -158,6 +175,15 @@ class Item:
 _IMU_FIRST = 0
 _FRAME_NEXT = 1
 
+
+def _depth_shifted(items: Iterator[Item], shift_ns: int) -> Iterator[Item]:
+    """``items`` with every depth image's stamp moved ``shift_ns`` back (to its exposure)."""
+    for item in items:
+        if item.kind is StreamKind.DEPTH:
+            item = Item(item.kind, item.stamp_ns - shift_ns, item.payload, item.topic)
+        yield item
+
+
 #: Metadata record names vico writes into its MCAP logs and reads back.
 METADATA_MARKER_MAP = "vico.marker_map"  # {"yaml": <MarkerMap YAML>}
 METADATA_T_CAM_IMU = "vico.T_cam_imu"  # {"matrix": <JSON 4x4 rows>}
@@ -193,6 +219,7 @@ class Log(abc.ABC):
         self.kind: str = type(self).format
         self._closed = False
         self._pass_gt: list[Any] | None = None
+        self._depth_sync: DepthSync | None = None
 
     # -- life cycle
     def __enter__(self) -> Log:
@@ -323,6 +350,28 @@ class Log(abc.ABC):
         last (0: a global shutter), where the log tells it; ``(None, why)`` where it does not."""
         return None, "not known from the log"
 
+    def depth_sync(self) -> DepthSync:
+        """When the depth images were exposed on the colour clock: ``depth_time_offset_s``
+        when given, else measured from the images once (:func:`vico.datasets.depth_sync.estimate`)."""
+        if self._depth_sync is not None:
+            return self._depth_sync
+        from .depth_sync import DepthSync, estimate
+
+        given = self.options.depth_time_offset_s
+        sync = DepthSync(given, "given") if given is not None else self._depth_sync_known()
+        if sync is None:
+            pass_gt, self._pass_gt = self._pass_gt, None  # not a ground-truth pass
+            try:
+                sync = estimate(self)
+            finally:
+                self._pass_gt = pass_gt
+        self._depth_sync = sync
+        return sync
+
+    def _depth_sync_known(self) -> DepthSync | None:
+        """The depth timing a format knows without looking at the images, or ``None``."""
+        return None
+
     def frame_id(self) -> str:
         return ""
 
@@ -377,6 +426,7 @@ class Log(abc.ABC):
         streams = self.sensor_streams()
         want_rgb = rgb and streams.get(StreamKind.RGB) is not None
         want_depth = depth and streams.get(StreamKind.DEPTH) is not None
+        shift_ns = round(self.depth_sync().offset_s * 1e9) if want_depth else 0
         want_imu = imu and streams.get(StreamKind.IMU) is not None
         if (rgb or depth) and not (want_rgb or want_depth) and not (imu and want_imu):
             raise self._error(
@@ -398,9 +448,10 @@ class Log(abc.ABC):
         )
         self.stats = EventStats()
         self._pass_gt = [] if ground_truth else None
-        return _heap_retained(
-            self._merge(self._items(start_ns, end_ns, kinds), kinds, intr, start_ns, end_ns)
-        )
+        items = self._items(start_ns, end_ns, kinds)
+        if shift_ns:
+            items = _depth_shifted(items, shift_ns)
+        return _heap_retained(self._merge(items, kinds, intr, start_ns, end_ns))
 
     def pass_ground_truth(self) -> Trajectory | None:
         """The ground truth after an ``events(..., ground_truth=True)`` pass (readers whose ground
@@ -582,6 +633,17 @@ class Log(abc.ABC):
             depth_registration = self.depth_registration_source()
         except LogError as exc:
             depth_registration = f"error: {exc}"
+        depth_timing: dict[str, Any] | None = None
+        if streams.get(StreamKind.DEPTH) is not None:
+            try:
+                sync = self.depth_sync()
+                depth_timing = {
+                    "offset_s": sync.offset_s,
+                    "source": sync.source,
+                    "frames": sync.frames,
+                }
+            except LogError as exc:
+                depth_timing = {"error": str(exc)}
         return {
             "path": str(self.path),
             "format": self.kind,
@@ -601,6 +663,7 @@ class Log(abc.ABC):
             "T_cam_imu": None if T_cam_imu is None else T_cam_imu.tolist(),
             "T_cam_imu_source": self.T_cam_imu_source(),
             "depth_registration": depth_registration,
+            "depth_timing": depth_timing,
             "metadata": meta,
         }
 

@@ -30,6 +30,7 @@ from mcap.reader import McapReader, NonSeekingReader, make_reader
 from mcap.records import Channel, ChunkIndex, Schema
 from mcap.summary import Summary
 
+from .depth_sync import DepthSync
 from .errors import LogError, VicoError, describe_exception
 from .librealsense import split_ros1_image
 from .logs import METADATA_SCENARIO, LogOptions
@@ -236,6 +237,12 @@ class McapLog(RosLog):
         if "generator" in self.metadata().get(METADATA_SCENARIO, {}):
             return 0.0, "vico's renderer (a global shutter)"
         return super().colour_readout()
+
+    def _depth_sync_known(self) -> DepthSync | None:
+        """vico's renders draw colour and depth of a frame at one stamp's pose."""
+        if "generator" in self.metadata().get(METADATA_SCENARIO, {}):
+            return DepthSync(0.0, "vico's renderer (one synchronized capture)")
+        return None
 
     # -- decoding
     def _decoder(self, channel: Channel) -> Callable[[bytes | memoryview], Any]:

@@ -312,14 +312,26 @@ _SHARED_FILES = ("groundtruth.txt", "accelerometer.txt", "calibration.txt")
 
 
 def write_frame_subset(
-    folder: str | Path, out: str | Path, step: int = 1, frames: int | None = None
+    folder: str | Path,
+    out: str | Path,
+    step: int = 1,
+    frames: int | None = None,
+    *,
+    depth_offset_s: float | None = None,
 ) -> Path:
     """A TUM folder ``out`` holding every ``step``-th of the first ``frames`` colour images of
-    ``folder`` and, for each, the depth image nearest in time (each depth image once): the
-    recording a camera at ``1 / step`` of the frame rate would have made, the standard
-    robustness sweep (``step`` times the motion per frame). The lists name the original images
-    by absolute path and the ground truth, accelerometer and calibration files are symbolic
-    links: nothing is copied and the original is not touched.
+    ``folder``, with the stamps as recorded.
+
+    With ``step`` 1 it is an excerpt: it keeps every depth image from a tenth of a second
+    before the first colour image to a tenth after the last, so it pairs as the whole folder
+    does. With a larger ``step`` it is the recording a camera at ``1 / step`` of the frame
+    rate would have made, the standard robustness sweep (``step`` times the motion per frame):
+    each colour image keeps the one depth image exposed nearest to it (each depth image once).
+    A depth image's exposure is its stamp minus ``depth_offset_s`` (``None``: the folder's
+    own, measured by :meth:`~vico.datasets.logs.Log.depth_sync` on the whole folder, where
+    every depth image is a candidate). The lists name the original images by absolute path
+    and the ground truth, accelerometer and calibration files are symbolic links: nothing is
+    copied and the original is not touched.
     """
     src, dst = Path(folder), Path(out)
     if step < 1:
@@ -330,13 +342,20 @@ def write_frame_subset(
     stamps = np.array([s for s, _ in depth], dtype=np.int64)
     wanted = np.array([s for s, _ in rgb], dtype=np.int64)
     chosen = []
-    if len(stamps) and len(wanted):
-        right = np.clip(np.searchsorted(stamps, wanted), 1, len(stamps) - 1)
+    if step == 1 and len(wanted):
+        margin = 100_000_000
+        chosen = [d for d in depth if wanted[0] - margin <= d[0] <= wanted[-1] + margin]
+    elif len(stamps) and len(wanted):
+        if depth_offset_s is None:
+            with TumLog(src, LogOptions()) as log:
+                depth_offset_s = log.depth_sync().offset_s
+        exposed = stamps - round(depth_offset_s * 1e9)
+        right = np.clip(np.searchsorted(exposed, wanted), 1, len(exposed) - 1)
         left = right - 1
         nearest = np.where(
-            np.abs(stamps[left] - wanted) <= np.abs(stamps[right] - wanted), left, right
+            np.abs(exposed[left] - wanted) <= np.abs(exposed[right] - wanted), left, right
         )
-        if len(stamps) == 1:
+        if len(exposed) == 1:
             nearest = np.zeros(len(wanted), np.intp)
         chosen = [depth[i] for i in dict.fromkeys(int(i) for i in nearest)]
     dst.mkdir(parents=True)

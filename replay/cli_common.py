@@ -210,6 +210,21 @@ DepthScale = Annotated[
     ),
 ]
 
+#: The value of ``--depth-time-offset`` that measures the offset from the images.
+AUTO = "auto"
+
+DepthTimeOffset = Annotated[
+    str | None,
+    typer.Option(
+        "--depth-time-offset",
+        help="How long before its stamp each depth image was exposed [s], on the colour stamps' "
+        "clock (ROS openni_camera's depth_time_offset, negated): depth stamps are moved back by "
+        "it before colour and depth are paired. 'auto' (the default) measures it from the "
+        "images, where depth edges fall on colour edges; 0 pairs by the stamps as recorded.",
+        metavar="SECONDS|auto",
+    ),
+]
+
 #: The value of ``--gt-T-body-cam`` that asks for hand-eye calibration instead of a file.
 ESTIMATE = "estimate"
 
@@ -345,6 +360,19 @@ def feed_forward_setting(flag: bool | None, settings: dict[str, Any]) -> None:
     settings["feed_forward"] = flag
 
 
+def _depth_time_offset(text: str | None) -> float | None:
+    """``--depth-time-offset``: seconds, or ``None`` for ``auto`` (raises ``LogError``)."""
+    from vico.datasets.errors import LogError
+
+    if text is None or text.strip().lower() == AUTO:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        msg = f"--depth-time-offset: expected seconds or {AUTO!r}, got {text!r}"
+        raise LogError(msg) from None
+
+
 def estimates_T_body_cam(gt_T_body_cam: str | Path | None) -> bool:
     """Whether ``--gt-T-body-cam`` asks for hand-eye calibration (the literal ``estimate``)."""
     return gt_T_body_cam is not None and str(gt_T_body_cam) == ESTIMATE
@@ -363,6 +391,7 @@ def make_log_options(
     intrinsics: str | None = None,
     gt_T_body_cam: str | Path | None = None,
     t_offset: float = 0.0,
+    depth_time_offset: str | None = None,
 ) -> LogOptions:
     """:class:`LogOptions` from the shared command-line options (bad values raise ``LogError``;
     ``intrinsics`` and ``gt_T_body_cam`` are read here, so a bad preset or file fails before
@@ -382,6 +411,7 @@ def make_log_options(
         "pair_tolerance_s": pair_tolerance,
         "depth_scale_m": depth_scale,
         "gt_time_offset_s": t_offset,
+        "depth_time_offset_s": _depth_time_offset(depth_time_offset),
     }
     if gt_T_body_cam is not None and not estimates_T_body_cam(gt_T_body_cam):
         from vico.datasets.calibration import load_transform

@@ -12,6 +12,7 @@ from .cli_common import (
     AsJson,
     CameraInfoTopic,
     DepthScale,
+    DepthTimeOffset,
     DepthTopic,
     GroundTruthFile,
     GtFrames,
@@ -86,6 +87,17 @@ def print_summary(summary: dict[str, Any]) -> None:
         else:
             shutter = f"rolling, readout {seconds * 1e3:g} ms ({why})"
         detected.add_row("colour shutter", Text(shutter))
+    timing = summary.get("depth_timing")
+    if timing is not None:
+        if "error" in timing:
+            depth_row = timing["error"]
+        elif timing["offset_s"] == 0:
+            depth_row = f"paired by the stamps as recorded ({timing['source']})"
+        else:
+            depth_row = (
+                f"exposed {timing['offset_s'] * 1e3:.1f} ms before its stamp ({timing['source']})"
+            )
+        detected.add_row("depth timing", Text(depth_row))
     mm = summary["marker_map"]
     detected.add_row(
         "marker map", "none" if mm is None else f"{mm['markers']} markers, ids {mm['ids']}"
@@ -128,6 +140,7 @@ def inspect(
     ground_truth: GroundTruthFile = None,
     pair_tolerance: PairTolerance = 0.02,
     depth_scale: DepthScale = None,
+    depth_time_offset: DepthTimeOffset = None,
     intrinsics: Intrinsics = None,
 ) -> int:
     """Streams, message counts, rates, duration, resolution, encodings, what was detected
@@ -147,6 +160,7 @@ def inspect(
         pair_tolerance,
         depth_scale,
         intrinsics,
+        depth_time_offset=depth_time_offset,
     )
     with open_log(log, options) as opened:
         if options.intrinsics is not None:

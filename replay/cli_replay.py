@@ -11,6 +11,7 @@ from .cli_common import (
     CameraInfoTopic,
     ControlSet,
     DepthScale,
+    DepthTimeOffset,
     DepthTopic,
     EnumChoice,
     FeedForward,
@@ -286,6 +287,7 @@ def replay_command(
     ground_truth: GroundTruthFile = None,
     pair_tolerance: PairTolerance = 0.02,
     depth_scale: DepthScale = None,
+    depth_time_offset: DepthTimeOffset = None,
     intrinsics: Intrinsics = None,
     gt_T_body_cam: GtTBodyCam = None,
     t_offset: TOffset = 0.0,
@@ -325,6 +327,7 @@ def replay_command(
         intrinsics,
         gt_T_body_cam,
         t_offset,
+        depth_time_offset=depth_time_offset,
     )
     localizer_config = check_localizer_config(localizer, _localizer_items(config, localizer_set))
     options = _replay_options(
@@ -454,6 +457,7 @@ def benchmark_command(
     ground_truth: GroundTruthFile = None,
     pair_tolerance: PairTolerance = 0.02,
     depth_scale: DepthScale = None,
+    depth_time_offset: DepthTimeOffset = None,
     intrinsics: Intrinsics = None,
     gt_T_body_cam: GtTBodyCam = None,
     t_offset: TOffset = 0.0,
@@ -527,6 +531,7 @@ def benchmark_command(
             intrinsics,
             gt_T_body_cam,
             t_offset,
+            depth_time_offset=depth_time_offset,
         ),
         estimates_T_body_cam(gt_T_body_cam),
         latency,

@@ -1047,10 +1047,16 @@ def test_tum_frame_subset_is_a_camera_at_a_lower_rate(tmp_path: Path) -> None:
         # colour 4's nearest depth is 29 ms away: beyond the 20 ms pairing, as in the original
         assert log.stats.unpaired_rgb == 1
     assert len(frames) == 2 and all(f.depth_m is not None for f in frames)
-    # the first 3 colour frames, every frame: one depth image each, never the same one twice
-    few = write_frame_subset(folder, tmp_path / "few", 1, frames=5)
-    assert len((few / "rgb.txt").read_text().splitlines()) == 5
-    assert len((few / "depth.txt").read_text().splitlines()) == 4  # colour 3 and 4 share one
+    # the first 3 colour frames, every frame: an excerpt, with every depth image from 0.1 s
+    # before the first to 0.1 s after the last (depth 5, 0.104 s after the last, is left out)
+    few = write_frame_subset(folder, tmp_path / "few", 1, frames=3)
+    assert len((few / "rgb.txt").read_text().splitlines()) == 3
+    assert [line.split()[0] for line in (few / "depth.txt").read_text().splitlines()] == [
+        "10.004000000",
+        "10.037333000",
+        "10.070666000",
+        "10.103999000",
+    ]
     with pytest.raises(DataError, match="frame step"):
         write_frame_subset(folder, tmp_path / "bad", 0)
 

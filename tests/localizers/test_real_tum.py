@@ -1,9 +1,10 @@
 """The odometry localizers on real Kinect v1 recordings (TUM RGB-D benchmark subsets).
 
 The subsets live beside the repository in ``shared/data/tum`` (CC BY 4.0, Sturm et al. 2012);
-these tests skip, saying so, when the folder is absent. Each test takes the first few dozen
-frames of a sequence, every frame and every second frame (twice the motion per frame), as a
-TUM folder in tmp_path whose lists point at the original images. Every localizer must track
+these tests skip, saying so, when the folder is absent. Each test takes a few dozen frames
+of a sequence, every frame and every second frame (twice the motion per frame, as many
+frames where the sequence has them), as a TUM folder in tmp_path whose lists point at the
+original images. Every localizer must track
 at least 95 % of the frames and be more accurate (ATE after SE(3) alignment) than stock Open3D
 hybrid RGB-D odometry run frame to frame on the same frames, measured here.
 """
@@ -32,7 +33,8 @@ TUM = ROOT.parent / "shared" / "data" / "tum"
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 NAMES = ("p2plane", "rgbd-odometry", "kiss-icp", "orb-vo")
-#: sequence -> frames used (the first ones: fr1_rpy turns at up to 2 rad/s right away)
+#: sequence -> frames used at each step (the first ones: fr1_rpy turns at up to 2 rad/s right
+#: away); every 2nd frame takes them from twice as long a stretch
 SEQUENCES = {
     "rgbd_dataset_freiburg1_xyz_first150": 60,
     "rgbd_dataset_freiburg1_rpy_first90": 60,
@@ -44,7 +46,8 @@ pytestmark = pytest.mark.skipif(
 
 
 def tum_subset(folder: Path, into: Path, frames: int, step: int) -> Path:
-    """Every ``step``-th of the first ``frames`` colour frames of ``folder`` (nearest depth each)."""
+    """Every ``step``-th of the first ``frames`` colour frames of ``folder``
+    (:func:`~vico.datasets.reader_tum.write_frame_subset`)."""
     return write_frame_subset(folder, into / f"{folder.name}_every{step}", step, frames)
 
 
@@ -74,7 +77,9 @@ def stock(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[tuple[str, 
     computes all four, in the order the tests use them, on the core the localizers leave idle.
     """
     folders = {
-        (name, step): tum_subset(TUM / name, tmp_path_factory.mktemp("tum"), SEQUENCES[name], step)
+        (name, step): tum_subset(
+            TUM / name, tmp_path_factory.mktemp("tum"), SEQUENCES[name] * step, step
+        )
         for name, step in PARAMS
     }
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
