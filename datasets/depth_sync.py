@@ -94,8 +94,10 @@ def edge_alignment(rgb: NDArray[np.uint8], depth_m: NDArray[np.float32]) -> floa
     """How strongly the colour image's gradient lies on the depth image's discontinuities:
     the mean gradient there over the mean gradient everywhere (both at half resolution);
     NaN where the depth has no discontinuity."""
-    grad = _gray(rgb)
-    mask = _discontinuities(depth_m)
+    return _alignment(_gray(rgb), _discontinuities(depth_m))
+
+
+def _alignment(grad: NDArray[np.float32], mask: NDArray[np.bool_]) -> float:
     h, w = min(grad.shape[0], mask.shape[0]), min(grad.shape[1], mask.shape[1])
     on = grad[:h, :w][mask[:h, :w]]
     return float(on.mean()) if on.size else math.nan
@@ -174,25 +176,25 @@ def estimate(log: Log) -> DepthSync:
         r_stamps = np.array([r.stamp_ns for r in rgb], dtype=np.int64)
         nearest = np.abs(d_stamps[None, :] - r_stamps[:, None]).min(axis=1)
         coincide = coincide and bool(np.all(nearest <= COINCIDE_NS))
+        period = float(np.median(np.diff(d_stamps))) if len(d_stamps) > 1 else math.inf
         if len(d_stamps) > 1:
-            periods.append(float(np.median(np.diff(d_stamps))))
+            periods.append(period)
         if coincide:
             continue
-        period = float(np.median(np.diff(d_stamps))) if len(d_stamps) > 1 else math.inf
         reach = REACH_PERIODS * period
-        decoded: dict[int, NDArray[np.float32]] = {}
+        masks: dict[int, NDArray[np.bool_]] = {}  # a depth image serves several colour frames
         pick = np.linspace(0, len(rgb) - 1, min(per_window, len(rgb))).round().astype(int)
         for k in dict.fromkeys(pick.tolist()):
             r = rgb[k]
             near = [j for j in range(len(depth)) if abs(d_stamps[j] - r.stamp_ns) <= reach]
             if len(near) < 2:
                 continue
-            colour = log._decode_rgb(r)
+            grad = _gray(log._decode_rgb(r))
             offsets, scores = [], []
             for j in near:
-                if j not in decoded:
-                    decoded[j] = log._decode_depth(depth[j])
-                s = edge_alignment(colour, decoded[j])
+                if j not in masks:
+                    masks[j] = _discontinuities(log._decode_depth(depth[j]))
+                s = _alignment(grad, masks[j])
                 if math.isfinite(s):
                     offsets.append((d_stamps[j] - r.stamp_ns) * 1e-9)
                     scores.append(s)

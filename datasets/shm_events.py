@@ -41,6 +41,7 @@ nothing of the parent's open log is used), else spawned.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import multiprocessing as mp
 import os
 import sys
@@ -270,6 +271,15 @@ class ProcessEvents:
                 "no camera_info for the image stream; vico needs the camera intrinsics"
             )
         self.intrinsics = K
+        options = log.options
+        if (
+            depth
+            and streams.get(StreamKind.DEPTH) is not None
+            and options.depth_time_offset_s is None
+        ):
+            # measured once, here: the child pairs with it instead of measuring it again
+            offset = log.depth_sync().offset_s
+            options = dataclasses.replace(options, depth_time_offset_s=offset)
         self._rgb_bytes, depth_bytes = _slot_bytes(K) if K is not None else (0, 0)
         self._slot_size = max(1, self._rgb_bytes + depth_bytes)
         self.stats: EventStats | None = None
@@ -291,7 +301,7 @@ class ProcessEvents:
             target=_child,
             args=(
                 str(log.path),
-                log.options,
+                options,
                 (start_ns, end_ns),
                 (rgb, depth, imu, ground_truth),
                 self._shm if forking else self._shm.name,
