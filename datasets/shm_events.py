@@ -56,6 +56,7 @@ import numpy as np
 
 from . import errors
 from .errors import LogError, VicoError
+from .forking import opencv_idle
 from .types import ImuSample, RGBDFrame
 
 if TYPE_CHECKING:
@@ -316,7 +317,8 @@ class ProcessEvents:
             name="vico-reader",
         )
         try:
-            self._proc.start()
+            with opencv_idle():  # a forked child must not inherit OpenCV's workers' locks
+                self._proc.start()
         except BaseException:
             self._release()
             raise

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from vico.datasets.forking import opencv_idle
 from vico.datasets.types import PoseEstimate, Status, Trajectory
 
 from .pipeline import LocalizerRun, estimate_span
@@ -191,7 +192,8 @@ class ControlAhead:
         self._process = context.Process(
             target=_child, args=(child_end, runs), name="vico-control", daemon=True
         )
-        self._process.start()
+        with opencv_idle():  # the child must not inherit OpenCV's workers' locks
+            self._process.start()
         child_end.close()
         self._broken = False
         #: after :meth:`results`: the control steps of each run (on the estimates, on the

@@ -22,6 +22,7 @@ import sys
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
+from vico.datasets.forking import opencv_idle
 from vico.datasets.shm_events import available_cores
 
 __all__ = ["ENABLED", "Pending", "available", "start"]
@@ -74,7 +75,8 @@ class Pending(Generic[T]):
         self._process = context.Process(
             target=_child, args=(send, fn, args), name="vico-stage", daemon=True
         )
-        self._process.start()
+        with opencv_idle():  # the child must not inherit OpenCV's workers' locks
+            self._process.start()
         send.close()
 
     @property
