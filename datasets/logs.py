@@ -350,6 +350,11 @@ class Log(abc.ABC):
         last (0: a global shutter), where the log tells it; ``(None, why)`` where it does not."""
         return None, "not known from the log"
 
+    def depth_readout(self) -> tuple[float | None, str]:
+        """``(seconds, source)``: the depth camera's rolling-shutter readout time, first row to
+        last (0: a global shutter), where the log tells it; ``(None, why)`` where it does not."""
+        return None, "not known from the log"
+
     def depth_sync(self) -> DepthSync:
         """When the depth images were exposed on the colour clock: ``depth_time_offset_s``
         when given, else measured from the images once (:func:`vico.datasets.depth_sync.estimate`)."""
@@ -607,6 +612,7 @@ class Log(abc.ABC):
         duration = max(0.0, (end - start) * 1e-9)
         streams = self.streams()
         readout_s, readout_source = self.colour_readout()
+        depth_readout_s, depth_readout_source = self.depth_readout()
         topics = []
         for t in self.topics():
             rate = t.count / duration if duration > 0 and t.count > 1 else None
@@ -656,6 +662,7 @@ class Log(abc.ABC):
             "intrinsics": intr,
             "intrinsics_source": self.intrinsics_source(),
             "colour_readout": {"seconds": readout_s, "source": readout_source},
+            "depth_readout": {"seconds": depth_readout_s, "source": depth_readout_source},
             "ground_truth": streams.get(StreamKind.GROUND_TRUTH),
             "marker_map": None
             if marker_map is None

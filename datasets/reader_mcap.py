@@ -238,6 +238,12 @@ class McapLog(RosLog):
             return 0.0, "vico's renderer (a global shutter)"
         return super().colour_readout()
 
+    def depth_readout(self) -> tuple[float | None, str]:
+        """0 for vico's renders (every pixel of an image is drawn at its stamp's pose)."""
+        if "generator" in self.metadata().get(METADATA_SCENARIO, {}):
+            return 0.0, "vico's renderer (a global shutter)"
+        return super().depth_readout()
+
     def _depth_sync_known(self) -> DepthSync | None:
         """vico's renders draw colour and depth of a frame at one stamp's pose."""
         if "generator" in self.metadata().get(METADATA_SCENARIO, {}):

@@ -189,6 +189,15 @@ class TumLog(Log):
             return KINECT_READOUT_S, f"Kinect v1 / Xtion colour camera ({name}, {why})"
         return super().colour_readout()
 
+    def depth_readout(self) -> tuple[float | None, str]:
+        """The Kinect v1 and the Xtion compute depth from the structured-light pattern seen by
+        an infrared camera that reads its rows one after the other like the colour camera; its
+        readout is taken to be the colour camera's (:data:`~vico.datasets.calibration.KINECT_READOUT_S`)."""
+        if self._preset is not None:
+            name, why = self._preset
+            return KINECT_READOUT_S, f"Kinect v1 / Xtion infrared camera ({name}, {why})"
+        return super().depth_readout()
+
     @cached_property
     def _intrinsics(self) -> CameraIntrinsics:
         if self.options.intrinsics is not None:

@@ -98,6 +98,9 @@ class LocalizerContext:
     #: (:meth:`~vico.datasets.logs.Log.colour_readout`)
     colour_readout_s: float | None = None
     colour_readout_source: str | None = None
+    #: the same for the depth camera (:meth:`~vico.datasets.logs.Log.depth_readout`)
+    depth_readout_s: float | None = None
+    depth_readout_source: str | None = None
 
     @classmethod
     def from_log(
@@ -140,6 +143,7 @@ class LocalizerContext:
             noise = imu_noise_from_log(log)
             noise_source = "the log's metadata" if noise is not None else None
         readout, readout_source = log.colour_readout()
+        depth_readout, depth_readout_source = log.depth_readout()
         return cls(
             source=str(log.path),
             intrinsics=intrinsics,
@@ -150,6 +154,8 @@ class LocalizerContext:
             imu_noise_source=noise_source,
             colour_readout_s=readout,
             colour_readout_source=readout_source,
+            depth_readout_s=depth_readout,
+            depth_readout_source=depth_readout_source,
         )
 
     def check(self, name: str, needs: frozenset[Need]) -> None:

@@ -31,6 +31,21 @@ uses the three finest and as many coarser ones as its last step's image motion a
 30 Hz frame at 320 columns, 100 px when two frames in three are dropped. With two levels fr1_rpy
 was lost after its first frame, with three every third frame of it was 60 % tracked, with four
 always 100 % but the slow synthetic log drifted 2 cm instead of 3 mm; chosen per frame, both hold.
+
+Rolling shutters (``readout_ms`` and ``depth_readout_ms``; by default what the log says, see
+:meth:`~vico.datasets.logs.Log.colour_readout` and :meth:`~vico.datasets.logs.Log.depth_readout`:
+28 ms for both cameras of the Kinect v1 / Xtion of TUM freiburg folders, 0 for vico's renders).
+A Kinect v1 reads the rows of its colour and of its infrared (depth) image one after the other,
+so while the camera moves each row sees the scene from another pose, and a registration that
+takes the image for one pose is biased by the motion. The registration of each frame gives its
+motion since the last accepted pose (angular velocity ``omega``, velocity ``v``); the frame is
+then prepared again with every row moved to the middle row's pose (:class:`Skew`: the colour
+resampled along ``b - tau omega x b``, the depth points moved by ``tau (omega x p + v)`` and
+drawn again) and registered from the first result. A keyframe is made from the de-skewed frame;
+the first frame, whose motion is not known when it becomes a keyframe, is de-skewed with the
+next frame's. On the real fr1_xyz subset this removed the error all of vico's depth localizers
+shared during its fastest turn: rgbd-odometry's ATE fell from 1.06 to 0.76 cm (every frame);
+with the ground truth's motion instead of the estimated one (an oracle) it was 0.60 cm.
 """
 
 from __future__ import annotations
@@ -51,6 +66,7 @@ from .base import LocalizerContext, Need, check_config
 from .clouds import open3d_threads, rigid, stride_for_width
 from .icp import point_to_plane_fit
 from .odometry import Fit, Miss, OdometryLocalizer, RecoveryConfig, check_recovery_config
+from .rolling_shutter import row_offsets_s
 
 __all__ = [
     "RgbdOdometryConfig",
@@ -108,6 +124,18 @@ class RgbdOdometryConfig(RecoveryConfig):
     threads: int = doc(
         "Open3D CPU threads (1: bit-identical results run to run; 0: Open3D's choice)", default=1
     )
+    readout_ms: float = doc(
+        "rolling-shutter readout time of the colour camera, first row to last [ms]; 0: a global"
+        " shutter; negative: what the log says (28 for the Kinect / Xtion of TUM freiburg folders,"
+        " 0 for vico's renders and for logs that do not say)",
+        default=-1.0,
+    )
+    depth_readout_ms: float = doc(
+        "rolling-shutter readout time of the depth camera, first row to last [ms]; 0: a global"
+        " shutter; negative: what the log says (28 for the structured light of the TUM freiburg"
+        " folders' Kinect / Xtion, 0 for vico's renders and for logs that do not say)",
+        default=-1.0,
+    )
 
     def __post_init__(self) -> None:
         if self.method not in _METHODS:
@@ -137,6 +165,11 @@ class RgbdOdometryConfig(RecoveryConfig):
             depth_range=True,
         )
         check_recovery_config(self)
+        for name in ("readout_ms", "depth_readout_ms"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value <= 1000.0):
+                msg = f"{name} must be at most 1000, or negative for the log's, got {value}"
+                raise LocalizerError(msg)
         if self.threads < 0:
             msg = f"threads must be 0 (Open3D's choice) or positive, got {self.threads}"
             raise LocalizerError(msg)
@@ -360,6 +393,36 @@ class _Keyframe:
     T_world_cam: F64
     vertex: F64  # (h, w, 3) camera frame, NaN invalid
     normal: F64  # (h, w, 3) camera frame, NaN invalid
+    skewed: bool = False  # its rows as a rolling shutter read them (its rates were not known)
+
+
+@dataclass(frozen=True, slots=True)
+class Skew:
+    """How a frame's rows moved while they were read: the camera's body-frame angular velocity
+    ``omega`` [rad/s] and velocity ``v`` [m/s], and the readout times (first row to last) of the
+    colour and the depth camera [s] (0: a global shutter)."""
+
+    omega: F64
+    v: F64
+    colour_readout_s: float
+    depth_readout_s: float
+
+
+def _fill_cracks(depth: F32, max_jump_m: float) -> F32:
+    """``depth`` with each invalid pixel between two valid neighbours (above and below, or left
+    and right) that agree within ``max_jump_m`` set to their mean."""
+    out = depth.copy()
+    for axis in (0, 1):
+        a = np.roll(depth, 1, axis=axis)
+        b = np.roll(depth, -1, axis=axis)
+        with np.errstate(invalid="ignore"):
+            crack = np.isnan(out) & (np.abs(a - b) <= max_jump_m)
+        if axis == 0:
+            crack[0] = crack[-1] = False
+        else:
+            crack[:, 0] = crack[:, -1] = False
+        out[crack] = 0.5 * (a[crack] + b[crack])
+    return out
 
 
 class _Camera:
@@ -402,12 +465,17 @@ class _Camera:
                     cv2.CV_32FC1,
                 )
             self.map_x, self.map_y = maps
+        self._bearings: NDArray[np.float32] | None = None  # full-size undistorted rays
         Kd = self.K
         v, u = np.mgrid[0 : Kd.height, 0 : Kd.width]
         self.rx = (u - Kd.cx) / Kd.fx
         self.ry = (v - Kd.cy) / Kd.fy
 
-    def images(self, frame: RGBDFrame, max_jump_m: float) -> tuple[NDArray[np.uint8] | None, F32]:
+    def images(
+        self, frame: RGBDFrame, max_jump_m: float, skew: Skew | None = None
+    ) -> tuple[NDArray[np.uint8] | None, F32]:
+        """The frame's colour and depth, undistorted and downsampled; with ``skew``, also moved
+        from each row's reading to the middle row's (:class:`Skew`)."""
         import cv2
 
         assert frame.depth_m is not None
@@ -418,7 +486,10 @@ class _Camera:
                 cv2.remap(depth, self.map_x, self.map_y, cv2.INTER_NEAREST, borderValue=np.nan),
                 dtype=np.float32,
             )
-            if rgb is not None:
+        if rgb is not None:
+            if skew is not None and skew.colour_readout_s > 0.0:
+                rgb = self._deskewed_colour(rgb, skew)
+            elif self.distorted:
                 rgb = np.asarray(
                     cv2.remap(rgb, self.map_x, self.map_y, cv2.INTER_LINEAR), dtype=np.uint8
                 )
@@ -428,7 +499,62 @@ class _Camera:
                 cv2.resize(rgb, (self.K.width, self.K.height), interpolation=cv2.INTER_AREA),
                 dtype=np.uint8,
             )
-        return rgb, np.ascontiguousarray(depth[: self.K.height, : self.K.width])
+        depth = np.ascontiguousarray(depth[: self.K.height, : self.K.width])
+        if skew is not None and skew.depth_readout_s > 0.0:
+            depth = self._deskewed_depth(depth, skew, max_jump_m)
+        return rgb, depth
+
+    def _deskewed_colour(self, rgb: NDArray[np.uint8], skew: Skew) -> NDArray[np.uint8]:
+        """``rgb`` (as recorded, full size) resampled onto the undistorted middle-row camera: the
+        pixel of bearing ``b`` was read ``tau`` after the middle row, from a camera turned by
+        ``omega tau``, where it lay along ``b - tau omega x b`` (to first order). The camera's
+        translation during the readout is left out here: its parallax needs each pixel's depth
+        (at 0.4 m/s and 1 m, 3 px between the top and the bottom row at 640 columns, against 7 px
+        for a turn at 1 rad/s); the depth, drawn again from its points, includes it."""
+        import cv2
+
+        K = self.full
+        if self._bearings is None:
+            v, u = np.mgrid[0 : K.height, 0 : K.width].astype(np.float32)
+            self._bearings = np.stack(
+                [(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], axis=-1
+            )
+        b = self._bearings
+        rows = row_offsets_s(np.arange(K.height), K.height, skew.colour_readout_s)
+        tau = rows.astype(np.float32)[:, None, None]
+        seen = b - tau * np.cross(skew.omega.astype(np.float32), b)
+        u = (K.fx * seen[..., 0] / seen[..., 2] + K.cx).astype(np.float32)
+        v = (K.fy * seen[..., 1] / seen[..., 2] + K.cy).astype(np.float32)
+        if self.distorted:  # where the undistortion maps send those undistorted pixels
+            u, v = (
+                cv2.remap(self.map_x, u, v, cv2.INTER_LINEAR, borderValue=-1.0),
+                cv2.remap(self.map_y, u, v, cv2.INTER_LINEAR, borderValue=-1.0),
+            )
+        return np.asarray(cv2.remap(rgb, u, v, cv2.INTER_LINEAR), dtype=np.uint8)
+
+    def _deskewed_depth(self, depth: F32, skew: Skew, max_jump_m: float) -> F32:
+        """The downsampled depth ``depth`` re-rendered from the middle row's pose: each pixel's
+        point, read ``tau`` after the middle row, moves by ``tau (omega x p + v)`` into the middle
+        row's camera and is drawn at its pixel there, the nearest point winning; a pixel left
+        empty between two agreeing neighbours (a row or column the motion stretched) gets their
+        mean."""
+        K = self.K
+        h, w = depth.shape
+        tau = row_offsets_s(np.arange(h), h, skew.depth_readout_s)[:, None, None]
+        p = self.vertex(depth)
+        moved = p + tau * (np.cross(skew.omega, p) + skew.v)
+        z = moved[..., 2]
+        ok = np.isfinite(z) & (z > 0.0)
+        zs = z[ok]
+        u = np.rint(K.fx * moved[..., 0][ok] / zs + K.cx).astype(np.int64)
+        v = np.rint(K.fy * moved[..., 1][ok] / zs + K.cy).astype(np.int64)
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        index, zs = v[inside] * w + u[inside], zs[inside]
+        order = np.argsort(-zs, kind="stable")  # far first: the nearest point is written last
+        out = np.full(h * w, np.nan, np.float32)
+        out[index[order]] = zs[order]
+        out = out.reshape(h, w)
+        return _fill_cracks(out, max_jump_m)
 
     def vertex(self, depth: F32) -> F64:
         z = depth.astype(np.float64)
@@ -482,6 +608,7 @@ class _Frame:
     points: int  # valid depth pixels
     grey: F32  # (h, w) intensity in [0, 1]
     depth: F32  # (h, w) [m], NaN invalid
+    source: RGBDFrame  # the frame as recorded
     pyramid: _Pyramid | None = None  # the hybrid odometry's source pyramid, built on first use
     image: Any = None  # its open3d.t.geometry.RGBDImage, built on first use (Open3D's losses)
 
@@ -502,6 +629,18 @@ class _Frame:
         return self.image
 
 
+#: The longest gap over which the mean velocity from the last accepted pose stands for the
+#: motion during a frame's readout (three frame periods at 30 Hz: every 3rd frame kept).
+_SKEW_HORIZON_S = 0.11
+
+
+def _readout(configured_ms: float, from_log_s: float | None) -> float:
+    """A readout time [s]: the configured one, or (negative) the log's (0 when it does not say)."""
+    if configured_ms < 0.0:
+        return 0.0 if from_log_s is None else float(from_log_s)
+    return configured_ms * 1e-3
+
+
 class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
     """Keyframe-based RGB-D odometry with Open3D's tensor multi-scale odometry."""
 
@@ -515,6 +654,9 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
 
     def __init__(self, config: RgbdOdometryConfig, context: LocalizerContext) -> None:
         self._cameras: dict[CameraIntrinsics, _Camera] = {}
+        self._deskewed: tuple[Fit, _Frame] | None = None
+        self.colour_readout_s = _readout(config.readout_ms, context.colour_readout_s)
+        self.depth_readout_s = _readout(config.depth_readout_ms, context.depth_readout_s)
         super().__init__(config, context)
 
     def reset_reference(self) -> None:
@@ -536,13 +678,16 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         return camera
 
     def prepare(self, frame: RGBDFrame) -> _Frame | Miss:
+        return self._prepare(frame)
+
+    def _prepare(self, frame: RGBDFrame, skew: Skew | None = None) -> _Frame | Miss:
         cfg = self.config
         if frame.depth_m is None:
             return Miss("no depth image")
         if cfg.method != "point-to-plane" and frame.rgb is None:
             return Miss("no colour image")
         camera = self._camera(frame.intrinsics)
-        rgb, depth = camera.images(frame, cfg.depth_outlier_m)
+        rgb, depth = camera.images(frame, cfg.depth_outlier_m, skew)
         with np.errstate(invalid="ignore"):
             depth[~((depth >= cfg.min_depth_m) & (depth <= cfg.max_depth_m))] = np.nan
         n_valid = int(np.isfinite(depth).sum())
@@ -557,10 +702,10 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
                 1.0 / 255.0
             )
             grey = _normalized_intensity(grey, np.isfinite(depth))
-        return _Frame(rgb, camera.vertex(depth), camera, n_valid, grey, depth)
+        return _Frame(rgb, camera.vertex(depth), camera, n_valid, grey, depth, frame)
 
     def start(self, prepared: _Frame) -> None:
-        self._keyframe = self._make_keyframe(prepared, np.eye(4))
+        self._keyframe = self._make_keyframe(prepared, np.eye(4), skewed=True)
 
     def _pyramid_of(self, prepared: _Frame, gradients: bool) -> _Pyramid:
         """The frame's pyramid at every level its camera has (with gradients for a keyframe)."""
@@ -573,7 +718,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             gradients=gradients,
         )
 
-    def _make_keyframe(self, prepared: _Frame, T_odom_cam: F64) -> _Keyframe:
+    def _make_keyframe(self, prepared: _Frame, T_odom_cam: F64, skewed: bool) -> _Keyframe:
         pyramid = self._pyramid_of(prepared, gradients=True)
         return _Keyframe(
             prepared,
@@ -581,7 +726,12 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             T_odom_cam.copy(),
             prepared.vertex,
             _normal_map(prepared.vertex),
+            skewed and self._rolling,
         )
+
+    @property
+    def _rolling(self) -> bool:
+        return self.colour_readout_s > 0.0 or self.depth_readout_s > 0.0
 
     @property
     def variants(self) -> int:  # type: ignore[override]
@@ -589,7 +739,48 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         return 1 if self.config.method == "point-to-plane" else 2
 
     def register(self, prepared: _Frame, guess: F64, widen: float, variant: int = 0) -> Fit | Miss:
+        fit = self._register(prepared, guess, widen, variant)
+        if not isinstance(fit, Fit):
+            return fit
+        skew = self._skew(prepared.source.stamp_ns, fit.T_odom_cam)
+        if skew is None:
+            return fit
+        kf = self._keyframe
+        assert kf is not None
+        if kf.skewed and kf.frame.source.stamp_ns == self._motion.last_stamp_ns:
+            # a keyframe made before its rates were known (the first frame, or the first after
+            # a gap), one step before this frame: de-skewed with this step's rates
+            fixed = self._prepare(kf.frame.source, skew)
+            if not isinstance(fixed, Miss):
+                self._keyframe = self._make_keyframe(fixed, kf.T_world_cam, skewed=False)
+        # the rows' motion from this registration: the frame again, each row moved to the
+        # middle row's pose, registered from there
+        again = self._prepare(prepared.source, skew)
+        if isinstance(again, Miss):
+            return fit
+        refined = self._register(again, fit.T_odom_cam, widen, variant)
+        if not isinstance(refined, Fit):
+            return fit
+        self._deskewed = (refined, again)
+        return refined
 
+    def _skew(self, stamp_ns: int, T_odom_cam: F64) -> Skew | None:
+        """How the rows of the frame at ``stamp_ns`` moved, from the last accepted pose to
+        ``T_odom_cam`` (``None`` with global shutters, or when the last pose is too old for its
+        mean velocity to say how the camera moved during this frame's readout)."""
+        if self.colour_readout_s <= 0.0 and self.depth_readout_s <= 0.0:
+            return None
+        motion = self._motion
+        if motion.last is None:
+            return None
+        dt = (stamp_ns - motion.last_stamp_ns) * 1e-9
+        if not 0.0 < dt <= _SKEW_HORIZON_S:
+            return None
+        step = invert_pose(motion.last) @ T_odom_cam
+        omega, v = so3_log(step[:3, :3]) / dt, step[:3, 3] / dt
+        return Skew(omega, v, self.colour_readout_s, self.depth_readout_s)
+
+    def _register(self, prepared: _Frame, guess: F64, widen: float, variant: int = 0) -> Fit | Miss:
         cfg = self.config
         kf = self._keyframe
         assert kf is not None
@@ -715,6 +906,10 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
 
     def commit(self, prepared: _Frame, fit: Fit) -> bool:
         cfg = self.config
+        skewed = True
+        if self._deskewed is not None and self._deskewed[0] is fit:
+            prepared, skewed = self._deskewed[1], False  # its rows at its middle row's pose
+        self._deskewed = None
         T_kf_cam = fit.details["T_kf_cam"]
         new_kf = (
             float(np.linalg.norm(T_kf_cam[:3, 3])) > cfg.keyframe_distance_m
@@ -723,5 +918,5 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             or fit.fitness < cfg.keyframe_fitness
         )
         if new_kf:
-            self._keyframe = self._make_keyframe(prepared, fit.T_odom_cam)
+            self._keyframe = self._make_keyframe(prepared, fit.T_odom_cam, skewed)
         return new_kf

@@ -75,18 +75,24 @@ def print_summary(summary: dict[str, Any]) -> None:
         )
     elif k:
         detected.add_row("intrinsics", Text(k["error"]))
-    readout = summary.get("colour_readout")
-    if readout is not None and summary["detected"].get("rgb"):
+    for key, stream, row in (
+        ("colour_readout", "rgb", "colour shutter"),
+        ("depth_readout", "depth", "depth shutter"),
+    ):
+        readout = summary.get(key)
+        if readout is None or not summary["detected"].get(stream):
+            continue
         seconds, why = readout["seconds"], readout["source"]
         if seconds is None:
+            setting = "readout_ms" if stream == "rgb" else "depth_readout_ms"
             shutter = (
-                f"{why}: orb-vo assumes a global shutter (--localizer-set readout_ms=MS sets one)"
+                f"{why}: vico assumes a global shutter (--localizer-set {setting}=MS sets one)"
             )
         elif seconds == 0:
             shutter = f"global ({why})"
         else:
             shutter = f"rolling, readout {seconds * 1e3:g} ms ({why})"
-        detected.add_row("colour shutter", Text(shutter))
+        detected.add_row(row, Text(shutter))
     timing = summary.get("depth_timing")
     if timing is not None:
         if "error" in timing:

@@ -686,10 +686,14 @@ def run_config(
         "markers": opts.markers,
         "T_cam_imu": opts.T_cam_imu,
         "imu_noise": {"file": opts.imu_noise, "source": opened.context.imu_noise_source},
-        # the log's colour readout (orb-vo's readout_ms < 0 takes it)
+        # the log's readouts (orb-vo's and rgbd-odometry's readout_ms < 0 take them)
         "colour_readout": {
             "seconds": opened.context.colour_readout_s,
             "source": opened.context.colour_readout_source,
+        },
+        "depth_readout": {
+            "seconds": opened.context.depth_readout_s,
+            "source": opened.context.depth_readout_source,
         },
         "start_s": opts.start_s,
         "end_s": opts.end_s,

@@ -226,3 +226,183 @@ def test_the_readout_halves_orb_vo_error_on_real_fast_rotation(tmp_path: Path, s
         metrics = evaluate(gt, run.estimates, EvalOptions(align="se3")).to_metrics()  # type: ignore[arg-type]
         ates.append(float(metrics["ape"]["trans_part"]["rmse"]))
     assert ates[0] < 0.7 * ates[1], ates
+
+
+# -- rgbd-odometry: the rows of colour and depth moved to the middle row's pose
+
+
+def rolling_frame(
+    renderer: Renderer, T_mid: np.ndarray, omega: np.ndarray, v: np.ndarray, readout_s: float
+) -> RGBDFrame:
+    """A 320x240 frame read by a rolling shutter (``BANDS`` bands of rows, each rendered at its
+    own time) while the camera moves at the body-frame rates ``omega``, ``v`` from ``T_mid``
+    (the middle row's pose)."""
+    rows = K.height // BANDS
+    rgb = np.zeros((K.height, K.width, 3), np.uint8)
+    depth = np.zeros((K.height, K.width), np.float32)
+    for b in range(BANDS):
+        tau = float(row_offsets_s(b * rows + rows / 2.0, K.height, readout_s))
+        step = np.eye(4)
+        step[:3, :3] = so3_exp(omega * tau)
+        step[:3, 3] = v * tau
+        r = renderer.render(T_mid @ step)
+        rgb[b * rows : (b + 1) * rows] = r.rgb[b * rows : (b + 1) * rows]
+        depth[b * rows : (b + 1) * rows] = r.depth_m[b * rows : (b + 1) * rows]
+    return RGBDFrame(0, rgb, depth, K)
+
+
+def test_rgbd_odometry_deskews_colour_and_depth_to_the_middle_rows_pose() -> None:
+    """Known answer: a rolling-shutter frame of a camera turning at 1.6 rad/s and moving at
+    0.5 m/s, de-skewed with its rates, is the global-shutter frame at the middle row's pose, to
+    a small fraction of the skew the shutter made (depth and intensity alike)."""
+    from vico.localizers.rgbd_odometry import Skew, _Camera
+
+    renderer = Renderer(build_scene(), K, SensorModel.ideal())
+    T0 = np.asarray(plan_scenario("slow-static", 4.0, 0).path.sample(np.array([0.0])).poses()[0])
+    v = np.array([0.3, -0.2, 0.35])
+    rolling = rolling_frame(renderer, T0, OMEGA, v, READOUT_S)
+    still = renderer.render(T0)
+    camera = _Camera(K, K.width, (10, 10, 10), 40)
+    _, truth = camera.images(RGBDFrame(0, still.rgb, still.depth_m, K), 0.07)
+    grey_truth = cv2.cvtColor(still.rgb, cv2.COLOR_RGB2GRAY).astype(float)
+
+    def errors(skew: Skew | None) -> tuple[float, float]:
+        rgb, depth = camera.images(rolling, 0.07, skew)
+        assert rgb is not None
+        both = np.isfinite(depth) & np.isfinite(truth)
+        assert both.mean() > 0.8  # the re-rendering leaves no holes beyond the borders
+        grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(float)
+        inner = (slice(12, -12), slice(12, -12))  # the pixels every row of the skew keeps
+        return (
+            float(np.median(np.abs(depth - truth)[both])),
+            float(np.mean(np.abs(grey - grey_truth)[inner])),
+        )
+
+    depth_skewed, grey_skewed = errors(None)
+    depth_fixed, grey_fixed = errors(Skew(OMEGA, v, READOUT_S, READOUT_S))
+    # measured 1.6 against 5.8 mm: what is left is the re-rendering's rounding to whole pixels
+    assert depth_fixed < 0.35 * depth_skewed, (depth_fixed, depth_skewed)
+    assert grey_fixed < 0.5 * grey_skewed, (grey_fixed, grey_skewed)
+    # a global shutter (readouts 0) leaves the images as they are
+    rgb0, depth0 = camera.images(rolling, 0.07, Skew(OMEGA, v, 0.0, 0.0))
+    rgb1, depth1 = camera.images(rolling, 0.07)
+    np.testing.assert_array_equal(rgb0, rgb1)
+    np.testing.assert_array_equal(depth0, depth1)
+
+
+def test_fill_cracks_closes_one_pixel_gaps_between_agreeing_neighbours() -> None:
+    from vico.localizers.rgbd_odometry import _fill_cracks
+
+    nan = np.nan
+    depth = np.array(
+        [
+            [1.0, 1.0, 1.0, 1.0],
+            [1.0, nan, 2.0, 1.0],  # (1, 1): left 1.0 and right 2.0 disagree; above/below agree
+            [1.0, 1.2, nan, 3.0],  # (2, 2): left 1.2, right 3.0 disagree; above 2.0, below 2.2
+            [1.0, 1.0, 2.2, 1.0],
+        ],
+        np.float32,
+    )
+    out = _fill_cracks(depth, 0.25)
+    assert out[1, 1] == pytest.approx(1.1)  # above 1.0 and below 1.2 agree within 0.25
+    assert out[2, 2] == pytest.approx(2.1)  # above 2.0 and below 2.2
+    strict = _fill_cracks(depth, 0.1)
+    assert np.isnan(strict[1, 1]) and np.isnan(strict[2, 2])  # neighbours too far apart
+    np.testing.assert_array_equal(
+        np.isnan(_fill_cracks(np.full((3, 3), nan, np.float32), 1.0)), True
+    )
+
+
+def rgbd_rotation_errors(
+    readout_ms: float, frames: list[tuple[RGBDFrame, np.ndarray]]
+) -> np.ndarray:
+    loc = build_localizer(
+        "rgbd-odometry",
+        {"readout_ms": readout_ms, "depth_readout_ms": readout_ms},
+        LocalizerContext(intrinsics=K),
+    )
+    errors = []
+    for frame, truth in frames:
+        e = loc.update_frame(frame)
+        assert e.status is Status.TRACKING
+        errors.append(np.linalg.norm(so3_log(truth[:3, :3].T @ e.T_world_cam[:3, :3])))
+    return np.degrees(np.array(errors))
+
+
+def test_rgbd_odometry_with_the_readout_tracks_a_rolling_shutter_camera(
+    turning: list[tuple[RGBDFrame, np.ndarray]],
+) -> None:
+    """rgbd-odometry de-skews colour and depth with the rates of its first registration and
+    registers again: it keeps the middle row's pose where a global-shutter model drifts."""
+    corrected = rgbd_rotation_errors(READOUT_S * 1e3, turning)
+    uncorrected = rgbd_rotation_errors(0.0, turning)
+    # measured: at most 0.49 deg corrected (the rates are the mean of the last step, half a
+    # frame behind a rate that swings); uncorrected 2.8 deg after 11 frames, and growing
+    assert corrected.max() < 0.7, corrected
+    assert uncorrected[-1] > 4.0 * corrected.max(), (uncorrected, corrected)
+
+
+def test_rgbd_odometry_takes_the_readouts_from_the_log_unless_configured(tmp_path: Path) -> None:
+    from vico.datasets.sim.generate import GenerateOptions, generate_log
+
+    tum = tmp_path / "rgbd_dataset_freiburg1_desk"
+    write_tiny_tum(tum)
+    with open_log(tum) as log:
+        context = LocalizerContext.from_log(log)
+    assert context.depth_readout_s == KINECT_READOUT_S
+    assert "infrared" in (context.depth_readout_source or "")
+    loc = build_localizer("rgbd-odometry", {}, context)
+    assert (loc.colour_readout_s, loc.depth_readout_s) == (KINECT_READOUT_S, KINECT_READOUT_S)  # type: ignore[attr-defined]
+    loc = build_localizer("rgbd-odometry", {"readout_ms": 0, "depth_readout_ms": 12.5}, context)
+    assert (loc.colour_readout_s, loc.depth_readout_s) == (0.0, 0.0125)  # type: ignore[attr-defined]
+    other = tmp_path / "my_recording"
+    write_tiny_tum(other)
+    with open_log(other) as log:
+        assert log.depth_readout()[0] is None
+        loc = build_localizer("rgbd-odometry", {}, LocalizerContext.from_log(log))
+        assert (loc.colour_readout_s, loc.depth_readout_s) == (0.0, 0.0)  # type: ignore[attr-defined]
+    rendered = tmp_path / "rendered.mcap"
+    generate_log(rendered, GenerateOptions("slow-static", duration_s=0.2, width=160, height=120))
+    with open_log(rendered) as log:
+        assert log.depth_readout() == (0.0, "vico's renderer (a global shutter)")
+    for name in ("readout_ms", "depth_readout_ms"):
+        with pytest.raises(LocalizerError, match=name):
+            build_localizer("rgbd-odometry", {name: math.nan}, context)
+        with pytest.raises(LocalizerError, match=name):
+            build_localizer("rgbd-odometry", {name: 1500.0}, context)
+
+
+@pytest.mark.skipif(not TUM.is_dir(), reason=f"the real TUM RGB-D subsets are not at {TUM}")
+@pytest.mark.parametrize(
+    ("name", "step", "frames"),
+    [
+        ("rgbd_dataset_freiburg1_xyz_first150", 2, 110),
+        ("rgbd_dataset_freiburg1_rpy_first90", 2, 90),
+    ],
+)
+def test_the_readouts_lower_rgbd_odometry_error_on_real_motion(
+    tmp_path: Path, name: str, step: int, frames: int
+) -> None:
+    """Real Kinect v1 frames, every 2nd (fr1_xyz's first 110 frames, its fastest turn among
+    them; fr1_rpy's 90): with the folder's readouts rgbd-odometry's ATE is lower than the
+    global-shutter model's by a quarter (measured 0.65 against 1.09 cm and 3.14 against
+    5.53 cm)."""
+    from vico.datasets.reader_tum import write_frame_subset
+    from vico.replay.pipeline import run_localizer
+    from vico.reports import EvalOptions, evaluate
+
+    folder = write_frame_subset(TUM / name, tmp_path / f"{name}_every{step}", step, frames)
+    ates = []
+    for readout_ms in (-1.0, 0.0):
+        with open_log(folder) as log:
+            gt = log.ground_truth()
+            loc = build_localizer(
+                "rgbd-odometry",
+                {"readout_ms": readout_ms, "depth_readout_ms": readout_ms},
+                LocalizerContext.from_log(log),
+            )
+            run = run_localizer(log, loc)
+        assert all(e.status is Status.TRACKING for e in run.estimates)
+        metrics = evaluate(gt, run.estimates, EvalOptions(align="se3")).to_metrics()  # type: ignore[arg-type]
+        ates.append(float(metrics["ape"]["trans_part"]["rmse"]))
+    assert ates[0] < 0.75 * ates[1], ates

@@ -353,7 +353,7 @@ def test_real_freiburg1_folder_through_a_symlink(
         assert log.intrinsics_source() == by_name["intrinsics_source"]
 
 
-def test_inspect_says_which_shutter_the_colour_camera_has(
+def test_inspect_says_which_shutter_the_colour_and_depth_cameras_have(
     linked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], constant_localizer: Path
 ) -> None:
     """A freiburg folder (through the same naming rule as its intrinsics) is a Kinect's rolling
@@ -362,15 +362,22 @@ def test_inspect_says_which_shutter_the_colour_camera_has(
     summary = inspect_json(capsys, str(linked))
     assert summary["colour_readout"]["seconds"] == 0.028
     assert "Kinect v1" in summary["colour_readout"]["source"]
+    assert summary["depth_readout"]["seconds"] == 0.028
+    assert "infrared" in summary["depth_readout"]["source"]
     assert main(["inspect", str(linked)]) == 0
-    assert "colour shutter rolling, readout 28 ms (Kinect v1" in plain(capsys.readouterr().out)
+    out = plain(capsys.readouterr().out)
+    assert "colour shutter rolling, readout 28 ms (Kinect v1" in out
+    assert "depth shutter rolling, readout 28 ms (Kinect v1 / Xtion infrared" in out
     plain_folder = tum_folder(tmp_path, "my_recording")
     assert inspect_json(capsys, str(plain_folder))["colour_readout"]["seconds"] is None
     assert main(["inspect", str(plain_folder)]) == 0
-    assert "orb-vo assumes a global shutter" in plain(capsys.readouterr().out)
+    out = plain(capsys.readouterr().out)
+    assert "vico assumes a global shutter (--localizer-set readout_ms=MS" in out
+    assert "vico assumes a global shutter (--localizer-set depth_readout_ms=MS" in out
     out = tmp_path / "out"
     summary = replayed_summary(linked, out, constant_localizer)
     assert summary["colour_readout"]["seconds"] == 0.028
     (folder,) = out.glob("*/constant")
     config = json.loads((folder / "config.json").read_text())
     assert config["colour_readout"] == summary["colour_readout"]
+    assert config["depth_readout"] == summary["depth_readout"]
