@@ -22,9 +22,10 @@ recomputed with evo from the estimate files and the ground-truth file (they must
     .venv/bin/python benchmarks/real_logs.py [--data DIR] [--localizers a,b] [--skips 1,2,3]
         [--out DIR] [--no-peer] [--no-readout-sweep] [--write-results]
 
-orb-vo also runs on every copy at each rolling-shutter readout of ``READOUTS_MS``
-(``readout_ms``; its default is the folder's, 28 ms for a freiburg folder), unless
-``--no-readout-sweep``: the table shows how much of its accuracy depends on that one figure.
+orb-vo and rgbd-odometry also run on every copy at each rolling-shutter readout of
+``READOUTS_MS`` (orb-vo's ``readout_ms``; rgbd-odometry's ``readout_ms`` and
+``depth_readout_ms`` together; by default the folder's, 28 ms for a freiburg folder), unless
+``--no-readout-sweep``: the table shows how much of their accuracy depends on that one figure.
 
 With ``--write-results`` the table replaces the ``Real recordings (TUM RGB-D)`` section of
 ``benchmarks/RESULTS.md`` (``make bench`` passes it).
@@ -59,9 +60,14 @@ EVO_TOLERANCE_M = 1e-6
 #: Shifts of the estimates' stamps [ms] at which the every-frame runs' ATE is also given: how
 #: far the camera's clock may sit from the motion capture's.
 SHIFTS_MS = (-30, -20, -10, 0, 10)
-#: orb-vo's rolling-shutter readouts [ms] of the sweep (28: the Kinect default; 0: a global
-#: shutter; 33: the whole frame period).
+#: Rolling-shutter readouts [ms] of the sweep (28: the Kinect default; 0: a global shutter; 33:
+#: the whole frame period).
 READOUTS_MS = (0.0, 10.0, 20.0, 28.0, 33.0)
+#: The localizers of the readout sweep and the fields it sets to each readout.
+READOUT_FIELDS = {
+    "orb-vo": ("readout_ms",),
+    "rgbd-odometry": ("readout_ms", "depth_readout_ms"),
+}
 
 
 #: Files of a TUM folder linked into its frame-skipped copies.
@@ -134,14 +140,19 @@ def shifted_ates(reference: Any, estimates: list[Any]) -> dict[int, float]:
     return out
 
 
-def readout_markdown(sweep: dict[tuple[str, int], dict[float, float]]) -> str:
-    """The readout sweep's table: a row per readout, a column per sequence and skip."""
-    keys = list(sweep)
-    head = "| readout [ms] | " + " | ".join(f"{s} every {k}" for s, k in keys) + " |"
-    lines = [head, "| ---: | " + " | ".join("---:" for _ in keys) + " |"]
-    for ms in READOUTS_MS:
-        cells = " | ".join(_cm(sweep[key].get(ms, math.nan)) for key in keys)
-        lines.append(f"| {ms:g} | {cells} |")
+def readout_markdown(sweep: dict[tuple[str, str, int], dict[float, float]]) -> str:
+    """The readout sweep's table: a row per localizer and readout, a column per sequence and
+    skip."""
+    keys = list(dict.fromkeys((s, k) for _, s, k in sweep))
+    names = list(dict.fromkeys(name for name, _, _ in sweep))
+    head = "| localizer | readout [ms] | " + " | ".join(f"{s} every {k}" for s, k in keys) + " |"
+    lines = [head, "| --- | ---: | " + " | ".join("---:" for _ in keys) + " |"]
+    for name in names:
+        for i, ms in enumerate(READOUTS_MS):
+            cells = " | ".join(
+                _cm(sweep.get((name, s, k), {}).get(ms, math.nan)) for s, k in keys
+            )
+            lines.append(f"| {name if i == 0 else ''} | {ms:g} | {cells} |")
     return "\n".join(lines)
 
 
@@ -398,7 +409,7 @@ def main() -> int:
     print(timing, flush=True)
     rows: list[dict[str, Any]] = []
     evo_checks: list[tuple[str, float, float, float, float]] = []
-    sweep: dict[tuple[str, int], dict[float, float]] = {}
+    sweep: dict[tuple[str, str, int], dict[float, float]] = {}
     t_start = time.perf_counter()
     with (
         tempfile.TemporaryDirectory(prefix="vico-real-logs-") as tmp,
@@ -463,15 +474,18 @@ def main() -> int:
                         flush=True,
                     )
                     bar.advance(task)
-                if "orb-vo" in names and not args.no_readout_sweep:
-                    sweep[(short_name(folder), k)] = {}
+                for name, fields in READOUT_FIELDS.items():
+                    if name not in names or args.no_readout_sweep:
+                        continue
+                    sweep[(name, short_name(folder), k)] = {}
                     for ms in READOUTS_MS:
                         bar.update(
-                            task, current=f"{short_name(folder)} every {k}: orb-vo {ms:g} ms"
+                            task, current=f"{short_name(folder)} every {k}: {name} {ms:g} ms"
                         )
-                        result = run_vico(copy, "orb-vo", lambda: None, {"readout_ms": ms})
+                        config = dict.fromkeys(fields, ms)
+                        result = run_vico(copy, name, lambda: None, config)
                         ate, _, _ = score(result["reference"], result["estimates"])
-                        sweep[(short_name(folder), k)][ms] = ate
+                        sweep[(name, short_name(folder), k)][ms] = ate
     seconds = time.perf_counter() - t_start
 
     table = markdown(rows)
@@ -532,9 +546,11 @@ def main() -> int:
         )
         if readouts:
             body += (
-                "\n\norb-vo's ATE [cm] with other rolling-shutter readouts of the colour camera "
-                "(`--localizer-set orb-vo.readout_ms=MS`; the table above uses the folders' 28 ms, "
-                "a Kinect v1's; 0 is a global shutter, 33 the whole frame period):\n\n" + readouts
+                "\n\nThe ATE [cm] of the localizers that correct rolling shutters with other "
+                "readouts (orb-vo: the colour camera's, `--localizer-set orb-vo.readout_ms=MS`; "
+                "rgbd-odometry: the colour and the depth camera's, `readout_ms` and "
+                "`depth_readout_ms` set together; the table above uses the folders' 28 ms, a "
+                "Kinect v1's; 0 is a global shutter, 33 the whole frame period):\n\n" + readouts
             )
         update_section("real_logs", body)
     return 0 if agree else 1

@@ -629,6 +629,10 @@ class _Frame:
         return self.image
 
 
+#: A skew (top and bottom rows against the middle one) below which a frame is not registered
+#: again: the depth drawn again is rounded to whole pixels, which moves it by as much.
+_MIN_SKEW_PX = 0.5
+
 #: The longest gap over which the mean velocity from the last accepted pose stands for the
 #: motion during a frame's readout (three frame periods at 30 Hz: every 3rd frame kept).
 _SKEW_HORIZON_S = 0.11
@@ -745,6 +749,9 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         skew = self._skew(prepared.source.stamp_ns, fit.T_odom_cam)
         if skew is None:
             return fit
+        if self._skew_px(prepared, skew) < _MIN_SKEW_PX:
+            self._deskewed = (fit, prepared)  # its rows are as good as at the middle row's pose
+            return fit
         kf = self._keyframe
         assert kf is not None
         if kf.skewed and kf.frame.source.stamp_ns == self._motion.last_stamp_ns:
@@ -763,6 +770,15 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
             return fit
         self._deskewed = (refined, again)
         return refined
+
+    def _skew_px(self, prepared: _Frame, skew: Skew) -> float:
+        """How far the skew moves the top and bottom rows against the middle one, in pixels of
+        the registration's images: rotation, and translation over the frame's median depth."""
+        with np.errstate(invalid="ignore"):
+            depth = float(np.nanmedian(prepared.depth)) if prepared.points else 1.0
+        motion = float(np.linalg.norm(skew.omega)) + float(np.linalg.norm(skew.v)) / max(depth, 0.1)
+        readout = max(skew.colour_readout_s, skew.depth_readout_s)
+        return prepared.camera.K.fx * motion * 0.5 * readout
 
     def _skew(self, stamp_ns: int, T_odom_cam: F64) -> Skew | None:
         """How the rows of the frame at ``stamp_ns`` moved, from the last accepted pose to

@@ -406,3 +406,48 @@ def test_the_readouts_lower_rgbd_odometry_error_on_real_motion(
         metrics = evaluate(gt, run.estimates, EvalOptions(align="se3")).to_metrics()  # type: ignore[arg-type]
         ates.append(float(metrics["ape"]["trans_part"]["rmse"]))
     assert ates[0] < 0.75 * ates[1], ates
+
+
+def test_rgbd_odometry_registers_again_only_for_a_skew_of_half_a_pixel_or_more(
+    turning: list[tuple[RGBDFrame, np.ndarray]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Known answer for the skew in pixels (focal length times the rate times half the
+    readout); a still camera's frame is prepared once, a turning camera's twice."""
+    import dataclasses
+
+    from vico.localizers.rgbd_odometry import RgbdOdometryLocalizer, Skew
+
+    loc = build_localizer(
+        "rgbd-odometry",
+        {"readout_ms": READOUT_S * 1e3, "depth_readout_ms": READOUT_S * 1e3},
+        LocalizerContext(intrinsics=K),
+    )
+    assert isinstance(loc, RgbdOdometryLocalizer)
+    frame = turning[0][0]
+    prepared = loc.prepare(frame)
+    skew = Skew(np.array([0.0, 0.1, 0.0]), np.zeros(3), READOUT_S, READOUT_S)
+    assert loc._skew_px(prepared, skew) == pytest.approx(K.fx * 0.1 * 0.5 * READOUT_S)  # type: ignore[arg-type]
+    calls: list[int] = []
+    original = RgbdOdometryLocalizer._prepare
+
+    def counted(self: RgbdOdometryLocalizer, f: RGBDFrame, s: Skew | None = None) -> object:
+        calls.append(f.stamp_ns)
+        return original(self, f, s)
+
+    monkeypatch.setattr(RgbdOdometryLocalizer, "_prepare", counted)
+    loc.update_frame(frame)
+    loc.update_frame(dataclasses.replace(frame, stamp_ns=frame.stamp_ns + 33_000_000))
+    assert calls == [frame.stamp_ns, frame.stamp_ns + 33_000_000]  # still: prepared once each
+    calls.clear()
+    loc.reset()
+    for f, _ in turning[:2]:
+        loc.update_frame(f)
+    # turning: the second frame again, and the first (the keyframe) de-skewed with its rates
+    assert sorted(calls) == sorted(
+        [
+            turning[0][0].stamp_ns,
+            turning[1][0].stamp_ns,
+            turning[0][0].stamp_ns,
+            turning[1][0].stamp_ns,
+        ]
+    ), calls
