@@ -130,8 +130,16 @@ def turning() -> list[tuple[RGBDFrame, np.ndarray]]:
     return out
 
 
-def rotation_errors(readout_ms: float, frames: list[tuple[RGBDFrame, np.ndarray]]) -> np.ndarray:
-    loc = build_localizer("orb-vo", {"readout_ms": readout_ms}, LocalizerContext(intrinsics=K))
+#: The readout fields of each localizer that corrects rolling shutters.
+READOUT_FIELDS = {"orb-vo": ("readout_ms",), "rgbd-odometry": ("readout_ms", "depth_readout_ms")}
+
+
+def rotation_errors(
+    name: str, readout_ms: float, frames: list[tuple[RGBDFrame, np.ndarray]]
+) -> np.ndarray:
+    """Each frame's rotation error [deg] of localizer ``name`` with its readouts at ``readout_ms``."""
+    config = dict.fromkeys(READOUT_FIELDS[name], readout_ms)
+    loc = build_localizer(name, config, LocalizerContext(intrinsics=K))
     errors = []
     for frame, truth in frames:
         e = loc.update_frame(frame)
@@ -140,24 +148,41 @@ def rotation_errors(readout_ms: float, frames: list[tuple[RGBDFrame, np.ndarray]
     return np.degrees(np.array(errors))
 
 
-def test_orb_vo_with_the_readout_tracks_a_rolling_shutter_camera(
-    turning: list[tuple[RGBDFrame, np.ndarray]],
+@pytest.mark.parametrize(
+    ("name", "most_deg", "drift"),
+    [
+        # measured: at most 0.19 deg corrected; uncorrected 2.6 deg after 11 frames
+        ("orb-vo", 0.3, 5.0),
+        # measured: at most 0.49 deg corrected (its rates are the mean of the last step, half
+        # a frame behind a rate that swings); uncorrected 2.8 deg after 11 frames
+        ("rgbd-odometry", 0.7, 4.0),
+    ],
+)
+def test_the_readout_keeps_the_middle_rows_pose_of_a_rolling_shutter_camera(
+    turning: list[tuple[RGBDFrame, np.ndarray]], name: str, most_deg: float, drift: float
 ) -> None:
     """A global-shutter model drifts on rolling-shutter images of a camera whose rate changes
     (the skew of the keyframe and of the frame differ); with the readout time it keeps the
-    middle row's pose."""
-    corrected = rotation_errors(READOUT_S * 1e3, turning)
-    uncorrected = rotation_errors(0.0, turning)
-    # measured: at most 0.19 deg corrected; uncorrected 2.6 deg after 11 frames, and growing
-    assert corrected.max() < 0.3, corrected
-    assert uncorrected[-1] > 5.0 * corrected.max(), (uncorrected, corrected)
+    middle row's pose (orb-vo de-skews its features, rgbd-odometry its colour and depth
+    images, with the rates of its first registration)."""
+    corrected = rotation_errors(name, READOUT_S * 1e3, turning)
+    uncorrected = rotation_errors(name, 0.0, turning)
+    assert corrected.max() < most_deg, corrected
+    assert uncorrected[-1] > drift * corrected.max(), (uncorrected, corrected)
 
 
 # -- the readout a log gives
 
 
-def test_the_readout_comes_from_the_log_unless_configured(tmp_path: Path) -> None:
+def test_the_readouts_come_from_the_log_unless_configured(tmp_path: Path) -> None:
+    """orb-vo's colour readout and rgbd-odometry's colour and depth readouts: the log's (a
+    freiburg folder's Kinect, none for another folder, a global shutter for vico's renders)
+    unless configured; a bad value is rejected by name."""
     from vico.datasets.sim.generate import GenerateOptions, generate_log
+
+    def readouts(context: LocalizerContext, config: dict[str, float]) -> tuple[float, float]:
+        loc = build_localizer("rgbd-odometry", config, context)
+        return loc.colour_readout_s, loc.depth_readout_s  # type: ignore[attr-defined]
 
     tum = tmp_path / "rgbd_dataset_freiburg1_desk"
     rendered = tmp_path / "rendered.mcap"
@@ -166,21 +191,32 @@ def test_the_readout_comes_from_the_log_unless_configured(tmp_path: Path) -> Non
         context = LocalizerContext.from_log(log)
     assert context.colour_readout_s == KINECT_READOUT_S
     assert "Kinect v1" in (context.colour_readout_source or "")
+    assert context.depth_readout_s == KINECT_READOUT_S
+    assert "infrared" in (context.depth_readout_source or "")
     assert build_localizer("orb-vo", {}, context).readout_s == KINECT_READOUT_S  # type: ignore[attr-defined]
     assert build_localizer("orb-vo", {"readout_ms": 0}, context).readout_s == 0.0  # type: ignore[attr-defined]
     assert build_localizer("orb-vo", {"readout_ms": 12.5}, context).readout_s == 0.0125  # type: ignore[attr-defined]
+    assert readouts(context, {}) == (KINECT_READOUT_S, KINECT_READOUT_S)
+    assert readouts(context, {"readout_ms": 0, "depth_readout_ms": 12.5}) == (0.0, 0.0125)
     # a TUM folder of another camera does not say
     other = tmp_path / "my_recording"
     write_tiny_tum(other)
     with open_log(other) as log:
         assert log.colour_readout()[0] is None
+        assert log.depth_readout()[0] is None
         assert build_localizer("orb-vo", {}, LocalizerContext.from_log(log)).readout_s == 0.0  # type: ignore[attr-defined]
+        assert readouts(LocalizerContext.from_log(log), {}) == (0.0, 0.0)
     # vico's renders are a global shutter
     generate_log(rendered, GenerateOptions("slow-static", duration_s=0.2, width=160, height=120))
     with open_log(rendered) as log:
         assert log.colour_readout() == (0.0, "vico's renderer (a global shutter)")
+        assert log.depth_readout() == (0.0, "vico's renderer (a global shutter)")
     with pytest.raises(LocalizerError, match="readout_ms"):
         build_localizer("orb-vo", {"readout_ms": math.inf}, context)
+    for name in ("readout_ms", "depth_readout_ms"):
+        for bad in (math.nan, 1500.0):
+            with pytest.raises(LocalizerError, match=name):
+                build_localizer("rgbd-odometry", {name: bad}, context)
     assert isinstance(build_localizer("orb-vo", {}, context), OrbVoLocalizer)
 
 
@@ -208,24 +244,29 @@ def test_the_readout_halves_orb_vo_error_on_real_fast_rotation(tmp_path: Path, s
     """The first 60 frames of fr1_rpy (a Kinect v1 turning at up to 2.7 rad/s): with the
     folder's readout (28 ms) orb-vo's ATE is at most 0.7 of the global-shutter model's
     (measured 1.36 against 3.07 cm every frame, 1.27 against 3.00 every 2nd)."""
+    ates = real_ates("rgbd_dataset_freiburg1_rpy_first90", step, 60, "orb-vo", tmp_path)
+    assert ates[0] < 0.7 * ates[1], ates
+
+
+def real_ates(sequence: str, step: int, frames: int, name: str, tmp_path: Path) -> list[float]:
+    """The ATE [m] (SE(3) alignment) of localizer ``name`` on every ``step``-th of the first
+    ``frames`` frames of a real subset, with the folder's readouts and with readouts 0."""
     from vico.datasets.reader_tum import write_frame_subset
     from vico.replay.pipeline import run_localizer
     from vico.reports import EvalOptions, evaluate
 
-    name = "rgbd_dataset_freiburg1_rpy_first90"
-    folder = write_frame_subset(TUM / name, tmp_path / f"{name}_every{step}", step, 60)
+    folder = write_frame_subset(TUM / sequence, tmp_path / f"{sequence}_every{step}", step, frames)
     ates = []
     for readout_ms in (-1.0, 0.0):
         with open_log(folder) as log:
             gt = log.ground_truth()
-            loc = build_localizer(
-                "orb-vo", {"readout_ms": readout_ms}, LocalizerContext.from_log(log)
-            )
+            config = dict.fromkeys(READOUT_FIELDS[name], readout_ms)
+            loc = build_localizer(name, config, LocalizerContext.from_log(log))
             run = run_localizer(log, loc)
         assert all(e.status is Status.TRACKING for e in run.estimates)
         metrics = evaluate(gt, run.estimates, EvalOptions(align="se3")).to_metrics()  # type: ignore[arg-type]
         ates.append(float(metrics["ape"]["trans_part"]["rmse"]))
-    assert ates[0] < 0.7 * ates[1], ates
+    return ates
 
 
 # -- rgbd-odometry: the rows of colour and depth moved to the middle row's pose
@@ -313,65 +354,6 @@ def test_fill_cracks_closes_one_pixel_gaps_between_agreeing_neighbours() -> None
     )
 
 
-def rgbd_rotation_errors(
-    readout_ms: float, frames: list[tuple[RGBDFrame, np.ndarray]]
-) -> np.ndarray:
-    loc = build_localizer(
-        "rgbd-odometry",
-        {"readout_ms": readout_ms, "depth_readout_ms": readout_ms},
-        LocalizerContext(intrinsics=K),
-    )
-    errors = []
-    for frame, truth in frames:
-        e = loc.update_frame(frame)
-        assert e.status is Status.TRACKING
-        errors.append(np.linalg.norm(so3_log(truth[:3, :3].T @ e.T_world_cam[:3, :3])))
-    return np.degrees(np.array(errors))
-
-
-def test_rgbd_odometry_with_the_readout_tracks_a_rolling_shutter_camera(
-    turning: list[tuple[RGBDFrame, np.ndarray]],
-) -> None:
-    """rgbd-odometry de-skews colour and depth with the rates of its first registration and
-    registers again: it keeps the middle row's pose where a global-shutter model drifts."""
-    corrected = rgbd_rotation_errors(READOUT_S * 1e3, turning)
-    uncorrected = rgbd_rotation_errors(0.0, turning)
-    # measured: at most 0.49 deg corrected (the rates are the mean of the last step, half a
-    # frame behind a rate that swings); uncorrected 2.8 deg after 11 frames, and growing
-    assert corrected.max() < 0.7, corrected
-    assert uncorrected[-1] > 4.0 * corrected.max(), (uncorrected, corrected)
-
-
-def test_rgbd_odometry_takes_the_readouts_from_the_log_unless_configured(tmp_path: Path) -> None:
-    from vico.datasets.sim.generate import GenerateOptions, generate_log
-
-    tum = tmp_path / "rgbd_dataset_freiburg1_desk"
-    write_tiny_tum(tum)
-    with open_log(tum) as log:
-        context = LocalizerContext.from_log(log)
-    assert context.depth_readout_s == KINECT_READOUT_S
-    assert "infrared" in (context.depth_readout_source or "")
-    loc = build_localizer("rgbd-odometry", {}, context)
-    assert (loc.colour_readout_s, loc.depth_readout_s) == (KINECT_READOUT_S, KINECT_READOUT_S)  # type: ignore[attr-defined]
-    loc = build_localizer("rgbd-odometry", {"readout_ms": 0, "depth_readout_ms": 12.5}, context)
-    assert (loc.colour_readout_s, loc.depth_readout_s) == (0.0, 0.0125)  # type: ignore[attr-defined]
-    other = tmp_path / "my_recording"
-    write_tiny_tum(other)
-    with open_log(other) as log:
-        assert log.depth_readout()[0] is None
-        loc = build_localizer("rgbd-odometry", {}, LocalizerContext.from_log(log))
-        assert (loc.colour_readout_s, loc.depth_readout_s) == (0.0, 0.0)  # type: ignore[attr-defined]
-    rendered = tmp_path / "rendered.mcap"
-    generate_log(rendered, GenerateOptions("slow-static", duration_s=0.2, width=160, height=120))
-    with open_log(rendered) as log:
-        assert log.depth_readout() == (0.0, "vico's renderer (a global shutter)")
-    for name in ("readout_ms", "depth_readout_ms"):
-        with pytest.raises(LocalizerError, match=name):
-            build_localizer("rgbd-odometry", {name: math.nan}, context)
-        with pytest.raises(LocalizerError, match=name):
-            build_localizer("rgbd-odometry", {name: 1500.0}, context)
-
-
 @pytest.mark.skipif(not TUM.is_dir(), reason=f"the real TUM RGB-D subsets are not at {TUM}")
 @pytest.mark.parametrize(
     ("name", "step", "frames"),
@@ -387,24 +369,7 @@ def test_the_readouts_lower_rgbd_odometry_error_on_real_motion(
     them; fr1_rpy's 90): with the folder's readouts rgbd-odometry's ATE is lower than the
     global-shutter model's by a quarter (measured 0.65 against 1.09 cm and 3.14 against
     5.53 cm)."""
-    from vico.datasets.reader_tum import write_frame_subset
-    from vico.replay.pipeline import run_localizer
-    from vico.reports import EvalOptions, evaluate
-
-    folder = write_frame_subset(TUM / name, tmp_path / f"{name}_every{step}", step, frames)
-    ates = []
-    for readout_ms in (-1.0, 0.0):
-        with open_log(folder) as log:
-            gt = log.ground_truth()
-            loc = build_localizer(
-                "rgbd-odometry",
-                {"readout_ms": readout_ms, "depth_readout_ms": readout_ms},
-                LocalizerContext.from_log(log),
-            )
-            run = run_localizer(log, loc)
-        assert all(e.status is Status.TRACKING for e in run.estimates)
-        metrics = evaluate(gt, run.estimates, EvalOptions(align="se3")).to_metrics()  # type: ignore[arg-type]
-        ates.append(float(metrics["ape"]["trans_part"]["rmse"]))
+    ates = real_ates(name, step, frames, "rgbd-odometry", tmp_path)
     assert ates[0] < 0.75 * ates[1], ates
 
 
