@@ -149,9 +149,7 @@ def readout_markdown(sweep: dict[tuple[str, str, int], dict[float, float]]) -> s
     lines = [head, "| --- | ---: | " + " | ".join("---:" for _ in keys) + " |"]
     for name in names:
         for i, ms in enumerate(READOUTS_MS):
-            cells = " | ".join(
-                _cm(sweep.get((name, s, k), {}).get(ms, math.nan)) for s, k in keys
-            )
+            cells = " | ".join(_cm(sweep.get((name, s, k), {}).get(ms, math.nan)) for s, k in keys)
             lines.append(f"| {name if i == 0 else ''} | {ms:g} | {cells} |")
     return "\n".join(lines)
 
