@@ -611,6 +611,14 @@ class _Frame:
     source: RGBDFrame  # the frame as recorded
     pyramid: _Pyramid | None = None  # the hybrid odometry's source pyramid, built on first use
     image: Any = None  # its open3d.t.geometry.RGBDImage, built on first use (Open3D's losses)
+    median: float | None = None  # its median depth [m], computed on first use
+
+    def median_depth(self) -> float:
+        """The frame's median valid depth [m] (1 m without any), computed once."""
+        if self.median is None:
+            with np.errstate(invalid="ignore"):
+                self.median = float(np.nanmedian(self.depth)) if self.points else 1.0
+        return self.median
 
     def rgbd_image(self) -> Any:
         """The frame as Open3D's ``rgbd_odometry_multi_scale`` takes it (built once, when a
@@ -774,8 +782,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
     def _skew_px(self, prepared: _Frame, skew: Skew) -> float:
         """How far the skew moves the top and bottom rows against the middle one, in pixels of
         the registration's images: rotation, and translation over the frame's median depth."""
-        with np.errstate(invalid="ignore"):
-            depth = float(np.nanmedian(prepared.depth)) if prepared.points else 1.0
+        depth = prepared.median_depth()
         motion = float(np.linalg.norm(skew.omega)) + float(np.linalg.norm(skew.v)) / max(depth, 0.1)
         readout = max(skew.colour_readout_s, skew.depth_readout_s)
         return prepared.camera.K.fx * motion * 0.5 * readout
@@ -863,8 +870,7 @@ class RgbdOdometryLocalizer(OdometryLocalizer[_Frame]):
         delta = self._motion.delta
         if widen > 1.0 or delta is None:
             return available
-        with np.errstate(invalid="ignore"):
-            depth = float(np.nanmedian(prepared.depth)) if prepared.points else 1.0
+        depth = prepared.median_depth()
         angle = float(np.linalg.norm(so3_log(delta[:3, :3])))
         shift = float(np.linalg.norm(delta[:3, 3])) / max(depth, 0.1)
         px = camera.K.fx * (angle + shift)
